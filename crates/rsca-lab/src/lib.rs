@@ -1,0 +1,1 @@
+//! Experiment protocols (in progress).
