@@ -1,1 +1,549 @@
-//! (in progress)
+//! `RscaAgent::step(obs) → Decision`: one control step of RSCA (paper Alg. 1, DESIGN "hot path").
+//!
+//! Per step: store the transition (s_{t−1}, a_{t−1}, s_t) tagged with the caller's difficulty →
+//! candidate actions from π_L (Discrete: all n; Box: M = 8 draws of π_L(s) + N(0, (0.1·range)²),
+//! clipped; SPEC §3) → U(s_t) (Eq. 6, on the observation plus the configured noise: the
+//! noise reaches the ensemble's inputs only, §5.6) → gate α_t (Eq. 2) and mode → the L-layer's
+//! action, or a CEM plan (Alg. 2) in Slow Mode → every `train_every` steps one online update
+//! of the ensemble (App. C.7).
+//!
+//! The agent owns four independent random streams (gate, planner, candidates, noise), all
+//! derived from `seed`, so the same config and seed give the same decisions.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
+use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
+use crate::planner::{CemConfig, Planner, PlannerError};
+use crate::policy::{LPolicy, PolicyScratch};
+use crate::replay::{Replay, ReplayError};
+use crate::spec::{ActionSpace, Mode, SpaceError, check_finite};
+use crate::task::{Task, TaskMismatch};
+
+/// Largest action dimension a [`Decision`] carries inline.
+pub const MAX_ACTION_DIM: usize = 64;
+
+/// Agent configuration; defaults are SPEC.md's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentConfig {
+    /// Seed of the agent's random streams.
+    pub seed: u64,
+    /// Planning reward and termination.
+    pub task: Task,
+    /// The gate.
+    pub gate: GateConfig,
+    /// The planner.
+    pub planner: CemConfig,
+    /// The ensemble (used when the agent builds one itself; see [`RscaAgent::new`]).
+    pub ensemble: EnsembleConfig,
+    /// Replay capacity; 10,000.
+    pub replay_capacity: usize,
+    /// Online ensemble update every this many steps; 10.
+    pub train_every: usize,
+    /// Whether the ensemble learns online at all; true.
+    pub online_training: bool,
+    /// Box candidates M for U(s); 8.
+    pub box_candidates: usize,
+    /// Box candidate noise std as a fraction of (high − low); 0.1.
+    pub candidate_noise: f32,
+    /// Std of Gaussian noise added to the observation before the ensemble measures U
+    /// (the noise ablation, §5.6; raw observation units); 0.
+    pub obs_noise: f32,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        AgentConfig {
+            seed: 0,
+            task: Task::Cartpole,
+            gate: GateConfig::default(),
+            planner: CemConfig::default(),
+            ensemble: EnsembleConfig::default(),
+            replay_capacity: 10_000,
+            train_every: 10,
+            online_training: true,
+            box_candidates: 8,
+            candidate_noise: 0.1,
+            obs_noise: 0.0,
+        }
+    }
+}
+
+/// Everything that can be wrong with an agent's setup or a step's input.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AgentError {
+    /// Gate parameters.
+    #[error("gate config: {0}")]
+    Gate(#[from] GateError),
+    /// Planner parameters.
+    #[error("planner config: {0}")]
+    Planner(#[from] PlannerError),
+    /// Ensemble parameters or data.
+    #[error("ensemble: {0}")]
+    Ensemble(#[from] EnsembleError),
+    /// The task does not fit the spaces.
+    #[error(transparent)]
+    Task(#[from] TaskMismatch),
+    /// A space or an input vector.
+    #[error(transparent)]
+    Space(#[from] SpaceError),
+    /// Replay buffer.
+    #[error("replay: {0}")]
+    Replay(#[from] ReplayError),
+    /// Any other out-of-range setting.
+    #[error("agent config: {0}")]
+    Config(String),
+    /// `step` before `reset`, or after the episode ended.
+    #[error("step called without reset (no episode in progress)")]
+    NoEpisode,
+    /// A `client` L-layer needs the caller's action every step.
+    #[error("the client L-layer needs an action with every step")]
+    MissingClientAction,
+}
+
+/// Time spent in each part of a step, in microseconds (reports only; never used to decide).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// U(s) over the candidates
+    pub uncertainty_us: f32,
+    /// L-layer inference
+    pub policy_us: f32,
+    /// CEM (0 in Fast Mode)
+    pub plan_us: f32,
+    /// online update (0 when none ran)
+    pub train_us: f32,
+    /// the whole step
+    pub total_us: f32,
+}
+
+/// The agent's answer for one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    action: [f32; MAX_ACTION_DIM],
+    action_len: usize,
+    /// Which layer acted.
+    pub mode: Mode,
+    /// What the gate chose (differs from `mode` only for the `frozen` gate).
+    pub proposed: Mode,
+    /// α_t after this step's update.
+    pub alpha: f64,
+    /// σ(k(x − τ)) of this step.
+    pub alpha_raw: f64,
+    /// U(s_t) (Eq. 6, mean over candidates).
+    pub uncertainty: f64,
+    /// The gate's input if it is not U (entropy gating), else U.
+    pub signal: f64,
+    /// CEM iterations run (0 in Fast Mode).
+    pub plan_iterations: u32,
+    /// Whether an online update ran during this step.
+    pub trained: bool,
+    /// The episode ended with this step: `action` is not meant to be applied.
+    pub done: bool,
+    /// Where the time went.
+    pub timings: Timings,
+}
+
+impl Decision {
+    /// The action to apply (Discrete: one element holding the index).
+    pub fn action(&self) -> &[f32] {
+        &self.action[..self.action_len]
+    }
+}
+
+/// One control step's input from the simulator side.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'a> {
+    /// s_t, the observation after the previous action
+    pub obs: &'a [f32],
+    /// reward of the previous action
+    pub reward: f32,
+    /// s_t is terminal
+    pub terminated: bool,
+    /// the episode was cut by a time limit
+    pub truncated: bool,
+    /// difficulty tag for the transition (App. E), if the caller knows it
+    pub difficulty: f64,
+    /// the client's own L-layer action for s_t (required for the `client` L-layer)
+    pub client_action: Option<&'a [f32]>,
+}
+
+/// Counters an agent keeps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentCounters {
+    /// transitions observed
+    pub steps: u64,
+    /// decisions made
+    pub decisions: u64,
+    /// decisions in Slow Mode (H-layer calls)
+    pub h_calls: u64,
+    /// online updates run
+    pub online_updates: u64,
+    /// episodes started
+    pub episodes: u64,
+}
+
+/// The RSCA agent: ensemble, replay, gate, planner and L-layer of one control loop.
+#[derive(Debug)]
+pub struct RscaAgent {
+    config: AgentConfig,
+    obs_dim: usize,
+    action: ActionSpace,
+    ensemble: Ensemble,
+    replay: Replay,
+    gate: Gate,
+    planner: Planner,
+    policy: LPolicy,
+    rng_gate: ChaCha8Rng,
+    rng_plan: ChaCha8Rng,
+    rng_cand: ChaCha8Rng,
+    rng_noise: ChaCha8Rng,
+    ens_scratch: EnsembleScratch,
+    pol_scratch: PolicyScratch,
+    prev_obs: Vec<f32>,
+    prev_action: Vec<f32>,
+    in_episode: bool,
+    planned_last_step: bool,
+    candidates: Vec<f32>,
+    noisy_obs: Vec<f32>,
+    l_action: Vec<f32>,
+    counters: AgentCounters,
+}
+
+fn stream(seed: u64, id: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(id);
+    r
+}
+
+impl RscaAgent {
+    /// Builds an agent around a (pre-trained) ensemble and L-layer; validates everything.
+    pub fn new(
+        config: AgentConfig,
+        obs_dim: usize,
+        action: ActionSpace,
+        ensemble: Ensemble,
+        policy: LPolicy,
+    ) -> Result<Self, AgentError> {
+        action.validate()?;
+        if obs_dim == 0 {
+            return Err(SpaceError::EmptyObservation.into());
+        }
+        if action.dim() > MAX_ACTION_DIM {
+            return Err(AgentError::Config(format!(
+                "action dimension {} exceeds {MAX_ACTION_DIM}",
+                action.dim()
+            )));
+        }
+        config.task.check(obs_dim, &action)?;
+        config.ensemble.validate()?;
+        if ensemble.obs_dim() != obs_dim || ensemble.action_space() != &action {
+            return Err(AgentError::Config(format!(
+                "ensemble was built for obs_dim {} and {:?}, agent has {} and {:?}",
+                ensemble.obs_dim(),
+                ensemble.action_space(),
+                obs_dim,
+                action
+            )));
+        }
+        if config.task.needs_learned_reward() && !ensemble.has_learned_reward() {
+            return Err(AgentError::Config(
+                "task `learned` needs an ensemble with a reward output".into(),
+            ));
+        }
+        if config.train_every == 0 {
+            return Err(AgentError::Config("train_every must be >= 1".into()));
+        }
+        if !action.is_discrete() && config.box_candidates == 0 {
+            return Err(AgentError::Config("box_candidates must be >= 1".into()));
+        }
+        if !(config.candidate_noise >= 0.0 && config.candidate_noise.is_finite())
+            || !(config.obs_noise >= 0.0 && config.obs_noise.is_finite())
+        {
+            return Err(AgentError::Config(
+                "candidate_noise and obs_noise must be finite and >= 0".into(),
+            ));
+        }
+        if config.gate.kind == GateKind::Entropy && !matches!(policy, LPolicy::Mlp(_)) {
+            return Err(AgentError::Config(
+                "entropy gating needs the distilled (mlp) L-layer: it gates on H(pi_L(.|s))".into(),
+            ));
+        }
+        if let LPolicy::Mlp(p) = &policy {
+            if p.action_space() != &action {
+                return Err(AgentError::Config(
+                    "L-layer action space differs from the agent's".into(),
+                ));
+            }
+        }
+        let gate = Gate::new(config.gate.clone())?;
+        let planner = Planner::new(config.planner.clone(), action.clone(), config.task, obs_dim)?;
+        let replay = Replay::new(config.replay_capacity, obs_dim, action.dim())?;
+        let m = if action.is_discrete() {
+            action.encoded_dim()
+        } else {
+            config.box_candidates
+        };
+        let seed = config.seed;
+        Ok(RscaAgent {
+            obs_dim,
+            ensemble,
+            replay,
+            gate,
+            planner,
+            policy,
+            rng_gate: stream(seed, 1),
+            rng_plan: stream(seed, 2),
+            rng_cand: stream(seed, 3),
+            rng_noise: stream(seed, 4),
+            ens_scratch: EnsembleScratch::new(),
+            pol_scratch: PolicyScratch::new(),
+            prev_obs: vec![0.0; obs_dim],
+            prev_action: vec![0.0; action.dim()],
+            in_episode: false,
+            planned_last_step: false,
+            candidates: vec![0.0; m * action.dim()],
+            noisy_obs: vec![0.0; obs_dim],
+            l_action: vec![0.0; action.dim()],
+            counters: AgentCounters::default(),
+            action,
+            config,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AgentConfig {
+        &self.config
+    }
+    /// The ensemble.
+    pub fn ensemble(&self) -> &Ensemble {
+        &self.ensemble
+    }
+    /// The replay buffer.
+    pub fn replay(&self) -> &Replay {
+        &self.replay
+    }
+    /// The gate.
+    pub fn gate(&self) -> &Gate {
+        &self.gate
+    }
+    /// Counters.
+    pub fn counters(&self) -> AgentCounters {
+        self.counters
+    }
+    /// The action space.
+    pub fn action_space(&self) -> &ActionSpace {
+        &self.action
+    }
+    /// The observation dimension.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Starts an episode at `obs` and decides its first action. Gate state (α) carries over
+    /// between episodes: the sweep is one continuous experience.
+    pub fn reset(
+        &mut self,
+        obs: &[f32],
+        client_action: Option<&[f32]>,
+    ) -> Result<Decision, AgentError> {
+        check_finite("obs", obs, self.obs_dim)?;
+        self.check_client(client_action)?;
+        self.counters.episodes += 1;
+        self.in_episode = true;
+        self.planned_last_step = false;
+        self.planner.reset();
+        let t0 = Instant::now();
+        let mut d = self.decide(obs, client_action);
+        d.timings.total_us = t0.elapsed().as_secs_f32() * 1e6;
+        Ok(d)
+    }
+
+    fn check_client(&self, client_action: Option<&[f32]>) -> Result<(), AgentError> {
+        match (client_action, &self.policy) {
+            (None, LPolicy::Client) => Err(AgentError::MissingClientAction),
+            (Some(a), _) => Ok(self.action.check(a)?),
+            _ => Ok(()),
+        }
+    }
+
+    /// One step: records (s_{t−1}, a_{t−1}, s_t), maybe trains, and decides a_t, unless the
+    /// episode ended (`done` set, no decision computed).
+    pub fn step(&mut self, input: &StepInput<'_>) -> Result<Decision, AgentError> {
+        if !self.in_episode {
+            return Err(AgentError::NoEpisode);
+        }
+        check_finite("obs", input.obs, self.obs_dim)?;
+        if !input.reward.is_finite() {
+            return Err(SpaceError::NonFinite {
+                what: "reward",
+                index: 0,
+                value: input.reward,
+            }
+            .into());
+        }
+        let done = input.terminated || input.truncated;
+        if !done {
+            self.check_client(input.client_action)?;
+        }
+        let t0 = Instant::now();
+        self.replay.push(
+            &self.prev_obs,
+            &self.prev_action,
+            input.obs,
+            input.reward,
+            input.terminated,
+            input.difficulty,
+        )?;
+        self.counters.steps += 1;
+        let mut train_us = 0.0;
+        let mut trained = false;
+        if self.config.online_training && self.counters.steps % self.config.train_every as u64 == 0
+        {
+            let tt = Instant::now();
+            self.ensemble
+                .online_update(&self.replay, self.counters.steps)?;
+            self.counters.online_updates += 1;
+            trained = true;
+            train_us = tt.elapsed().as_secs_f32() * 1e6;
+        }
+        let mut d = if done {
+            self.in_episode = false;
+            Decision {
+                action: [0.0; MAX_ACTION_DIM],
+                action_len: self.action.dim(),
+                mode: Mode::Fast,
+                proposed: Mode::Fast,
+                alpha: self.gate.alpha(),
+                alpha_raw: 0.0,
+                uncertainty: 0.0,
+                signal: 0.0,
+                plan_iterations: 0,
+                trained,
+                done: true,
+                timings: Timings::default(),
+            }
+        } else {
+            self.decide(input.obs, input.client_action)
+        };
+        d.trained = trained;
+        d.timings.train_us = train_us;
+        d.timings.total_us = t0.elapsed().as_secs_f32() * 1e6;
+        Ok(d)
+    }
+
+    /// Alg. 1 on a validated observation.
+    fn decide(&mut self, obs: &[f32], client_action: Option<&[f32]>) -> Decision {
+        let ad = self.action.dim();
+        let t_pol = Instant::now();
+        match (&self.policy, client_action) {
+            (_, Some(a)) if matches!(self.policy, LPolicy::Client) => {
+                self.l_action.copy_from_slice(a)
+            }
+            (LPolicy::Mlp(p), _) => p.act(obs, &mut self.pol_scratch, &mut self.l_action),
+            (LPolicy::Linear(p), _) => p.act(obs, &mut self.l_action),
+            (LPolicy::Client, _) => {} // unreachable: checked by the caller
+        }
+        let policy_us = t_pol.elapsed().as_secs_f32() * 1e6;
+
+        // Candidate actions a_i ~ π_L(s) (SPEC §3).
+        let t_u = Instant::now();
+        let m = match &self.action {
+            &ActionSpace::Discrete { n } => {
+                for i in 0..n {
+                    self.candidates[i] = i as f32;
+                }
+                n
+            }
+            ActionSpace::Box { .. } => {
+                let m = self.config.box_candidates;
+                for i in 0..m {
+                    for d in 0..ad {
+                        let e: f32 = StandardNormal.sample(&mut self.rng_cand);
+                        self.candidates[i * ad + d] = self.l_action[d]
+                            + e * self.config.candidate_noise * self.action.range(d);
+                    }
+                    self.action.clip(&mut self.candidates[i * ad..(i + 1) * ad]);
+                }
+                m
+            }
+        };
+        let u_obs: &[f32] = if self.config.obs_noise > 0.0 {
+            for (y, &x) in self.noisy_obs.iter_mut().zip(obs) {
+                let e: f32 = StandardNormal.sample(&mut self.rng_noise);
+                *y = x + self.config.obs_noise * e;
+            }
+            &self.noisy_obs
+        } else {
+            obs
+        };
+        let u = self
+            .ensemble
+            .uncertainty(u_obs, &self.candidates, m, &mut self.ens_scratch);
+        let uncertainty_us = t_u.elapsed().as_secs_f32() * 1e6;
+
+        let signal = if self.config.gate.kind == GateKind::Entropy {
+            match &self.policy {
+                LPolicy::Mlp(p) => p.entropy(obs, &mut self.pol_scratch),
+                _ => 0.0,
+            }
+        } else {
+            u
+        };
+        let g: GateStep = self.gate.step(signal, &mut self.rng_gate);
+
+        let mut action = [0.0f32; MAX_ACTION_DIM];
+        let mut plan_us = 0.0;
+        let mut plan_iterations = 0;
+        if g.mode == Mode::Slow {
+            if !self.planned_last_step {
+                self.planner.reset();
+            }
+            let t_p = Instant::now();
+            let out = self.planner.plan(
+                &self.ensemble,
+                &mut self.ens_scratch,
+                obs,
+                &self.l_action,
+                &mut self.rng_plan,
+                &mut action[..ad],
+            );
+            plan_us = t_p.elapsed().as_secs_f32() * 1e6;
+            plan_iterations = out.iterations as u32;
+            self.counters.h_calls += 1;
+            self.planned_last_step = true;
+        } else {
+            action[..ad].copy_from_slice(&self.l_action);
+            self.planned_last_step = false;
+        }
+        self.prev_obs.copy_from_slice(obs);
+        self.prev_action.copy_from_slice(&action[..ad]);
+        self.counters.decisions += 1;
+        Decision {
+            action,
+            action_len: ad,
+            mode: g.mode,
+            proposed: g.proposed,
+            alpha: g.alpha,
+            alpha_raw: g.alpha_raw,
+            uncertainty: u,
+            signal,
+            plan_iterations,
+            trained: false,
+            done: false,
+            timings: Timings {
+                uncertainty_us,
+                policy_us,
+                plan_us,
+                train_us: 0.0,
+                total_us: 0.0,
+            },
+        }
+    }
+}

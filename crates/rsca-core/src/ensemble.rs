@@ -1,1 +1,747 @@
-//! (in progress)
+//! The dynamics ensemble: K MLPs `f_k(s, a) → Δs` (paper §3.3, App. C.4, C.7) and the
+//! uncertainty they measure.
+//!
+//! ```text
+//! U_ens(s, a) = ‖Var_k[f_k(s, a)]‖₂                (Eq. 6: element-wise variance across members,
+//!                                                    then the Euclidean norm of that vector)
+//! U(s)        = (1/M) Σ_i U_ens(s, a_i)            (§3.3, candidates a_i from π_L)
+//! ```
+//!
+//! [project] Inputs `(s, enc(a))` and targets `Δs` are standardised with mean/std fixed at the
+//! end of pre-training ([`Ensemble::fit`]); U is computed in the standardised target space so
+//! the paper's absolute τ = 0.5 means the same in every environment (SPEC §3). `Var_k` is the
+//! population variance (divide by K). Training (App. C.5/C.7): Adam lr 3e-4, batch 64, L2 weight
+//! decay 1e-4, Gaussian input noise σ = 0.01 on standardised inputs, MSE on standardised Δs;
+//! member k has its own seed and its own minibatch order. Pre-training stops early on a 10%
+//! validation split; online updates train one epoch on the most recent 1,000 transitions with
+//! lr_t = lr_0·0.99^(t/100).
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::nn::{self, Adam, AdamConfig, Gradients, Mlp, Scratch, Tape};
+use crate::replay::Replay;
+use crate::spec::ActionSpace;
+
+/// Where U is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UncertaintySpace {
+    /// [project, default] variances of standardised Δs predictions.
+    Standardized,
+    /// variances in the environment's own units (scale-dependent, as the paper literally has it).
+    Raw,
+}
+
+/// Ensemble hyper-parameters; defaults are SPEC.md §1 and §5.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnsembleConfig {
+    /// Number of members K; 5.
+    pub members: usize,
+    /// Hidden layer widths; [64, 64] ReLU.
+    pub hidden: Vec<usize>,
+    /// Adam learning rate lr_0; 3e-4.
+    pub lr: f32,
+    /// Minibatch size; 64.
+    pub batch_size: usize,
+    /// L2 weight decay (PyTorch Adam `weight_decay`); 1e-4.
+    pub weight_decay: f32,
+    /// Std of Gaussian noise on standardised inputs during training; 0.01.
+    pub input_noise: f32,
+    /// Pre-training epoch limit; 100.
+    pub max_epochs: usize,
+    /// Fraction held out for early stopping; 0.1.
+    pub val_fraction: f64,
+    /// [project] Epochs without validation improvement before stopping; 5.
+    pub patience: usize,
+    /// Online update window: most recent transitions; 1,000.
+    pub online_window: usize,
+    /// Epochs per online update; 1.
+    pub online_epochs: usize,
+    /// Online lr decay factor per `lr_decay_every` steps; 0.99.
+    pub lr_decay: f64,
+    /// Steps per decay factor; 100 (lr_t = lr_0·0.99^(t/100)).
+    pub lr_decay_every: f64,
+    /// Space in which U is measured; standardized.
+    pub uncertainty_space: UncertaintySpace,
+    /// Base seed: member k is initialised and shuffled from seed `seed + k` (App. C.7: 0..K−1).
+    pub seed: u64,
+}
+
+impl Default for EnsembleConfig {
+    fn default() -> Self {
+        EnsembleConfig {
+            members: 5,
+            hidden: vec![64, 64],
+            lr: 3e-4,
+            batch_size: 64,
+            weight_decay: 1e-4,
+            input_noise: 0.01,
+            max_epochs: 100,
+            val_fraction: 0.1,
+            patience: 5,
+            online_window: 1000,
+            online_epochs: 1,
+            lr_decay: 0.99,
+            lr_decay_every: 100.0,
+            uncertainty_space: UncertaintySpace::Standardized,
+            seed: 0,
+        }
+    }
+}
+
+/// A configuration or data problem of the ensemble.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum EnsembleError {
+    /// K must be at least 1.
+    #[error("ensemble needs at least 1 member (K = 0)")]
+    NoMembers,
+    /// Hidden widths must be non-zero.
+    #[error("ensemble hidden layer widths must be >= 1, got {0:?}")]
+    Hidden(Vec<usize>),
+    /// Learning rate, weight decay, noise and the validation fraction must be sensible.
+    #[error("ensemble hyper-parameter {name} = {value} is out of range")]
+    Param {
+        /// parameter name
+        name: &'static str,
+        /// offending value
+        value: f64,
+    },
+    /// Not enough data to split into training and validation sets.
+    #[error("ensemble fit needs at least {needed} transitions, got {got}")]
+    TooLittleData {
+        /// required
+        needed: usize,
+        /// given
+        got: usize,
+    },
+    /// The data's dimensions don't match the ensemble's.
+    #[error("replay has obs_dim {got_obs}/act_dim {got_act}, ensemble expects {obs}/{act}")]
+    Dims {
+        /// replay obs dim
+        got_obs: usize,
+        /// replay action dim
+        got_act: usize,
+        /// expected obs dim
+        obs: usize,
+        /// expected action dim
+        act: usize,
+    },
+    /// The observation dimension must be at least 1.
+    #[error("observation dimension must be >= 1")]
+    ObsDim,
+    /// The action space is malformed.
+    #[error(transparent)]
+    Space(#[from] crate::spec::SpaceError),
+}
+
+impl EnsembleConfig {
+    /// Checks the hyper-parameters.
+    pub fn validate(&self) -> Result<(), EnsembleError> {
+        if self.members == 0 {
+            return Err(EnsembleError::NoMembers);
+        }
+        if self.hidden.contains(&0) {
+            return Err(EnsembleError::Hidden(self.hidden.clone()));
+        }
+        let checks: [(&'static str, f64, bool); 7] = [
+            ("lr", self.lr as f64, self.lr > 0.0 && self.lr.is_finite()),
+            ("batch_size", self.batch_size as f64, self.batch_size >= 1),
+            (
+                "weight_decay",
+                self.weight_decay as f64,
+                self.weight_decay >= 0.0 && self.weight_decay.is_finite(),
+            ),
+            (
+                "input_noise",
+                self.input_noise as f64,
+                self.input_noise >= 0.0 && self.input_noise.is_finite(),
+            ),
+            (
+                "val_fraction",
+                self.val_fraction,
+                self.val_fraction > 0.0 && self.val_fraction < 1.0,
+            ),
+            (
+                "lr_decay",
+                self.lr_decay,
+                self.lr_decay > 0.0 && self.lr_decay <= 1.0,
+            ),
+            (
+                "lr_decay_every",
+                self.lr_decay_every,
+                self.lr_decay_every > 0.0 && self.lr_decay_every.is_finite(),
+            ),
+        ];
+        for (name, value, ok) in checks {
+            if !ok {
+                return Err(EnsembleError::Param { name, value });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Mean/std of inputs and targets, fixed at the end of pre-training (SPEC §3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normaliser {
+    /// input means (obs ++ encoded action)
+    pub in_mean: Vec<f32>,
+    /// input stds (floored; a constant input gets std 1)
+    pub in_std: Vec<f32>,
+    /// target means (Δs, then reward if learned)
+    pub out_mean: Vec<f32>,
+    /// target stds
+    pub out_std: Vec<f32>,
+}
+
+impl Normaliser {
+    fn identity(n_in: usize, n_out: usize) -> Self {
+        Normaliser {
+            in_mean: vec![0.0; n_in],
+            in_std: vec![1.0; n_in],
+            out_mean: vec![0.0; n_out],
+            out_std: vec![1.0; n_out],
+        }
+    }
+}
+
+fn mean_std(rows: &[f32], width: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = (rows.len() / width).max(1) as f64;
+    let mut mean = vec![0.0f64; width];
+    for r in rows.chunks_exact(width) {
+        for (m, &x) in mean.iter_mut().zip(r) {
+            *m += x as f64;
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n);
+    let mut var = vec![0.0f64; width];
+    for r in rows.chunks_exact(width) {
+        for ((v, &x), m) in var.iter_mut().zip(r).zip(&mean) {
+            *v += (x as f64 - m).powi(2);
+        }
+    }
+    let std = var
+        .iter()
+        .map(|v| {
+            let s = (v / n).sqrt();
+            // A (near-)constant column carries no information; std 1 keeps it harmless.
+            if s < 1e-6 { 1.0 } else { s as f32 }
+        })
+        .collect();
+    (mean.into_iter().map(|m| m as f32).collect(), std)
+}
+
+/// What one pre-training fit did, per member.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    /// epochs run per member
+    pub epochs: Vec<usize>,
+    /// best validation MSE (standardised targets) per member
+    pub val_mse: Vec<f32>,
+    /// final training MSE per member
+    pub train_mse: Vec<f32>,
+    /// transitions in the training split
+    pub n_train: usize,
+    /// transitions in the validation split
+    pub n_val: usize,
+}
+
+/// Reusable buffers for inference (`&self` methods), so an ensemble can be shared.
+#[derive(Debug, Default)]
+pub struct EnsembleScratch {
+    input: Vec<f32>,
+    preds: Vec<f32>,
+    nn: Scratch,
+}
+
+impl EnsembleScratch {
+    /// Empty buffers; they grow on first use and are then reused.
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+/// Training buffers (owned by the ensemble; not part of its state).
+#[derive(Debug, Default)]
+struct TrainScratch {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    order: Vec<usize>,
+    bx: Vec<f32>,
+    by: Vec<f32>,
+    d_out: Vec<f32>,
+    tape: Tape,
+    grads: Vec<Gradients>,
+}
+
+/// K dynamics models with their optimisers, normaliser and training streams.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Ensemble {
+    config: EnsembleConfig,
+    obs_dim: usize,
+    action: ActionSpace,
+    learned_reward: bool,
+    members: Vec<Mlp>,
+    optims: Vec<Adam>,
+    norm: Normaliser,
+    rngs: Vec<ChaCha8Rng>,
+    online_updates: u64,
+    #[serde(skip)]
+    train: TrainScratch,
+}
+
+impl Clone for Ensemble {
+    fn clone(&self) -> Self {
+        Ensemble {
+            config: self.config.clone(),
+            obs_dim: self.obs_dim,
+            action: self.action.clone(),
+            learned_reward: self.learned_reward,
+            members: self.members.clone(),
+            optims: self.optims.clone(),
+            norm: self.norm.clone(),
+            rngs: self.rngs.clone(),
+            online_updates: self.online_updates,
+            train: TrainScratch::default(),
+        }
+    }
+}
+
+impl PartialEq for Ensemble {
+    fn eq(&self, o: &Self) -> bool {
+        self.config == o.config
+            && self.obs_dim == o.obs_dim
+            && self.action == o.action
+            && self.learned_reward == o.learned_reward
+            && self.members == o.members
+            && self.optims == o.optims
+            && self.norm == o.norm
+            && self.rngs == o.rngs
+            && self.online_updates == o.online_updates
+    }
+}
+
+impl Ensemble {
+    /// A freshly initialised ensemble (identity normaliser until [`Ensemble::fit`]).
+    /// `learned_reward` adds one output: the predicted reward (SPEC §4 `learned`).
+    pub fn new(
+        obs_dim: usize,
+        action: ActionSpace,
+        learned_reward: bool,
+        config: EnsembleConfig,
+    ) -> Result<Self, EnsembleError> {
+        config.validate()?;
+        action.validate()?;
+        if obs_dim == 0 {
+            return Err(EnsembleError::ObsDim);
+        }
+        let n_in = obs_dim + action.encoded_dim();
+        let n_out = obs_dim + usize::from(learned_reward);
+        let mut sizes = vec![n_in];
+        sizes.extend(&config.hidden);
+        sizes.push(n_out);
+        let adam = AdamConfig {
+            lr: config.lr,
+            weight_decay: config.weight_decay,
+            ..AdamConfig::default()
+        };
+        let mut members = Vec::with_capacity(config.members);
+        let mut optims = Vec::with_capacity(config.members);
+        let mut rngs = Vec::with_capacity(config.members);
+        for k in 0..config.members {
+            let mut rng = ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(k as u64));
+            let m = Mlp::new(&sizes, &mut rng).map_err(|_| EnsembleError::Hidden(sizes.clone()))?;
+            optims.push(Adam::new(&m, adam));
+            members.push(m);
+            rngs.push(rng);
+        }
+        Ok(Ensemble {
+            norm: Normaliser::identity(n_in, n_out),
+            config,
+            obs_dim,
+            action,
+            learned_reward,
+            members,
+            optims,
+            rngs,
+            online_updates: 0,
+            train: TrainScratch::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnsembleConfig {
+        &self.config
+    }
+    /// Number of members K.
+    pub fn members(&self) -> usize {
+        self.members.len()
+    }
+    /// Observation dimension.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    /// The action space the models were built for.
+    pub fn action_space(&self) -> &ActionSpace {
+        &self.action
+    }
+    /// Whether the last output is a learned reward.
+    pub fn has_learned_reward(&self) -> bool {
+        self.learned_reward
+    }
+    /// The fixed normaliser.
+    pub fn normaliser(&self) -> &Normaliser {
+        &self.norm
+    }
+    /// The member networks (standardised input → standardised output).
+    pub fn networks(&self) -> &[Mlp] {
+        &self.members
+    }
+    /// Number of online updates done.
+    pub fn online_updates(&self) -> u64 {
+        self.online_updates
+    }
+    fn n_in(&self) -> usize {
+        self.obs_dim + self.action.encoded_dim()
+    }
+    fn n_out(&self) -> usize {
+        self.obs_dim + usize::from(self.learned_reward)
+    }
+
+    /// Writes the standardised model input for (s, a) into `out`.
+    #[inline]
+    fn encode_input(&self, obs: &[f32], action: &[f32], out: &mut [f32]) {
+        let o = self.obs_dim;
+        out[..o].copy_from_slice(obs);
+        self.action.encode_into(action, &mut out[o..]);
+        for ((x, m), s) in out
+            .iter_mut()
+            .zip(&self.norm.in_mean)
+            .zip(&self.norm.in_std)
+        {
+            *x = (*x - m) / s;
+        }
+    }
+
+    fn check_replay(&self, data: &Replay) -> Result<(), EnsembleError> {
+        if data.obs_dim() != self.obs_dim || data.act_dim() != self.action.dim() {
+            return Err(EnsembleError::Dims {
+                got_obs: data.obs_dim(),
+                got_act: data.act_dim(),
+                obs: self.obs_dim,
+                act: self.action.dim(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Raw (unstandardised) inputs and targets of transitions `range` into the train buffers.
+    fn gather_raw(&mut self, data: &Replay, range: std::ops::Range<usize>) {
+        let (n_in, n_out, o) = (self.n_in(), self.n_out(), self.obs_dim);
+        let t = &mut self.train;
+        t.x.clear();
+        t.y.clear();
+        t.x.resize(range.len() * n_in, 0.0);
+        t.y.resize(range.len() * n_out, 0.0);
+        for (row, i) in range.enumerate() {
+            let Some(tr) = data.get(i) else { break };
+            let x = &mut t.x[row * n_in..(row + 1) * n_in];
+            x[..o].copy_from_slice(tr.obs);
+            self.action.encode_into(tr.action, &mut x[o..]);
+            let y = &mut t.y[row * n_out..(row + 1) * n_out];
+            for d in 0..o {
+                y[d] = tr.next_obs[d] - tr.obs[d];
+            }
+            if self.learned_reward {
+                y[o] = tr.reward;
+            }
+        }
+    }
+
+    fn standardise_train_buffers(&mut self) {
+        let (n_in, n_out) = (self.n_in(), self.n_out());
+        let norm = &self.norm;
+        for r in self.train.x.chunks_exact_mut(n_in) {
+            for ((x, m), s) in r.iter_mut().zip(&norm.in_mean).zip(&norm.in_std) {
+                *x = (*x - m) / s;
+            }
+        }
+        for r in self.train.y.chunks_exact_mut(n_out) {
+            for ((y, m), s) in r.iter_mut().zip(&norm.out_mean).zip(&norm.out_std) {
+                *y = (*y - m) / s;
+            }
+        }
+    }
+
+    /// One epoch of member `k` over rows `rows` of the (standardised) train buffers.
+    fn train_epoch(&mut self, k: usize, rows: &[usize], lr: f32) -> f32 {
+        let (n_in, n_out) = (self.n_in(), self.n_out());
+        let bs = self.config.batch_size;
+        let noise = self.config.input_noise;
+        let t = &mut self.train;
+        if t.grads.len() != self.members.len() {
+            t.grads = self.members.iter().map(Gradients::zeros_like).collect();
+        }
+        t.order.clear();
+        t.order.extend_from_slice(rows);
+        t.order.shuffle(&mut self.rngs[k]);
+        let mut loss_sum = 0.0f64;
+        let mut batches = 0usize;
+        for chunk in t.order.chunks(bs) {
+            let b = chunk.len();
+            t.bx.resize(b * n_in, 0.0);
+            t.by.resize(b * n_out, 0.0);
+            t.d_out.resize(b * n_out, 0.0);
+            for (j, &r) in chunk.iter().enumerate() {
+                t.bx[j * n_in..(j + 1) * n_in].copy_from_slice(&t.x[r * n_in..(r + 1) * n_in]);
+                t.by[j * n_out..(j + 1) * n_out].copy_from_slice(&t.y[r * n_out..(r + 1) * n_out]);
+            }
+            if noise > 0.0 {
+                let rng = &mut self.rngs[k];
+                for x in t.bx.iter_mut() {
+                    let e: f32 = StandardNormal.sample(rng);
+                    *x += noise * e;
+                }
+            }
+            let pred = self.members[k].forward_train(&t.bx, b, &mut t.tape);
+            let loss = nn::mse_loss_grad(pred, &t.by, &mut t.d_out);
+            let g = &mut t.grads[k];
+            g.zero();
+            self.members[k].backward(&mut t.tape, &t.d_out, g, None);
+            self.optims[k].step(&mut self.members[k], g, lr);
+            loss_sum += loss as f64;
+            batches += 1;
+        }
+        (loss_sum / batches.max(1) as f64) as f32
+    }
+
+    /// Mean MSE of member `k` on rows `rows` of the standardised train buffers (no noise).
+    fn eval_mse(&mut self, k: usize, rows: &[usize], scratch: &mut Scratch) -> f32 {
+        let (n_in, n_out) = (self.n_in(), self.n_out());
+        let t = &mut self.train;
+        let mut sum = 0.0f64;
+        for chunk in rows.chunks(256) {
+            let b = chunk.len();
+            t.bx.resize(b * n_in, 0.0);
+            t.by.resize(b * n_out, 0.0);
+            t.d_out.resize(b * n_out, 0.0);
+            for (j, &r) in chunk.iter().enumerate() {
+                t.bx[j * n_in..(j + 1) * n_in].copy_from_slice(&t.x[r * n_in..(r + 1) * n_in]);
+                t.by[j * n_out..(j + 1) * n_out].copy_from_slice(&t.y[r * n_out..(r + 1) * n_out]);
+            }
+            self.members[k].forward(&t.bx, b, scratch, &mut t.d_out);
+            for (p, y) in t.d_out.iter().zip(&t.by) {
+                sum += ((p - y) as f64).powi(2);
+            }
+        }
+        (sum / (rows.len() * n_out).max(1) as f64) as f32
+    }
+
+    /// Pre-training (App. C.7): fixes the normaliser from `data`, then trains every member with
+    /// minibatches until the validation MSE has not improved for `patience` epochs (or
+    /// `max_epochs`), keeping each member's best weights.
+    pub fn fit(&mut self, data: &Replay) -> Result<FitReport, EnsembleError> {
+        self.check_replay(data)?;
+        let n = data.len();
+        let n_val = ((n as f64) * self.config.val_fraction).round() as usize;
+        if n_val < 1 || n - n_val < 1 {
+            return Err(EnsembleError::TooLittleData {
+                needed: (2.0 / self.config.val_fraction.min(0.5)).ceil() as usize,
+                got: n,
+            });
+        }
+        self.gather_raw(data, 0..n);
+        let (in_mean, in_std) = mean_std(&self.train.x, self.n_in());
+        let (out_mean, out_std) = mean_std(&self.train.y, self.n_out());
+        self.norm = Normaliser {
+            in_mean,
+            in_std,
+            out_mean,
+            out_std,
+        };
+        self.standardise_train_buffers();
+        // One shared split (a split stream independent of the members'), members' own orders.
+        let mut split_rng = ChaCha8Rng::seed_from_u64(self.config.seed ^ 0x5eed_5911_7000);
+        let mut idx: Vec<usize> = (0..n).collect();
+        idx.shuffle(&mut split_rng);
+        let (val, train) = idx.split_at(n_val);
+        let (val, train) = (val.to_vec(), train.to_vec());
+        let mut scratch = Scratch::new();
+        let mut report = FitReport {
+            epochs: vec![],
+            val_mse: vec![],
+            train_mse: vec![],
+            n_train: train.len(),
+            n_val,
+        };
+        let lr = self.config.lr;
+        for k in 0..self.members.len() {
+            let mut best = (f32::INFINITY, self.members[k].clone(), 0usize);
+            let mut since_best = 0;
+            let mut epochs = 0;
+            let mut last_train = f32::NAN;
+            for _ in 0..self.config.max_epochs {
+                last_train = self.train_epoch(k, &train, lr);
+                epochs += 1;
+                let v = self.eval_mse(k, &val, &mut scratch);
+                if v < best.0 {
+                    best = (v, self.members[k].clone(), epochs);
+                    since_best = 0;
+                } else {
+                    since_best += 1;
+                    if since_best >= self.config.patience {
+                        break;
+                    }
+                }
+            }
+            self.members[k] = best.1;
+            report.epochs.push(epochs);
+            report.val_mse.push(best.0);
+            report.train_mse.push(last_train);
+        }
+        Ok(report)
+    }
+
+    /// Online update (App. C.7): `online_epochs` epoch(s) on the most recent `online_window`
+    /// transitions of `replay` with lr_t = lr_0 · decay^(t / decay_every), `t` = environment
+    /// steps since the sweep began. The normaliser stays fixed. Returns the mean training MSE.
+    pub fn online_update(&mut self, replay: &Replay, t: u64) -> Result<f32, EnsembleError> {
+        self.check_replay(replay)?;
+        if replay.is_empty() {
+            return Ok(0.0);
+        }
+        let range = replay.recent(self.config.online_window);
+        let rows: Vec<usize> = (0..range.len()).collect();
+        self.gather_raw(replay, range);
+        self.standardise_train_buffers();
+        let lr = self.online_lr(t);
+        let mut loss = 0.0;
+        for k in 0..self.members.len() {
+            for _ in 0..self.config.online_epochs {
+                loss += self.train_epoch(k, &rows, lr);
+            }
+        }
+        self.online_updates += 1;
+        Ok(loss / (self.members.len() * self.config.online_epochs.max(1)) as f32)
+    }
+
+    /// lr_t = lr_0 · decay^(t / decay_every) (App. C.7).
+    pub fn online_lr(&self, t: u64) -> f32 {
+        (self.config.lr as f64
+            * self
+                .config
+                .lr_decay
+                .powf(t as f64 / self.config.lr_decay_every)) as f32
+    }
+
+    /// U(s) (Eq. 6 averaged over candidates, §3.3): `candidates` holds `m` actions of
+    /// `action_space().dim()` floats each.
+    pub fn uncertainty(
+        &self,
+        obs: &[f32],
+        candidates: &[f32],
+        m: usize,
+        scratch: &mut EnsembleScratch,
+    ) -> f64 {
+        let (n_in, n_out, o) = (self.n_in(), self.n_out(), self.obs_dim);
+        let ad = self.action.dim();
+        let kk = self.members.len();
+        scratch.input.resize(m * n_in, 0.0);
+        scratch.preds.resize(kk * m * n_out, 0.0);
+        for i in 0..m {
+            let (inp, cand) = (
+                &mut scratch.input[i * n_in..(i + 1) * n_in],
+                &candidates[i * ad..(i + 1) * ad],
+            );
+            self.encode_input(obs, cand, inp);
+        }
+        for (k, net) in self.members.iter().enumerate() {
+            let out = &mut scratch.preds[k * m * n_out..(k + 1) * m * n_out];
+            net.forward(&scratch.input, m, &mut scratch.nn, out);
+        }
+        let raw = self.config.uncertainty_space == UncertaintySpace::Raw;
+        let mut total = 0.0f64;
+        for i in 0..m {
+            let mut sq = 0.0f64;
+            for d in 0..o {
+                let mut mean = 0.0f64;
+                for k in 0..kk {
+                    mean += scratch.preds[(k * m + i) * n_out + d] as f64;
+                }
+                mean /= kk as f64;
+                let mut var = 0.0f64;
+                for k in 0..kk {
+                    let e = scratch.preds[(k * m + i) * n_out + d] as f64 - mean;
+                    var += e * e;
+                }
+                var /= kk as f64;
+                if raw {
+                    var *= (self.norm.out_std[d] as f64).powi(2);
+                }
+                sq += var * var;
+            }
+            total += sq.sqrt();
+        }
+        total / m.max(1) as f64
+    }
+
+    /// Advances `n` states in place through member `k`: `s ← s + f_k(s, a)` in raw units
+    /// (Alg. 2's rollout step). `actions` holds `n` actions; predicted rewards (learned-reward
+    /// ensembles only) go to `rewards`.
+    pub fn advance(
+        &self,
+        k: usize,
+        states: &mut [f32],
+        actions: &[f32],
+        n: usize,
+        scratch: &mut EnsembleScratch,
+        rewards: &mut [f32],
+    ) {
+        let (n_in, n_out, o) = (self.n_in(), self.n_out(), self.obs_dim);
+        let ad = self.action.dim();
+        scratch.input.resize(n * n_in, 0.0);
+        scratch.preds.resize(n * n_out, 0.0);
+        for i in 0..n {
+            let (s, a) = (&states[i * o..(i + 1) * o], &actions[i * ad..(i + 1) * ad]);
+            let inp = &mut scratch.input[i * n_in..(i + 1) * n_in];
+            self.encode_input(s, a, inp);
+        }
+        self.members[k].forward(&scratch.input, n, &mut scratch.nn, &mut scratch.preds);
+        let norm = &self.norm;
+        for i in 0..n {
+            let p = &scratch.preds[i * n_out..(i + 1) * n_out];
+            let s = &mut states[i * o..(i + 1) * o];
+            for d in 0..o {
+                s[d] += p[d] * norm.out_std[d] + norm.out_mean[d];
+            }
+            if self.learned_reward {
+                rewards[i] = p[o] * norm.out_std[o] + norm.out_mean[o];
+            }
+        }
+    }
+
+    /// Standardised MSE of every member's Δs prediction on `data` (held-out evaluation).
+    pub fn standardized_mse(&mut self, data: &Replay) -> Result<f32, EnsembleError> {
+        self.check_replay(data)?;
+        self.gather_raw(data, 0..data.len());
+        self.standardise_train_buffers();
+        let rows: Vec<usize> = (0..data.len()).collect();
+        let mut scratch = Scratch::new();
+        let mut s = 0.0;
+        for k in 0..self.members.len() {
+            s += self.eval_mse(k, &rows, &mut scratch);
+        }
+        Ok(s / self.members.len() as f32)
+    }
+
+    /// Replaces member `k`'s network (tests: identical members must give U = 0).
+    pub fn set_network(&mut self, k: usize, net: Mlp) {
+        self.members[k] = net;
+    }
+}
