@@ -4,7 +4,37 @@
 //! with gymnasium's equations, time step, integrator, bounds, termination, time-limit
 //! truncation and reward, its state in `f64` where gymnasium keeps one, and the difficulty
 //! knob of SPEC §6 that can be turned mid-episode.
+//!
+//! Every environment follows `gymnasium/envs/classic_control/*.py` of gymnasium 1.4.0
+//! operation by operation (including NumPy 2's float32 promotion where a float32 action or
+//! state meets a Python float), so trajectories from the same state and actions agree with
+//! gymnasium's to the last bit or within a few ulps. Differences from `gym.make`, all
+//! deliberate: `step` after the end of an episode returns [`EnvError::NeedsReset`] (gymnasium
+//! warns and goes on); reset draws come from `ChaCha8Rng`, not NumPy's PCG64, and an env
+//! never reset with a seed starts from seed 0 rather than OS entropy.
+//!
+//! | env | difficulty level | nominal → max |
+//! |---|---|---|
+//! | [`CartPole`] | gravity, m/s² | 9.8 → 15 |
+//! | [`Acrobot`] | δ on link lengths, masses, COM positions (inertia δ³) | 1 → 2 |
+//! | [`MountainCar`], [`MountainCarContinuous`] | δ on gravity 0.0025 | 1 → 3 |
+//! | [`Pendulum`] | g, m/s² | 10 → 15 |
 #![deny(missing_docs)]
+
+mod acrobot;
+mod cartpole;
+mod episode;
+mod mountain_car;
+mod mountain_car_continuous;
+mod pendulum;
+
+pub use acrobot::Acrobot;
+pub use cartpole::CartPole;
+pub use mountain_car::MountainCar;
+pub use mountain_car_continuous::MountainCarContinuous;
+pub use pendulum::{Pendulum, angle_normalize};
+
+use std::num::NonZeroUsize;
 
 use rsca_core::ActionSpace;
 use thiserror::Error;
@@ -84,8 +114,69 @@ pub trait Env: Send {
     fn boxed_clone(&self) -> Box<dyn Env>;
 }
 
+/// The lower-case short names [`make`] also accepts, in the order of [`KNOWN_IDS`].
+pub const SHORT_NAMES: &[&str] = &[
+    "cartpole",
+    "acrobot",
+    "mountaincar",
+    "mountaincar_continuous",
+    "pendulum",
+];
+
+/// The gymnasium id for a gymnasium id or a short name (see [`SHORT_NAMES`]); `None` when
+/// neither.
+pub fn canonical_id(name: &str) -> Option<&'static str> {
+    KNOWN_IDS
+        .iter()
+        .zip(SHORT_NAMES)
+        .find(|(id, short)| **id == name || **short == name)
+        .map(|(id, _)| *id)
+}
+
 /// Creates a built-in environment by gymnasium id (or its lower-case short name:
-/// `cartpole`, `acrobot`, `mountaincar`, `mountaincar_continuous`, `pendulum`).
+/// `cartpole`, `acrobot`, `mountaincar`, `mountaincar_continuous`, `pendulum`), with the
+/// time limit `gym.make(id)` applies.
 pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
-    Err(EnvError::UnknownEnv(id.to_string()))
+    let env: Box<dyn Env> = match canonical_id(id) {
+        Some("CartPole-v1") => Box::new(CartPole::new()),
+        Some("Acrobot-v1") => Box::new(Acrobot::new()),
+        Some("MountainCar-v0") => Box::new(MountainCar::new()),
+        Some("MountainCarContinuous-v0") => Box::new(MountainCarContinuous::new()),
+        Some("Pendulum-v1") => Box::new(Pendulum::new()),
+        _ => return Err(EnvError::UnknownEnv(id.to_string())),
+    };
+    Ok(env)
+}
+
+/// Like [`make`] with another time limit, as `gym.make(id, max_episode_steps=n)`.
+pub fn make_with_limit(
+    id: &str,
+    max_episode_steps: NonZeroUsize,
+) -> Result<Box<dyn Env>, EnvError> {
+    let n = max_episode_steps;
+    let env: Box<dyn Env> = match canonical_id(id) {
+        Some("CartPole-v1") => Box::new(CartPole::new().with_max_episode_steps(n)),
+        Some("Acrobot-v1") => Box::new(Acrobot::new().with_max_episode_steps(n)),
+        Some("MountainCar-v0") => Box::new(MountainCar::new().with_max_episode_steps(n)),
+        Some("MountainCarContinuous-v0") => {
+            Box::new(MountainCarContinuous::new().with_max_episode_steps(n))
+        }
+        Some("Pendulum-v1") => Box::new(Pendulum::new().with_max_episode_steps(n)),
+        _ => return Err(EnvError::UnknownEnv(id.to_string())),
+    };
+    Ok(env)
+}
+
+/// SPEC §6's sweep range `(nominal, max)` of the difficulty level for `id` (gymnasium id or
+/// short name): CartPole gravity (9.8, 15.0), Acrobot δ (1.0, 2.0), MountainCar δ (1.0, 3.0)
+/// for both variants, Pendulum g (10.0, 15.0). SPEC gives no Pendulum range; 10 → 15 m/s² is
+/// the project's choice (+50 %, about CartPole's relative increase of +53 %).
+pub fn difficulty_range(id: &str) -> Result<(f64, f64), EnvError> {
+    match canonical_id(id) {
+        Some("CartPole-v1") => Ok((9.8, 15.0)),
+        Some("Acrobot-v1") => Ok((1.0, 2.0)),
+        Some("MountainCar-v0" | "MountainCarContinuous-v0") => Ok((1.0, 3.0)),
+        Some("Pendulum-v1") => Ok((10.0, 15.0)),
+        _ => Err(EnvError::UnknownEnv(id.to_string())),
+    }
 }

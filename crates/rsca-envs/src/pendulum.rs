@@ -1,0 +1,197 @@
+//! Pendulum-v1, as `gymnasium/envs/classic_control/pendulum.py` (gymnasium 1.4.0) defines it.
+//!
+//! `u = clip(a, -2, 2)`, cost `angle_normalize(θ)² + 0.1·θ̇² + 0.001·u²` (reward `-cost`, on
+//! the state *before* the step), semi-implicit Euler with `dt = 0.05`:
+//! `θ̇' = clip(θ̇ + (3g/(2l)·sin θ + 3/(m l²)·u)·dt, ±8)`, `θ' = θ + θ̇'·dt` (θ not wrapped).
+//! Never terminates; `gym.make`'s time limit of 200 steps truncates.
+
+use std::f64::consts::PI;
+
+use rsca_core::ActionSpace;
+
+use crate::episode::{Episode, ResetRng, check_level, check_state, py_square, write_obs};
+use crate::{Env, EnvError, StepOutcome};
+
+const ID: &str = "Pendulum-v1";
+
+/// Pendulum-v1 with gymnasium's exact dynamics. State `[θ, θ̇]` in f64; observation
+/// `[cos θ, sin θ, θ̇]` computed in f64 and cast to f32 (gymnasium's `_get_obs`).
+///
+/// gymnasium's action is a float32 array, and NumPy 2 (NEP 50) keeps the two terms that
+/// involve it in float32: `0.001 * u**2` and `3.0 / (m * l**2) * u`. They are computed in
+/// f32 here too, so that rewards and states agree to the last bit.
+///
+/// Difficulty knob (SPEC §6): the level *is* `g` in m/s² (nominal 10.0, gymnasium's default;
+/// read every step). The sweep range 10 → 15 is a project choice (see
+/// [`crate::difficulty_range`]).
+#[derive(Debug, Clone)]
+pub struct Pendulum {
+    g: f64,
+    m: f64,
+    l: f64,
+    state: [f64; 2],
+    last_u: Option<f32>,
+    episode: Episode,
+    rng: ResetRng,
+    space: ActionSpace,
+}
+
+impl Pendulum {
+    /// Velocity limit (`max_speed`).
+    pub const MAX_SPEED: f64 = 8.0;
+    /// Torque limit (`max_torque`).
+    pub const MAX_TORQUE: f64 = 2.0;
+    /// Time step, s (`dt`).
+    pub const DT: f64 = 0.05;
+    /// gymnasium's default `g`.
+    pub const NOMINAL_G: f64 = 10.0;
+    /// `gym.make("Pendulum-v1")`'s `max_episode_steps`.
+    pub const MAX_EPISODE_STEPS: usize = 200;
+
+    /// The environment `gym.make("Pendulum-v1")` builds, not yet reset.
+    pub fn new() -> Self {
+        Pendulum {
+            g: Self::NOMINAL_G,
+            m: 1.0,
+            l: 1.0,
+            state: [0.0; 2],
+            last_u: None,
+            episode: Episode::new(Self::MAX_EPISODE_STEPS),
+            rng: ResetRng::new(),
+            space: ActionSpace::uniform_box(-Self::MAX_TORQUE as f32, Self::MAX_TORQUE as f32, 1),
+        }
+    }
+
+    /// Like `gym.make("Pendulum-v1", max_episode_steps=n)`.
+    pub fn with_max_episode_steps(mut self, n: std::num::NonZeroUsize) -> Self {
+        self.episode.set_max_steps(n.get());
+        self
+    }
+
+    /// Gravity `g`, m/s² (the difficulty level).
+    pub fn g(&self) -> f64 {
+        self.g
+    }
+    /// Mass `m`, kg.
+    pub fn m(&self) -> f64 {
+        self.m
+    }
+    /// Length `l`, m.
+    pub fn l(&self) -> f64 {
+        self.l
+    }
+    /// The clipped torque of the last step (gymnasium's `last_u`); `None` after `reset`.
+    pub fn last_u(&self) -> Option<f32> {
+        self.last_u
+    }
+    /// Steps taken since the last reset (`TimeLimit`'s `_elapsed_steps`).
+    pub fn elapsed_steps(&self) -> usize {
+        self.episode.elapsed()
+    }
+
+    fn observe(&self, obs: &mut [f32]) {
+        let [th, thdot] = self.state;
+        write_obs(obs, &[th.cos() as f32, th.sin() as f32, thdot as f32]);
+    }
+}
+
+/// gymnasium's `angle_normalize(x) = ((x + pi) % (2 * pi)) - pi`, with NumPy's `%` (the result
+/// takes the divisor's sign).
+pub fn angle_normalize(x: f64) -> f64 {
+    let b = 2.0 * PI;
+    let mut r = (x + PI) % b;
+    if r != 0.0 {
+        if (r < 0.0) != (b < 0.0) {
+            r += b;
+        }
+    } else {
+        r = 0.0;
+    }
+    r - PI
+}
+
+impl Default for Pendulum {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Env for Pendulum {
+    fn id(&self) -> &'static str {
+        ID
+    }
+    fn obs_dim(&self) -> usize {
+        3
+    }
+    fn action_space(&self) -> ActionSpace {
+        self.space.clone()
+    }
+    fn max_episode_steps(&self) -> usize {
+        self.episode.max_steps()
+    }
+
+    /// gymnasium: `uniform(low=[-pi, -1], high=[pi, 1])`, θ drawn first.
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        self.rng.reseed(seed);
+        let th = self.rng.uniform(-PI, PI);
+        let thdot = self.rng.uniform(-1.0, 1.0);
+        self.state = [th, thdot];
+        self.last_u = None;
+        self.episode.begin();
+        self.observe(obs);
+    }
+
+    /// Out-of-range torques are clipped to ±2 before use, cost included (gymnasium clips `u`
+    /// first).
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
+        self.space.check(action)?;
+        self.episode.ensure_active(ID)?;
+        let [th, thdot] = self.state;
+        let (g, m, l, dt) = (self.g, self.m, self.l, Self::DT);
+        let max_torque = Self::MAX_TORQUE as f32;
+        let u = action[0].clamp(-max_torque, max_torque);
+        self.last_u = Some(u);
+        // `** 2` on float64 is libm's pow (see `py_square`); on the float32 `u` it is exact.
+        let costs =
+            py_square(angle_normalize(th)) + 0.1 * py_square(thdot) + (0.001f32 * (u * u)) as f64;
+        let torque_term = ((3.0 / (m * (l * l))) as f32 * u) as f64;
+        let newthdot = thdot + (3.0 * g / (2.0 * l) * th.sin() + torque_term) * dt;
+        let newthdot = newthdot.clamp(-Self::MAX_SPEED, Self::MAX_SPEED);
+        let newth = th + newthdot * dt;
+        self.state = [newth, newthdot];
+        let truncated = self.episode.finish_step(false);
+        self.observe(obs);
+        Ok(StepOutcome {
+            reward: -costs,
+            terminated: false,
+            truncated,
+        })
+    }
+
+    /// `[θ, θ̇]`.
+    fn state(&self) -> Vec<f64> {
+        self.state.to_vec()
+    }
+
+    /// Like `env.unwrapped.state = np.array(state)`: replaces the physics state only.
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        check_state(state, 2, ID)?;
+        self.state.copy_from_slice(state);
+        Ok(())
+    }
+
+    /// `level` is `g` in m/s².
+    fn set_difficulty(&mut self, level: f64) -> Result<(), EnvError> {
+        self.g = check_level(level, ID)?;
+        Ok(())
+    }
+    fn difficulty(&self) -> f64 {
+        self.g
+    }
+    fn nominal_difficulty(&self) -> f64 {
+        Self::NOMINAL_G
+    }
+    fn boxed_clone(&self) -> Box<dyn Env> {
+        Box::new(self.clone())
+    }
+}
