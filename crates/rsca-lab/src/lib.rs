@@ -1,1 +1,71 @@
-//! Experiment protocols (in progress).
+//! # rsca-lab — the RSCA paper's protocols on the built-in simulators
+//!
+//! Pre-training at nominal difficulty ([`pretrain`]), the forward–backward sweep
+//! ([`protocol`], §4.2), seeds in parallel with the Full-Ensemble baseline beside the agent
+//! ([`sweep`]), aggregation into `levels.csv` / `summary.json` / plots ([`results`], [`plot`]).
+//! The configuration ([`config`]) is written back as the run's `config.toml`.
+#![deny(missing_docs)]
+
+pub mod config;
+pub mod plot;
+pub mod pretrain;
+pub mod protocol;
+pub mod results;
+pub mod sweep;
+
+use std::path::Path;
+
+use thiserror::Error;
+
+pub use config::{ConfigError, PretrainConfig, SweepConfig};
+pub use sweep::{NoProgress, Progress, SweepOutput};
+
+/// Everything that can stop an experiment.
+#[derive(Debug, Error)]
+pub enum LabError {
+    /// The configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// An environment refused something.
+    #[error("environment: {0}")]
+    Env(#[from] rsca_envs::EnvError),
+    /// The agent could not be built or stepped.
+    #[error("agent: {0}")]
+    Agent(#[from] rsca_core::agent::AgentError),
+    /// Ensemble training failed.
+    #[error("ensemble: {0}")]
+    Ensemble(#[from] rsca_core::ensemble::EnsembleError),
+    /// Planner configuration.
+    #[error("planner: {0}")]
+    Planner(#[from] rsca_core::planner::PlannerError),
+    /// L-layer distillation.
+    #[error("L-layer: {0}")]
+    Policy(#[from] rsca_core::policy::PolicyError),
+    /// Replay buffer.
+    #[error("replay: {0}")]
+    Replay(#[from] rsca_core::replay::ReplayError),
+    /// A plot could not be drawn.
+    #[error("plot: {0}")]
+    Plot(#[from] plot::PlotError),
+    /// A file could not be written.
+    #[error("{path}: {message}")]
+    Io {
+        /// the path
+        path: String,
+        /// what went wrong
+        message: String,
+    },
+    /// Anything else.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl LabError {
+    /// An I/O error at `path`.
+    pub fn io(path: &Path, e: std::io::Error) -> Self {
+        LabError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+}

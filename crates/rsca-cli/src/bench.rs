@@ -1,0 +1,166 @@
+//! `rsca bench`: the hot kernels timed in this process on one thread, reported as median and
+//! p99 (hdrhistogram) over `n` runs. Sizes are SPEC's: CEM N=50, E=10, I=3, H=10, K=5.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use hdrhistogram::Histogram;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rsca_core::ActionSpace;
+use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch};
+use rsca_core::planner::{CemConfig, Planner};
+use rsca_core::replay::Replay;
+use rsca_core::task::Task;
+use serde::Serialize;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Print one JSON object on stdout (otherwise a table).
+    #[arg(long)]
+    json: bool,
+    /// Measured runs per kernel (pre-training: see --pretrain-runs).
+    #[arg(long, default_value_t = 2000)]
+    n: usize,
+    /// Measured pre-training runs (each fits 50,000 transitions to early stopping).
+    #[arg(long, default_value_t = 1)]
+    pretrain_runs: usize,
+    /// Skip the pre-training measurement (it takes tens of seconds).
+    #[arg(long)]
+    skip_pretrain: bool,
+}
+
+#[derive(Serialize)]
+struct Entry {
+    median_us: f64,
+    p99_us: f64,
+    n: u64,
+}
+
+fn measure(n: usize, warmup: usize, mut f: impl FnMut()) -> Result<Entry> {
+    for _ in 0..warmup {
+        f();
+    }
+    let mut h = Histogram::<u64>::new_with_bounds(1, 600_000_000_000, 3).context("histogram")?;
+    for _ in 0..n {
+        let t = Instant::now();
+        f();
+        let ns = t.elapsed().as_nanos().max(1) as u64;
+        h.record(ns.min(600_000_000_000)).context("recording")?;
+    }
+    Ok(Entry {
+        median_us: h.value_at_quantile(0.5) as f64 / 1e3,
+        p99_us: h.value_at_quantile(0.99) as f64 / 1e3,
+        n: h.len(),
+    })
+}
+
+fn ensemble(obs: usize, space: &ActionSpace, seed: u64) -> Result<Ensemble> {
+    let cfg = EnsembleConfig {
+        seed,
+        ..EnsembleConfig::default()
+    };
+    Ok(Ensemble::new(obs, space.clone(), false, cfg)?)
+}
+
+fn plan_entry(n: usize, obs_dim: usize, space: ActionSpace, task: Task) -> Result<Entry> {
+    let ens = ensemble(obs_dim, &space, 0)?;
+    let mut planner = Planner::new(CemConfig::default(), space.clone(), task, obs_dim)?;
+    let mut scratch = EnsembleScratch::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let obs: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-0.05..0.05)).collect();
+    let l = vec![0.0f32; space.dim()];
+    let mut out = vec![0.0f32; space.dim()];
+    measure(n, 50, || {
+        // Warm-started, as consecutive Slow-Mode steps are.
+        planner.plan(&ens, &mut scratch, &obs, &l, &mut rng, &mut out);
+    })
+}
+
+fn uncertainty_entry(n: usize, obs_dim: usize, space: ActionSpace, m: usize) -> Result<Entry> {
+    let ens = ensemble(obs_dim, &space, 2)?;
+    let mut scratch = EnsembleScratch::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let obs: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-0.05..0.05)).collect();
+    let cands: Vec<f32> = match &space {
+        ActionSpace::Discrete { n } => (0..*n).map(|i| i as f32).collect(),
+        ActionSpace::Box { .. } => (0..m * space.dim()).map(|_| rng.random_range(-1.0..1.0)).collect(),
+    };
+    let mut sink = 0.0;
+    let e = measure(n * 10, 200, || {
+        sink += ens.uncertainty(&obs, &cands, m, &mut scratch);
+    })?;
+    std::hint::black_box(sink);
+    Ok(e)
+}
+
+/// CartPole random-policy transitions from the built-in simulator.
+fn cartpole_data(n: usize, seed: u64) -> Result<Replay> {
+    let mut env = rsca_envs::make("CartPole-v1")?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut data = Replay::new(n, 4, 1)?;
+    let (mut obs, mut next) = ([0.0f32; 4], [0.0f32; 4]);
+    env.reset(Some(seed), &mut obs);
+    while data.len() < n {
+        let a = [rng.random_range(0..2) as f32];
+        let o = env.step(&a, &mut next)?;
+        data.push(&obs, &a, &next, o.reward as f32, o.terminated, 9.8)?;
+        if o.terminated || o.truncated {
+            env.reset(None, &mut obs);
+        } else {
+            obs = next;
+        }
+    }
+    Ok(data)
+}
+
+pub fn run(a: &BenchArgs) -> Result<()> {
+    let n = a.n.max(1);
+    let cart = ActionSpace::Discrete { n: 2 };
+    let hop = ActionSpace::uniform_box(-1.0, 1.0, 3);
+    let mut out: Vec<(&str, Entry)> = vec![
+        ("plan", plan_entry(n, 4, cart.clone(), Task::Cartpole)?),
+        ("plan_hopper", plan_entry(n, 11, hop.clone(), Task::Hopper)?),
+        ("uncertainty_m2", uncertainty_entry(n, 4, cart.clone(), 2)?),
+        ("uncertainty_m8", uncertainty_entry(n, 11, hop, 8)?),
+    ];
+    // Online update: one epoch on the most recent 1,000 transitions, K = 5.
+    let data = cartpole_data(1000, 4)?;
+    let mut ens = ensemble(4, &cart, 5)?;
+    ens.fit(&data)?;
+    let mut t = 0u64;
+    out.push((
+        "online_update",
+        measure((n / 10).max(20), 5, || {
+            t += 10;
+            let _ = ens.online_update(&data, t);
+        })?,
+    ));
+    if !a.skip_pretrain {
+        let data = cartpole_data(50_000, 6)?;
+        let mut runs = 0u64;
+        out.push((
+            "pretrain",
+            measure(a.pretrain_runs.max(1), 0, || {
+                runs += 1;
+                if let Ok(mut e) = ensemble(4, &cart, 100 + runs) {
+                    let _ = e.fit(&data);
+                }
+            })?,
+        ));
+    }
+    if a.json {
+        let map: serde_json::Map<String, serde_json::Value> = out
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), serde_json::to_value(v).unwrap_or_default()))
+            .collect();
+        println!("{}", serde_json::Value::Object(map));
+    } else {
+        println!("{:<16} {:>12} {:>12} {:>8}", "kernel", "median µs", "p99 µs", "n");
+        for (k, e) in out {
+            println!("{k:<16} {:>12.2} {:>12.2} {:>8}", e.median_us, e.p99_us, e.n);
+        }
+    }
+    Ok(())
+}

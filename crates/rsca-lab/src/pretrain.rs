@@ -1,0 +1,180 @@
+//! Phase 1 of App. C.7 at nominal difficulty: random-policy data → ensemble fit → L-layer
+//! distilled from the H-layer (SPEC §5 [project]: CEM acts and labels first, then DAgger
+//! rounds in which the L-layer acts and CEM labels the states it visits).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rsca_core::ActionSpace;
+use rsca_core::ensemble::{Ensemble, EnsembleScratch, FitReport};
+use rsca_core::planner::Planner;
+use rsca_core::policy::{self, LPolicy, MlpPolicy, PolicyScratch};
+use rsca_core::replay::Replay;
+use rsca_envs::Env;
+use serde::{Deserialize, Serialize};
+
+use crate::LabError;
+use crate::config::SweepConfig;
+
+/// The pre-trained models of one seed and what their training measured.
+#[derive(Debug, Clone)]
+pub struct Pretrained {
+    /// the fitted ensemble
+    pub ensemble: Ensemble,
+    /// the distilled L-layer
+    pub policy: MlpPolicy,
+    /// what pre-training measured
+    pub report: PretrainReport,
+}
+
+/// Measurements of pre-training, reported in `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PretrainReport {
+    /// random-policy transitions collected
+    pub transitions: usize,
+    /// the ensemble fit
+    pub fit: FitReport,
+    /// (state, CEM action) pairs the L-layer imitated
+    pub distill_pairs: usize,
+    /// mean return of CEM while collecting the first distillation round
+    pub cem_nominal_return: f64,
+    /// mean return of the distilled L-layer alone at nominal difficulty
+    pub l_layer_nominal_return: f64,
+}
+
+/// A uniformly random action.
+pub fn random_action(space: &ActionSpace, rng: &mut impl Rng, out: &mut [f32]) {
+    match space {
+        ActionSpace::Discrete { n } => out[0] = rng.random_range(0..*n) as f32,
+        ActionSpace::Box { low, high } => {
+            for ((o, &l), &h) in out.iter_mut().zip(low).zip(high) {
+                *o = rng.random_range(l..=h);
+            }
+        }
+    }
+}
+
+/// Runs pre-training for one seed.
+pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError> {
+    let mut env = rsca_envs::make(&config.env)?;
+    env.set_difficulty(env.nominal_difficulty())?;
+    let (o, space) = (env.obs_dim(), env.action_space());
+    let ad = space.dim();
+    let cap = config
+        .max_episode_steps
+        .unwrap_or(usize::MAX)
+        .min(env.max_episode_steps());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0dd_ba11);
+
+    // 1. Random-policy transitions.
+    let n = config.pretrain.transitions;
+    let mut data = Replay::new(n, o, ad)?;
+    let (mut obs, mut next) = (vec![0.0f32; o], vec![0.0f32; o]);
+    let mut a = vec![0.0f32; ad];
+    env.reset(Some(seed.wrapping_mul(1_000_003)), &mut obs);
+    let mut t = 0;
+    while data.len() < n {
+        random_action(&space, &mut rng, &mut a);
+        let out = env.step(&a, &mut next)?;
+        data.push(&obs, &a, &next, out.reward as f32, out.terminated, env.difficulty())?;
+        t += 1;
+        if out.terminated || out.truncated || t >= cap {
+            env.reset(None, &mut obs);
+            t = 0;
+        } else {
+            obs.copy_from_slice(&next);
+        }
+    }
+
+    // 2. Ensemble fit with early stopping.
+    let mut ens_cfg = config.agent.ensemble.clone();
+    ens_cfg.seed = ens_cfg.seed.wrapping_add(seed.wrapping_mul(1000));
+    let mut ensemble = Ensemble::new(o, space.clone(), config.agent.task.needs_learned_reward(), ens_cfg)?;
+    let fit = ensemble.fit(&data)?;
+
+    // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger).
+    let mut planner = Planner::new(config.agent.planner.clone(), space.clone(), config.agent.task, o)?;
+    let mut scratch = EnsembleScratch::new();
+    let mut pol_scratch = PolicyScratch::new();
+    let (mut xs, mut ys) = (Vec::new(), Vec::new());
+    let mut current: Option<MlpPolicy> = None;
+    let mut cem_return = 0.0;
+    let mut l_guess = vec![0.0f32; ad];
+    let mut cem_a = vec![0.0f32; ad];
+    for round in 0..=config.pretrain.dagger_rounds {
+        let mut steps = 0;
+        let mut returns = Vec::new();
+        env.reset(Some(seed.wrapping_mul(7919).wrapping_add(round as u64)), &mut obs);
+        planner.reset();
+        let (mut ep_ret, mut ep_t) = (0.0, 0);
+        while steps < config.pretrain.distill_steps {
+            match &current {
+                Some(p) => p.act(&obs, &mut pol_scratch, &mut l_guess),
+                None => random_action(&space, &mut rng, &mut l_guess),
+            }
+            planner.plan(&ensemble, &mut scratch, &obs, &l_guess, &mut rng, &mut cem_a);
+            xs.extend_from_slice(&obs);
+            ys.extend_from_slice(&cem_a);
+            let act = if current.is_some() { &l_guess } else { &cem_a };
+            let out = env.step(act, &mut next)?;
+            ep_ret += out.reward;
+            ep_t += 1;
+            steps += 1;
+            if out.terminated || out.truncated || ep_t >= cap {
+                returns.push(ep_ret);
+                env.reset(None, &mut obs);
+                planner.reset();
+                (ep_ret, ep_t) = (0.0, 0);
+            } else {
+                obs.copy_from_slice(&next);
+            }
+        }
+        if returns.is_empty() {
+            returns.push(ep_ret);
+        }
+        if round == 0 {
+            cem_return = returns.iter().sum::<f64>() / returns.len() as f64;
+        }
+        let p = policy::distill(&xs, &ys, o, &space, &config.pretrain.distill, seed.wrapping_add(round as u64))?;
+        current = Some(p);
+    }
+    let policy = current.ok_or_else(|| LabError::Invalid("no distillation round ran".into()))?;
+
+    // 4. The L-layer alone at nominal difficulty.
+    let mut total = 0.0;
+    let episodes = config.pretrain.eval_episodes.max(1);
+    for e in 0..episodes {
+        env.reset(Some(seed.wrapping_mul(31).wrapping_add(100 + e as u64)), &mut obs);
+        let mut t = 0;
+        loop {
+            policy.act(&obs, &mut pol_scratch, &mut a);
+            let out = env.step(&a, &mut obs)?;
+            total += out.reward;
+            t += 1;
+            if out.terminated || out.truncated || t >= cap {
+                break;
+            }
+        }
+    }
+    let report = PretrainReport {
+        transitions: n,
+        fit,
+        distill_pairs: ys.len() / ad,
+        cem_nominal_return: cem_return,
+        l_layer_nominal_return: total / episodes as f64,
+    };
+    Ok(Pretrained {
+        ensemble,
+        policy,
+        report,
+    })
+}
+
+/// The L-layer as an agent component.
+pub fn as_l_policy(p: &MlpPolicy) -> LPolicy {
+    LPolicy::Mlp(p.clone())
+}
+
+/// Boxed env helper used by the protocol runners.
+pub fn make_env(config: &SweepConfig) -> Result<Box<dyn Env>, LabError> {
+    Ok(rsca_envs::make(&config.env)?)
+}

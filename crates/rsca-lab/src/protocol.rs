@@ -1,0 +1,242 @@
+//! The forward–backward sweep (paper §4.2): difficulty rises level by level from nominal to
+//! max (loading), then falls back (unloading); at each level the agent plays E episodes with
+//! its L-layer frozen and its ensemble learning online. Every step is recorded per level and
+//! phase; the first seed also keeps a per-step trace for the α plot.
+
+use rsca_core::Mode;
+use rsca_core::agent::{RscaAgent, StepInput};
+use rsca_envs::Env;
+use serde::{Deserialize, Serialize};
+
+use crate::LabError;
+
+/// Loading (difficulty rising) or unloading (falling).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// difficulty rising
+    Load,
+    /// difficulty falling
+    Unload,
+}
+
+impl Phase {
+    /// "load" / "unload".
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Load => "load",
+            Phase::Unload => "unload",
+        }
+    }
+}
+
+/// One episode's outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// environment return
+    pub ret: f64,
+    /// steps taken
+    pub steps: usize,
+    /// mode switches of the gate's choice within the episode (chatter)
+    pub switches: usize,
+    /// decisions in Slow Mode as the gate chose them
+    pub slow_proposed: usize,
+    /// decisions the H-layer executed
+    pub slow_executed: usize,
+}
+
+/// Everything measured at one level in one phase.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LevelRecord {
+    /// loading or unloading
+    pub phase: Phase,
+    /// difficulty level
+    pub level: f64,
+    /// the level's episodes
+    pub episodes: Vec<EpisodeRecord>,
+    /// sum of U(s) over the level's decisions
+    pub u_sum: f64,
+    /// sum of α over the level's decisions
+    pub alpha_sum: f64,
+    /// decisions at this level
+    pub decisions: usize,
+    /// the buffer's mean difficulty tag when the level ended (App. E)
+    pub buffer_mean_difficulty: f64,
+}
+
+impl LevelRecord {
+    /// σ(Δ): fraction of decisions in Slow Mode as the gate chose them.
+    pub fn activation(&self) -> f64 {
+        let s: usize = self.episodes.iter().map(|e| e.slow_proposed).sum();
+        s as f64 / self.decisions.max(1) as f64
+    }
+    /// Fraction of decisions the H-layer actually executed.
+    pub fn h_rate(&self) -> f64 {
+        let s: usize = self.episodes.iter().map(|e| e.slow_executed).sum();
+        s as f64 / self.decisions.max(1) as f64
+    }
+    /// Mean episode return.
+    pub fn mean_return(&self) -> f64 {
+        self.episodes.iter().map(|e| e.ret).sum::<f64>() / self.episodes.len().max(1) as f64
+    }
+    /// Mean switches per episode.
+    pub fn chatter(&self) -> f64 {
+        self.episodes.iter().map(|e| e.switches as f64).sum::<f64>()
+            / self.episodes.len().max(1) as f64
+    }
+    /// Fraction of episodes with return below `threshold`.
+    pub fn failure_rate(&self, threshold: f64) -> f64 {
+        self.episodes.iter().filter(|e| e.ret < threshold).count() as f64
+            / self.episodes.len().max(1) as f64
+    }
+    /// Mean U(s).
+    pub fn mean_u(&self) -> f64 {
+        self.u_sum / self.decisions.max(1) as f64
+    }
+    /// Mean α.
+    pub fn mean_alpha(&self) -> f64 {
+        self.alpha_sum / self.decisions.max(1) as f64
+    }
+}
+
+/// Per-step trace (first seed only).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Trace {
+    /// α_t
+    pub alpha: Vec<f32>,
+    /// σ(k(U − τ))
+    pub alpha_raw: Vec<f32>,
+    /// U(s_t)
+    pub uncertainty: Vec<f32>,
+    /// 1 = Slow Mode chosen
+    pub slow: Vec<u8>,
+    /// index into the visited level sequence
+    pub level_index: Vec<u16>,
+}
+
+/// One agent's whole sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// levels in visiting order (loading then unloading)
+    pub levels: Vec<LevelRecord>,
+    /// H-layer calls
+    pub h_calls: u64,
+    /// decisions
+    pub decisions: u64,
+    /// optional per-step trace
+    pub trace: Option<Trace>,
+    /// CEM wall time per Slow-Mode step, µs (timing only; not part of the summary)
+    #[serde(skip)]
+    pub plan_us: Vec<f32>,
+    /// whole-step wall time, µs (timing only)
+    #[serde(skip)]
+    pub step_us: Vec<f32>,
+}
+
+/// The visiting order: levels ascending, then descending (the top level once per phase).
+pub fn schedule(levels: &[f64]) -> Vec<(Phase, f64)> {
+    let mut v: Vec<(Phase, f64)> = levels.iter().map(|&l| (Phase::Load, l)).collect();
+    v.extend(levels.iter().rev().map(|&l| (Phase::Unload, l)));
+    v
+}
+
+/// Runs `agent` through the sweep on `env`. Episode `i` of the run starts from
+/// `env.reset(seed = episode_seed + i)`, so two agents of the same seed meet the same initial
+/// states. `on_level` is called after each level.
+#[allow(clippy::too_many_arguments)]
+pub fn run_sweep(
+    agent: &mut RscaAgent,
+    env: &mut dyn Env,
+    levels: &[f64],
+    episodes_per_level: usize,
+    max_episode_steps: usize,
+    episode_seed: u64,
+    keep_trace: bool,
+    on_level: &(dyn Fn() + Sync),
+) -> Result<RunRecord, LabError> {
+    let o = env.obs_dim();
+    let mut obs = vec![0.0f32; o];
+    let mut trace = keep_trace.then(Trace::default);
+    let mut records = Vec::new();
+    let mut plan_us = Vec::new();
+    let mut step_us = Vec::new();
+    let mut episode_index = 0u64;
+    for (li, (phase, level)) in schedule(levels).into_iter().enumerate() {
+        env.set_difficulty(level)?;
+        let mut rec = LevelRecord {
+            phase,
+            level,
+            episodes: Vec::with_capacity(episodes_per_level),
+            u_sum: 0.0,
+            alpha_sum: 0.0,
+            decisions: 0,
+            buffer_mean_difficulty: f64::NAN,
+        };
+        for _ in 0..episodes_per_level {
+            env.reset(Some(episode_seed.wrapping_add(episode_index)), &mut obs);
+            episode_index += 1;
+            let mut ep = EpisodeRecord {
+                ret: 0.0,
+                steps: 0,
+                switches: 0,
+                slow_proposed: 0,
+                slow_executed: 0,
+            };
+            let mut d = agent.reset(&obs, None)?;
+            let mut last_mode: Option<Mode> = None;
+            loop {
+                // Book-keeping of the decision just made.
+                rec.decisions += 1;
+                rec.u_sum += d.uncertainty;
+                rec.alpha_sum += d.alpha;
+                if d.proposed == Mode::Slow {
+                    ep.slow_proposed += 1;
+                }
+                if d.mode == Mode::Slow {
+                    ep.slow_executed += 1;
+                    plan_us.push(d.timings.plan_us);
+                }
+                step_us.push(d.timings.total_us);
+                if last_mode.is_some_and(|m| m != d.proposed) {
+                    ep.switches += 1;
+                }
+                last_mode = Some(d.proposed);
+                if let Some(t) = trace.as_mut() {
+                    t.alpha.push(d.alpha as f32);
+                    t.alpha_raw.push(d.alpha_raw as f32);
+                    t.uncertainty.push(d.uncertainty as f32);
+                    t.slow.push(u8::from(d.proposed == Mode::Slow));
+                    t.level_index.push(li as u16);
+                }
+                let out = env.step(d.action(), &mut obs)?;
+                ep.ret += out.reward;
+                ep.steps += 1;
+                let truncated = out.truncated || ep.steps >= max_episode_steps;
+                d = agent.step(&StepInput {
+                    obs: &obs,
+                    reward: out.reward as f32,
+                    terminated: out.terminated,
+                    truncated,
+                    difficulty: level,
+                    client_action: None,
+                })?;
+                if d.done {
+                    break;
+                }
+            }
+            rec.episodes.push(ep);
+        }
+        rec.buffer_mean_difficulty = agent.replay().mean_difficulty().unwrap_or(f64::NAN);
+        records.push(rec);
+        on_level();
+    }
+    let c = agent.counters();
+    Ok(RunRecord {
+        levels: records,
+        h_calls: c.h_calls,
+        decisions: c.decisions,
+        trace,
+        plan_us,
+        step_us,
+    })
+}
