@@ -50,7 +50,7 @@ struct Spec {
 
 /// Why a run stopped early.
 #[derive(Debug)]
-enum RunError {
+pub enum RunError {
     /// The input could not be used (exit code 2).
     Input(String),
     /// A step failed (exit code 1); its line is already printed.
@@ -58,7 +58,7 @@ enum RunError {
 }
 
 /// Reads a spec from `input` and writes the trajectory to `out`.
-fn run(input: &str, out: &mut impl Write) -> Result<(), RunError> {
+pub fn run(input: &str, out: &mut impl Write) -> Result<(), RunError> {
     let spec: Spec = serde_json::from_str(input).map_err(|e| RunError::Input(e.to_string()))?;
     let io = |e: std::io::Error| RunError::Input(e.to_string());
     let mut env = match spec.max_episode_steps {

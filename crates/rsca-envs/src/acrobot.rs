@@ -300,3 +300,228 @@ impl Env for Acrobot {
         Box::new(self.clone())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The same dynamics written independently as the 2×2 mass-matrix system
+    /// `M(θ2) q̈ = [-φ1, τ - h - φ2]` solved by Cramer's rule (algebraically equal to the
+    /// book form), integrated by one classical RK4 step of 0.2 s.
+    fn expected_step(s: [f64; 4], torque: f64, delta: f64) -> [f64; 4] {
+        let (m1, m2, l1) = (delta, delta, delta);
+        let (lc1, lc2, i) = (0.5 * delta, 0.5 * delta, delta.powi(3));
+        let g = 9.8;
+        let f = |y: [f64; 4]| -> [f64; 4] {
+            let [t1, t2, w1, w2] = y;
+            let d1 =
+                m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * t2.cos()) + 2.0 * i;
+            let d2 = m2 * (lc2 * lc2 + l1 * lc2 * t2.cos()) + i;
+            let m22 = m2 * lc2 * lc2 + i;
+            // With θ measured from hanging down, cos(θ - π/2) = sin θ.
+            let phi2 = m2 * lc2 * g * (t1 + t2).sin();
+            let phi1 = -m2 * l1 * lc2 * w2 * w2 * t2.sin()
+                - 2.0 * m2 * l1 * lc2 * w2 * w1 * t2.sin()
+                + (m1 * lc1 + m2 * l1) * g * t1.sin()
+                + phi2;
+            let h = m2 * l1 * lc2 * w1 * w1 * t2.sin();
+            let (b1, b2) = (-phi1, torque - h - phi2);
+            let det = d1 * m22 - d2 * d2;
+            [
+                w1,
+                w2,
+                (b1 * m22 - d2 * b2) / det,
+                (d1 * b2 - d2 * b1) / det,
+            ]
+        };
+        let add = |y: [f64; 4], h: f64, k: [f64; 4]| std::array::from_fn(|j| y[j] + h * k[j]);
+        let k1 = f(s);
+        let k2 = f(add(s, 0.1, k1));
+        let k3 = f(add(s, 0.1, k2));
+        let k4 = f(add(s, 0.2, k3));
+        let mut n: [f64; 4] =
+            std::array::from_fn(|j| s[j] + 0.2 / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]));
+        for a in &mut n[..2] {
+            *a = (*a + PI).rem_euclid(2.0 * PI) - PI;
+        }
+        n[2] = n[2].clamp(-4.0 * PI, 4.0 * PI);
+        n[3] = n[3].clamp(-9.0 * PI, 9.0 * PI);
+        n
+    }
+
+    fn started(state: [f64; 4]) -> Acrobot {
+        let mut env = Acrobot::new();
+        env.reset(Some(0), &mut [0.0; 6]);
+        env.set_state(&state).unwrap();
+        env
+    }
+
+    fn assert_close(a: &[f64], b: &[f64], tol: f64) {
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() <= tol, "{a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn steps_follow_the_equations() {
+        let s0 = [0.1, -0.2, 0.3, -0.4];
+        let mut env = started(s0);
+        let mut obs = [0.0; 6];
+        let out = env.step(&[2.0], &mut obs).unwrap();
+        let s1 = expected_step(s0, 1.0, 1.0);
+        assert_close(&env.state(), &s1, 1e-12);
+        assert_eq!(out.reward, -1.0);
+        let want = [
+            s1[0].cos(),
+            s1[0].sin(),
+            s1[1].cos(),
+            s1[1].sin(),
+            s1[2],
+            s1[3],
+        ];
+        for (o, w) in obs.iter().zip(want) {
+            assert!((*o as f64 - w).abs() < 1e-7);
+        }
+        env.step(&[0.0], &mut obs).unwrap();
+        assert_close(&env.state(), &expected_step(s1, -1.0, 1.0), 1e-12);
+        // Action 1 is no torque.
+        let mut env = started(s0);
+        env.step(&[1.0], &mut obs).unwrap();
+        assert_close(&env.state(), &expected_step(s0, 0.0, 1.0), 1e-12);
+    }
+
+    #[test]
+    fn matches_gymnasium_literals() {
+        // gymnasium 1.4.0: state [0.1, -0.2, 0.3, -0.4], actions 2 then 0.
+        let mut env = started([0.1, -0.2, 0.3, -0.4]);
+        let mut obs = [0.0; 6];
+        env.step(&[2.0], &mut obs).unwrap();
+        assert_eq!(
+            env.state(),
+            [
+                0.1282116312891261,
+                -0.211840321026976,
+                -0.023484731535001357,
+                0.28679521459777013
+            ]
+        );
+        env.step(&[0.0], &mut obs).unwrap();
+        assert_eq!(
+            env.state(),
+            [
+                0.11784404947450917,
+                -0.15731524450506706,
+                -0.07632067137914837,
+                0.24745843481895552
+            ]
+        );
+        assert_eq!(
+            obs.map(f64::from),
+            [
+                0.9930644035339355,
+                0.11757148802280426,
+                0.9876514673233032,
+                -0.15666717290878296,
+                -0.07632067054510117,
+                0.24745842814445496
+            ]
+        );
+    }
+
+    #[test]
+    fn delta_change_mid_episode() {
+        let s0 = [0.1, -0.2, 0.3, -0.4];
+        let mut env = started(s0);
+        let mut obs = [0.0; 6];
+        env.step(&[2.0], &mut obs).unwrap();
+        let s1: [f64; 4] = env.state().try_into().unwrap();
+        env.set_difficulty(2.0).unwrap();
+        assert_eq!(env.link_length_1(), 2.0);
+        assert_eq!(env.link_length_2(), 2.0);
+        assert_eq!(env.link_mass_1(), 2.0);
+        assert_eq!(env.link_mass_2(), 2.0);
+        assert_eq!(env.link_com_pos_1(), 1.0);
+        assert_eq!(env.link_com_pos_2(), 1.0);
+        assert_eq!(env.link_moi(), 8.0);
+        env.step(&[2.0], &mut obs).unwrap();
+        assert_close(&env.state(), &expected_step(s1, 1.0, 2.0), 1e-12);
+        // gymnasium 1.4.0 with the LINK_* attributes set as above before the second step.
+        assert_eq!(
+            env.state(),
+            [
+                0.11225211782060618,
+                -0.1342647061452305,
+                -0.1333487414805396,
+                0.48123525247937216
+            ]
+        );
+        env.set_difficulty(1.37).unwrap();
+        let s2: [f64; 4] = env.state().try_into().unwrap();
+        env.step(&[0.0], &mut obs).unwrap();
+        assert_close(&env.state(), &expected_step(s2, -1.0, 1.37), 1e-12);
+    }
+
+    #[test]
+    fn terminal_height_ignores_lengths() {
+        let mut env = Acrobot::new();
+        for delta in [1.0, 2.0] {
+            env.set_difficulty(delta).unwrap();
+            env.state = [PI / 2.0 + 0.01, PI / 2.0, 0.0, 0.0];
+            assert!(env.terminal(), "height 1.0100 > 1");
+            env.state = [PI / 2.0 - 0.01, PI / 2.0, 0.0, 0.0];
+            assert!(!env.terminal(), "height 0.9900 < 1");
+            env.state = [0.0; 4];
+            assert!(!env.terminal());
+        }
+    }
+
+    #[test]
+    fn terminates_at_the_top_with_reward_zero() {
+        let mut obs = [0.0; 6];
+        let mut env = started([PI, 0.0, 0.0, 0.0]);
+        let out = env.step(&[1.0], &mut obs).unwrap();
+        assert!(out.terminated && !out.truncated);
+        assert_eq!(out.reward, 0.0);
+        assert_eq!(
+            env.step(&[1.0], &mut obs),
+            Err(EnvError::NeedsReset("Acrobot-v1"))
+        );
+    }
+
+    #[test]
+    fn truncates_at_500() {
+        let mut env = Acrobot::new();
+        let mut obs = [0.0; 6];
+        env.reset(Some(1), &mut obs);
+        for t in 1..=500 {
+            let out = env.step(&[1.0], &mut obs).unwrap();
+            assert!(!out.terminated);
+            assert_eq!(out.truncated, t == 500);
+        }
+        assert!(env.step(&[1.0], &mut obs).is_err());
+    }
+
+    #[test]
+    fn wrap_and_bound_mirror_gymnasium() {
+        assert_eq!(wrap(PI + 0.5, -PI, PI), PI + 0.5 - 2.0 * PI);
+        assert_eq!(wrap(-PI - 0.5, -PI, PI), -PI - 0.5 + 2.0 * PI);
+        assert_eq!(wrap(PI, -PI, PI), PI);
+        assert_eq!(wrap(0.3, -PI, PI), 0.3);
+        let far = wrap(1e9, -PI, PI);
+        assert!((-PI..=PI).contains(&far));
+        assert!(wrap(f64::NAN, -PI, PI).is_nan());
+        assert_eq!(wrap(f64::INFINITY, -PI, PI), f64::INFINITY);
+        assert_eq!(bound(100.0, -1.0, 1.0), 1.0);
+        assert!(bound(f64::NAN, -1.0, 1.0).is_nan());
+    }
+
+    #[test]
+    fn reset_state_is_float32_rounded() {
+        let mut env = Acrobot::new();
+        env.reset(Some(7), &mut [0.0; 6]);
+        for v in env.state() {
+            assert_eq!(v, v as f32 as f64);
+            assert!((-0.1..0.1).contains(&v));
+        }
+    }
+}

@@ -196,6 +196,9 @@ impl Env for CartPole {
         let theta_dot = theta_dot + Self::TAU * thetaacc;
         self.state = [x, x_dot, theta, theta_dot];
 
+        // gymnasium's four comparisons, not `!range.contains(..)`, which would call a NaN
+        // state terminated where gymnasium does not.
+        #[allow(clippy::manual_range_contains)]
         let terminated = x < -Self::X_THRESHOLD
             || x > Self::X_THRESHOLD
             || theta < -Self::THETA_THRESHOLD_RADIANS
@@ -321,8 +324,9 @@ mod tests {
                 0.06294162774852824
             ]
         );
+        // The f32 observation, written as the f64 values gymnasium prints.
         assert_eq!(
-            obs,
+            obs.map(f64::from),
             [
                 0.0038711237721145153,
                 -0.0028405769262462854,

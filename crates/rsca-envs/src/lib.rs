@@ -6,12 +6,17 @@
 //! knob of SPEC §6 that can be turned mid-episode.
 //!
 //! Every environment follows `gymnasium/envs/classic_control/*.py` of gymnasium 1.4.0
-//! operation by operation (including NumPy 2's float32 promotion where a float32 action or
-//! state meets a Python float), so trajectories from the same state and actions agree with
-//! gymnasium's to the last bit or within a few ulps. Differences from `gym.make`, all
-//! deliberate: `step` after the end of an episode returns [`EnvError::NeedsReset`] (gymnasium
-//! warns and goes on); reset draws come from `ChaCha8Rng`, not NumPy's PCG64, and an env
-//! never reset with a seed starts from seed 0 rather than OS entropy.
+//! operation by operation: the same operation order, Python's `x ** 2` as libm `pow` (not
+//! `x * x`), and NumPy 2's float32 promotion where a float32 action or state meets a Python
+//! float. Against gymnasium 1.4.0 with NumPy 2.4 on x86-64 Linux (glibc libm), trajectories from
+//! the same state and actions were bit-identical over 500 steps, difficulty changes included;
+//! the one residue is Pendulum's reward, whose `0.001 * u**2` NumPy evaluates with a float32
+//! `pow` that is not correctly rounded (≤ 3e-10 apart).
+//!
+//! Differences from `gym.make`, all deliberate: `step` after the end of an episode returns
+//! [`EnvError::NeedsReset`] (gymnasium warns and goes on); reset draws come from `ChaCha8Rng`,
+//! not NumPy's PCG64 (same distributions, different numbers), and an env never reset with a
+//! seed starts from seed 0 rather than OS entropy; the difficulty level survives `reset`.
 //!
 //! | env | difficulty level | nominal → max |
 //! |---|---|---|

@@ -164,3 +164,99 @@ impl Env for MountainCar {
         Box::new(self.clone())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn started(state: [f64; 2]) -> MountainCar {
+        let mut env = MountainCar::new();
+        env.reset(Some(0), &mut [0.0; 2]);
+        env.set_state(&state).unwrap();
+        env
+    }
+
+    #[test]
+    fn steps_follow_the_equations() {
+        let mut env = started([-0.5, 0.01]);
+        let mut obs = [0.0; 2];
+        let out = env.step(&[2.0], &mut obs).unwrap();
+        let v1 = 0.01 + 0.001 - 0.0025 * (-1.5f64).cos();
+        let p1 = -0.5 + v1;
+        assert!((env.state()[1] - v1).abs() < 1e-15);
+        assert!((env.state()[0] - p1).abs() < 1e-15);
+        assert_eq!(out.reward, -1.0);
+        assert!(!out.terminated);
+        assert_eq!(obs, [p1 as f32, v1 as f32]);
+        // gymnasium 1.4.0, same state and actions 2 then 0.
+        assert_eq!(env.state(), [-0.48917684300416925, 0.010823156995830743]);
+        env.step(&[0.0], &mut obs).unwrap();
+        assert_eq!(env.state(), [-0.47961139191054886, 0.009565451093620416]);
+        let v2 = v1 - 0.001 - 0.0025 * (3.0 * p1).cos();
+        assert!((env.state()[1] - v2).abs() < 1e-15);
+    }
+
+    #[test]
+    fn gravity_change_mid_episode() {
+        let mut env = started([-0.5, 0.01]);
+        let mut obs = [0.0; 2];
+        env.step(&[1.0], &mut obs).unwrap();
+        let [p1, v1] = [env.state()[0], env.state()[1]];
+        env.set_difficulty(3.0).unwrap();
+        assert!((env.gravity() - 0.0075).abs() < 1e-18);
+        env.step(&[1.0], &mut obs).unwrap();
+        let v2 = v1 - 0.0075 * (3.0 * p1).cos();
+        assert!((env.state()[1] - v2).abs() < 1e-15);
+        assert!((env.state()[0] - (p1 + v2)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn clips_velocity_and_stops_at_the_left_wall() {
+        let mut obs = [0.0; 2];
+        // 3p = -π/2: no gravity term, so v = 0.0695 + 0.001 is clipped to 0.07.
+        let mut env = started([-std::f64::consts::PI / 6.0, 0.0695]);
+        env.step(&[2.0], &mut obs).unwrap();
+        assert_eq!(env.state()[1], 0.07);
+        let mut env = started([-1.19, -0.05]);
+        env.step(&[0.0], &mut obs).unwrap();
+        assert_eq!(env.state(), [-1.2, 0.0]);
+        // At the wall but moving right: velocity kept.
+        let mut env = started([-1.2, 0.01]);
+        env.step(&[2.0], &mut obs).unwrap();
+        assert!(env.state()[1] > 0.0);
+    }
+
+    #[test]
+    fn goal_at_half() {
+        let mut obs = [0.0; 2];
+        let mut env = started([0.49, 0.02]);
+        let out = env.step(&[1.0], &mut obs).unwrap();
+        assert!(env.state()[0] >= 0.5);
+        assert!(out.terminated && !out.truncated);
+        assert_eq!(out.reward, -1.0);
+        assert!(env.step(&[1.0], &mut obs).is_err());
+        let mut env = started([0.47, 0.02]);
+        let out = env.step(&[1.0], &mut obs).unwrap();
+        assert!(env.state()[0] < 0.5 && !out.terminated);
+        // At the flag but rolling back: not a goal (goal_velocity = 0).
+        let mut env = started([0.52, -0.001]);
+        let out = env.step(&[1.0], &mut obs).unwrap();
+        assert!(env.state()[0] >= 0.5 && env.state()[1] < 0.0 && !out.terminated);
+    }
+
+    #[test]
+    fn truncates_at_200() {
+        let mut env = MountainCar::new();
+        let mut obs = [0.0; 2];
+        env.reset(Some(2), &mut obs);
+        for t in 1..=200 {
+            let out = env.step(&[1.0], &mut obs).unwrap();
+            assert!(!out.terminated);
+            assert_eq!(out.truncated, t == 200);
+        }
+        assert!(matches!(
+            env.step(&[1.0], &mut obs),
+            Err(EnvError::NeedsReset(_))
+        ));
+    }
+}

@@ -122,19 +122,9 @@ impl MountainCarContinuous {
         let [mut position, mut velocity] = self.state;
         let gterm = self.gravity * (3.0 * position).cos();
         velocity += accel(a, gterm);
-        if velocity > Self::MAX_SPEED {
-            velocity = Self::MAX_SPEED;
-        }
-        if velocity < -Self::MAX_SPEED {
-            velocity = -Self::MAX_SPEED;
-        }
+        velocity = velocity.clamp(-Self::MAX_SPEED, Self::MAX_SPEED);
         position += velocity;
-        if position > Self::MAX_POSITION {
-            position = Self::MAX_POSITION;
-        }
-        if position < Self::MIN_POSITION {
-            position = Self::MIN_POSITION;
-        }
+        position = position.clamp(Self::MIN_POSITION, Self::MAX_POSITION);
         if position == Self::MIN_POSITION && velocity < 0.0 {
             velocity = 0.0;
         }
@@ -150,20 +140,10 @@ impl MountainCarContinuous {
         let gterm = self.gravity * ((3.0f32 * position) as f64).cos();
         velocity += accel(a, gterm) as f32;
         let max_speed = Self::MAX_SPEED as f32;
-        if velocity > max_speed {
-            velocity = max_speed;
-        }
-        if velocity < -max_speed {
-            velocity = -max_speed;
-        }
+        velocity = velocity.clamp(-max_speed, max_speed);
         position += velocity;
         let (min_p, max_p) = (Self::MIN_POSITION as f32, Self::MAX_POSITION as f32);
-        if position > max_p {
-            position = max_p;
-        }
-        if position < min_p {
-            position = min_p;
-        }
+        position = position.clamp(min_p, max_p);
         if position == min_p && velocity < 0.0 {
             velocity = 0.0;
         }
@@ -270,5 +250,104 @@ impl Env for MountainCarContinuous {
     }
     fn boxed_clone(&self) -> Box<dyn Env> {
         Box::new(self.clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn started(state: [f64; 2]) -> MountainCarContinuous {
+        let mut env = MountainCarContinuous::new();
+        env.reset(Some(0), &mut [0.0; 2]);
+        env.set_state(&state).unwrap();
+        env
+    }
+
+    #[test]
+    fn steps_follow_the_equations() {
+        let mut env = started([-0.5, 0.01]);
+        let mut obs = [0.0; 2];
+        let out = env.step(&[0.5], &mut obs).unwrap();
+        let v1 = 0.01 + 0.5 * 0.0015 - 0.0025 * (-1.5f64).cos();
+        let p1 = -0.5 + v1;
+        // float32 arithmetic and storage: agreement to float32 precision.
+        assert!((env.state()[1] - v1).abs() < 1e-9);
+        assert!((env.state()[0] - p1).abs() < 1e-7);
+        assert!((out.reward - (-0.1 * 0.25)).abs() < 1e-12);
+        assert!(env.state_is_float32());
+        // gymnasium 1.4.0 (NumPy 2.4), same state and actions [0.5] then [-2.0].
+        assert_eq!(env.state(), [-0.489426851272583, 0.010573157109320164]);
+        assert_eq!(out.reward, -0.025);
+        let out = env.step(&[-2.0], &mut obs).unwrap();
+        assert_eq!(env.state(), [-0.4806095361709595, 0.00881731603294611]);
+        // The force was clipped to -1, the cost uses the action as given.
+        assert_eq!(out.reward, -0.4);
+        let v2 = env.state()[1];
+        let expected_v2 =
+            0.010573157109320164 - 0.0015 - 0.0025 * (3.0 * -0.489426851272583f64).cos();
+        assert!((v2 - expected_v2).abs() < 1e-9);
+        assert_eq!(obs, [env.state()[0] as f32, env.state()[1] as f32]);
+    }
+
+    #[test]
+    fn gravity_change_mid_episode() {
+        let mut env = started([-0.5, 0.01]);
+        let mut obs = [0.0; 2];
+        env.step(&[0.0], &mut obs).unwrap();
+        let [p1, v1] = [env.state()[0], env.state()[1]];
+        env.set_difficulty(2.0).unwrap();
+        assert_eq!(env.gravity(), 0.005);
+        env.step(&[0.0], &mut obs).unwrap();
+        let v2 = v1 - 0.005 * (3.0 * p1).cos();
+        assert!((env.state()[1] - v2).abs() < 1e-9);
+        assert!((env.state()[0] - (p1 + v2)).abs() < 1e-7);
+    }
+
+    #[test]
+    fn goal_bonus_and_boundary() {
+        let mut obs = [0.0; 2];
+        let mut env = started([0.44, 0.02]);
+        let out = env.step(&[1.0], &mut obs).unwrap();
+        assert!(out.terminated && !out.truncated);
+        assert!((out.reward - (100.0 - 0.1)).abs() < 1e-12);
+        assert!(env.step(&[1.0], &mut obs).is_err());
+        let mut env = started([0.40, 0.02]);
+        let out = env.step(&[1.0], &mut obs).unwrap();
+        assert!(!out.terminated);
+        // On a float32 state the goal test compares with f32(0.45) < 0.45, as NumPy does:
+        // gymnasium 1.4.0 terminates this step at p = 0.44999998807907104 (reward 99.98667…).
+        let mut env = started([0.0, 0.0]);
+        env.set_state_f32([0.45, 0.0]).unwrap();
+        let a = 0.365_011_3_f32; // cancels gravity exactly in float32: v stays 0
+        let out = env.step(&[a], &mut obs).unwrap();
+        assert_eq!(env.state(), [0.45f32 as f64, 0.0]);
+        assert!(env.state()[0] < 0.45);
+        assert!(out.terminated);
+        assert_eq!(out.reward, 100.0 - (a as f64) * (a as f64) * 0.1);
+    }
+
+    #[test]
+    fn left_wall_and_speed_limit() {
+        let mut obs = [0.0; 2];
+        let mut env = started([-1.19, -0.06]);
+        env.step(&[-1.0], &mut obs).unwrap();
+        assert_eq!(env.state(), [-1.2f32 as f64, 0.0]);
+        let mut env = started([-std::f64::consts::PI / 6.0, 0.0695]);
+        env.step(&[1.0], &mut obs).unwrap();
+        assert_eq!(env.state()[1], 0.07f32 as f64);
+    }
+
+    #[test]
+    fn truncates_at_999() {
+        let mut env = MountainCarContinuous::new();
+        let mut obs = [0.0; 2];
+        env.reset(Some(4), &mut obs);
+        for t in 1..=999 {
+            let out = env.step(&[0.0], &mut obs).unwrap();
+            assert!(!out.terminated);
+            assert_eq!(out.truncated, t == 999);
+        }
+        assert!(env.step(&[0.0], &mut obs).is_err());
     }
 }

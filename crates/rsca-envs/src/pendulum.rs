@@ -19,7 +19,9 @@ const ID: &str = "Pendulum-v1";
 ///
 /// gymnasium's action is a float32 array, and NumPy 2 (NEP 50) keeps the two terms that
 /// involve it in float32: `0.001 * u**2` and `3.0 / (m * l**2) * u`. They are computed in
-/// f32 here too, so that rewards and states agree to the last bit.
+/// f32 here too, so that states agree to the last bit. Rewards can still differ by one f32
+/// ulp of `0.001·u²` (≤ 3e-10): NumPy's float32 `u**2` goes through a `pow` that is not
+/// correctly rounded, where `u * u` here is.
 ///
 /// Difficulty knob (SPEC §6): the level *is* `g` in m/s² (nominal 10.0, gymnasium's default;
 /// read every step). The sweep range 10 → 15 is a project choice (see
@@ -193,5 +195,93 @@ impl Env for Pendulum {
     }
     fn boxed_clone(&self) -> Box<dyn Env> {
         Box::new(self.clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn started(state: [f64; 2]) -> Pendulum {
+        let mut env = Pendulum::new();
+        env.reset(Some(0), &mut [0.0; 3]);
+        env.set_state(&state).unwrap();
+        env
+    }
+
+    #[test]
+    fn steps_follow_the_equations() {
+        let mut env = started([1.0, -0.5]);
+        let mut obs = [0.0; 3];
+        let out = env.step(&[1.5], &mut obs).unwrap();
+        let cost = 1.0 + 0.1 * 0.25 + 0.001 * 2.25;
+        let thdot = -0.5 + (3.0 * 10.0 / 2.0 * 1f64.sin() + 3.0 * 1.5) * 0.05;
+        let th = 1.0 + thdot * 0.05;
+        assert!((out.reward + cost).abs() < 1e-9);
+        assert!((env.state()[1] - thdot).abs() < 1e-7);
+        assert!((env.state()[0] - th).abs() < 1e-8);
+        assert!(!out.terminated && !out.truncated);
+        assert_eq!(obs, [th.cos() as f32, th.sin() as f32, thdot as f32]);
+        // gymnasium 1.4.0 (NumPy 2.4): same state, actions [1.5] then [3.0].
+        assert_eq!(env.state(), [1.0178051619302961, 0.3561032386059225]);
+        assert_eq!(out.reward, -1.027250000135973);
+        // 3.0 is clipped to the 2.0 limit, in the dynamics and in the cost.
+        let out = env.step(&[3.0], &mut obs).unwrap();
+        assert_eq!(env.last_u(), Some(2.0));
+        assert_eq!(env.state(), [1.0825212213701767, 1.2943211887976127]);
+        assert_eq!(out.reward, -1.0526082994965085);
+        let (th1, w1) = (1.0178051619302961f64, 0.3561032386059225f64);
+        let cost = th1 * th1 + 0.1 * w1 * w1 + 0.001 * 4.0;
+        assert!((out.reward + cost).abs() < 1e-9);
+    }
+
+    #[test]
+    fn g_change_mid_episode() {
+        let mut env = started([1.0, -0.5]);
+        let mut obs = [0.0; 3];
+        env.step(&[1.5], &mut obs).unwrap();
+        let [th1, w1] = [env.state()[0], env.state()[1]];
+        env.set_difficulty(15.0).unwrap();
+        assert_eq!(env.g(), 15.0);
+        env.step(&[1.5], &mut obs).unwrap();
+        let w2 = w1 + (3.0 * 15.0 / 2.0 * th1.sin() + 3.0 * 1.5) * 0.05;
+        assert!((env.state()[1] - w2).abs() < 1e-7);
+        assert!((env.state()[0] - (th1 + w2 * 0.05)).abs() < 1e-8);
+        // gymnasium 1.4.0 with `unwrapped.g = 15.0` before the second step.
+        assert_eq!(env.state(), [1.094726670124969, 1.5384301638934579]);
+    }
+
+    #[test]
+    fn velocity_is_clipped_and_angle_normalized_in_the_cost() {
+        let mut obs = [0.0; 3];
+        let mut env = started([PI / 2.0, 7.9]);
+        env.step(&[2.0], &mut obs).unwrap();
+        assert_eq!(env.state()[1], 8.0);
+        assert_eq!(env.state()[0], PI / 2.0 + 8.0 * 0.05);
+        // θ = 2π + 0.5 costs like 0.5 (plus the float error of the shift).
+        let mut env = started([2.0 * PI + 0.5, 0.0]);
+        let out = env.step(&[0.0], &mut obs).unwrap();
+        assert!((out.reward + 0.25).abs() < 1e-12);
+        assert!((angle_normalize(-0.5) + 0.5).abs() < 1e-15);
+        assert!((angle_normalize(3.0 * PI) - (-PI)).abs() < 1e-12);
+        assert!((angle_normalize(-7.0) - (-7.0 + 2.0 * PI)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn truncates_at_200_never_terminates() {
+        let mut env = Pendulum::new();
+        let mut obs = [0.0; 3];
+        env.reset(Some(5), &mut obs);
+        for t in 1..=200 {
+            let a = if t % 7 < 3 { 2.0 } else { -2.0 };
+            let out = env.step(&[a], &mut obs).unwrap();
+            assert!(!out.terminated);
+            assert!(out.reward <= 0.0);
+            assert_eq!(out.truncated, t == 200);
+        }
+        assert!(matches!(
+            env.step(&[0.0], &mut obs),
+            Err(EnvError::NeedsReset(_))
+        ));
     }
 }
