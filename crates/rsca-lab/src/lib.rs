@@ -1,1 +1,3 @@
 //! Experiment protocols (in progress).
+
+pub mod plot;
