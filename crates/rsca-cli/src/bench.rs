@@ -69,7 +69,9 @@ fn plan_entry(n: usize, obs_dim: usize, space: ActionSpace, task: Task) -> Resul
     let mut planner = Planner::new(CemConfig::default(), space.clone(), task, obs_dim)?;
     let mut scratch = EnsembleScratch::new();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let obs: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-0.05..0.05)).collect();
+    let obs: Vec<f32> = (0..obs_dim)
+        .map(|_| rng.random_range(-0.05..0.05))
+        .collect();
     let l = vec![0.0f32; space.dim()];
     let mut out = vec![0.0f32; space.dim()];
     measure(n, 50, || {
@@ -82,10 +84,14 @@ fn uncertainty_entry(n: usize, obs_dim: usize, space: ActionSpace, m: usize) -> 
     let ens = ensemble(obs_dim, &space, 2)?;
     let mut scratch = EnsembleScratch::new();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let obs: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-0.05..0.05)).collect();
+    let obs: Vec<f32> = (0..obs_dim)
+        .map(|_| rng.random_range(-0.05..0.05))
+        .collect();
     let cands: Vec<f32> = match &space {
         ActionSpace::Discrete { n } => (0..*n).map(|i| i as f32).collect(),
-        ActionSpace::Box { .. } => (0..m * space.dim()).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        ActionSpace::Box { .. } => (0..m * space.dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
     };
     let mut sink = 0.0;
     let e = measure(n * 10, 200, || {
@@ -157,9 +163,15 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             .collect();
         println!("{}", serde_json::Value::Object(map));
     } else {
-        println!("{:<16} {:>12} {:>12} {:>8}", "kernel", "median µs", "p99 µs", "n");
+        println!(
+            "{:<16} {:>12} {:>12} {:>8}",
+            "kernel", "median µs", "p99 µs", "n"
+        );
         for (k, e) in out {
-            println!("{k:<16} {:>12.2} {:>12.2} {:>8}", e.median_us, e.p99_us, e.n);
+            println!(
+                "{k:<16} {:>12.2} {:>12.2} {:>8}",
+                e.median_us, e.p99_us, e.n
+            );
         }
     }
     Ok(())

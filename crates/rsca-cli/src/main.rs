@@ -13,7 +13,11 @@ use rsca_lab::SweepConfig;
 use rsca_lab::results::Summary;
 
 #[derive(Parser)]
-#[command(name = "rsca", version, about = "Uncertainty-gated second brain for control loops (RSCA)")]
+#[command(
+    name = "rsca",
+    version,
+    about = "Uncertainty-gated second brain for control loops (RSCA)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -22,7 +26,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run the forward–backward difficulty sweep (default: the paper's CartPole experiment).
-    Sweep(SweepArgs),
+    Sweep(Box<SweepArgs>),
     /// Measure the kernels (plan, uncertainty, online update, pre-training) on one thread.
     Bench(bench::BenchArgs),
 }
@@ -134,7 +138,8 @@ struct SweepArgs {
 fn sweep_config(a: &SweepArgs) -> Result<SweepConfig> {
     let mut c = match &a.config {
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
             SweepConfig::from_toml(&text)?
         }
         None => SweepConfig::default(),
@@ -201,19 +206,21 @@ impl rsca_lab::Progress for Bar {
     fn start(&self, total: u64) {
         let pb = ProgressBar::new(total);
         pb.set_style(
-            ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {percent:>3}% eta {eta} {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:40} {percent:>3}% eta {eta} {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         if let Ok(mut g) = self.0.lock() {
             *g = Some(pb);
         }
     }
     fn advance(&self, n: u64, msg: &str) {
-        if let Ok(g) = self.0.lock() {
-            if let Some(pb) = g.as_ref() {
-                pb.inc(n);
-                pb.set_message(msg.to_string());
-            }
+        if let Ok(g) = self.0.lock()
+            && let Some(pb) = g.as_ref()
+        {
+            pb.inc(n);
+            pb.set_message(msg.to_string());
         }
     }
 }
@@ -239,8 +246,12 @@ fn print_table(s: &Summary, files: &[PathBuf]) {
         s.episodes_per_level
     );
     let row = |name: &str, ours: String, paper: &str| println!("  {name:<34} {ours:<26} {paper}");
-    println!("  {:<34} {:<26} {}", "metric", "measured (mean ± SEM)", "paper (CartPole)");
-    row("hysteresis area (Eq. 7)", pm(&s.hysteresis_area, 3), "0.65 ± 0.08");
+    row("metric", "measured (mean ± SEM)".into(), "paper (CartPole)");
+    row(
+        "hysteresis area (Eq. 7)",
+        pm(&s.hysteresis_area, 3),
+        "0.65 ± 0.08",
+    );
     if let Some(w) = &s.hysteresis_wilcoxon {
         row(
             "load vs unload, Wilcoxon p",
@@ -248,9 +259,24 @@ fn print_table(s: &Summary, files: &[PathBuf]) {
             "< 0.01",
         );
     }
-    row("chatter (switches/episode)", pm(&s.chatter_per_episode, 2), "1.0 (β=0.9, σ=0.3)");
-    row("activation rate (Slow Mode)", pm(&s.activation_rate, 3), "≈ 0.58–0.60");
-    row("  loading / unloading", format!("{:.3} / {:.3}", s.activation_rate_load.mean, s.activation_rate_unload.mean), "");
+    row(
+        "chatter (switches/episode)",
+        pm(&s.chatter_per_episode, 2),
+        "1.0 (β=0.9, σ=0.3)",
+    );
+    row(
+        "activation rate (Slow Mode)",
+        pm(&s.activation_rate, 3),
+        "≈ 0.58–0.60",
+    );
+    row(
+        "  loading / unloading",
+        format!(
+            "{:.3} / {:.3}",
+            s.activation_rate_load.mean, s.activation_rate_unload.mean
+        ),
+        "",
+    );
     row("mean return", pm(&s.mean_return, 1), "");
     if let Some(f) = &s.full_ensemble {
         row("  Full Ensemble mean return", pm(&f.mean_return, 1), "");
@@ -262,18 +288,32 @@ fn print_table(s: &Summary, files: &[PathBuf]) {
         row("compute savings vs Full Ensemble", pm(c, 3), "≈ 0.40");
     }
     row("failure rate", pm(&s.failure_rate, 3), "");
-    row("OOD variance increase", pm(&s.ood_variance_increase, 2), "+0.57 ± 0.12");
+    row(
+        "OOD variance increase",
+        pm(&s.ood_variance_increase, 2),
+        "+0.57 ± 0.12",
+    );
     row(
         "survival margin analytic / measured",
         format!(
             "{} / {}",
-            s.survival_margin_analytic.map_or("-".into(), |m| m.to_string()),
-            s.survival_margin_measured.map_or("-".into(), |m| format!("{m:.2}"))
+            s.survival_margin_analytic
+                .map_or("-".into(), |m| m.to_string()),
+            s.survival_margin_measured
+                .map_or("-".into(), |m| format!("{m:.2}"))
         ),
         "7",
     );
-    row("buffer mean level at end", pm(&s.buffer_mean_difficulty_at_end, 2), "≈ 11.5 (g)");
-    row("L-layer return at nominal", pm(&s.pretrain.l_layer_nominal_return, 1), "> 480");
+    row(
+        "buffer mean level at end",
+        pm(&s.buffer_mean_difficulty_at_end, 2),
+        "≈ 11.5 (g)",
+    );
+    row(
+        "L-layer return at nominal",
+        pm(&s.pretrain.l_layer_nominal_return, 1),
+        "> 480",
+    );
     println!("\nwritten:");
     for f in files {
         println!("  {}", f.display());
@@ -304,10 +344,10 @@ fn run_sweep(a: &SweepArgs) -> Result<()> {
     });
     let bar = Bar(Mutex::new(None));
     let o = rsca_lab::sweep::run(&c, &out, &bar)?;
-    if let Ok(g) = bar.0.lock() {
-        if let Some(pb) = g.as_ref() {
-            pb.finish_and_clear();
-        }
+    if let Ok(g) = bar.0.lock()
+        && let Some(pb) = g.as_ref()
+    {
+        pb.finish_and_clear();
     }
     let timing = std::fs::read_to_string(out.join("timing.json")).unwrap_or_default();
     let wall: Option<f64> = serde_json::from_str::<serde_json::Value>(&timing)

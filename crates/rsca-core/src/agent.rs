@@ -263,9 +263,8 @@ impl RscaAgent {
         if !action.is_discrete() && config.box_candidates == 0 {
             return Err(AgentError::Config("box_candidates must be >= 1".into()));
         }
-        if !(config.candidate_noise >= 0.0 && config.candidate_noise.is_finite())
-            || !(config.obs_noise >= 0.0 && config.obs_noise.is_finite())
-        {
+        let ok = |x: f32| x >= 0.0 && x.is_finite();
+        if !ok(config.candidate_noise) || !ok(config.obs_noise) {
             return Err(AgentError::Config(
                 "candidate_noise and obs_noise must be finite and >= 0".into(),
             ));
@@ -275,12 +274,12 @@ impl RscaAgent {
                 "entropy gating needs the distilled (mlp) L-layer: it gates on H(pi_L(.|s))".into(),
             ));
         }
-        if let LPolicy::Mlp(p) = &policy {
-            if p.action_space() != &action {
-                return Err(AgentError::Config(
-                    "L-layer action space differs from the agent's".into(),
-                ));
-            }
+        if let LPolicy::Mlp(p) = &policy
+            && p.action_space() != &action
+        {
+            return Err(AgentError::Config(
+                "L-layer action space differs from the agent's".into(),
+            ));
         }
         let gate = Gate::new(config.gate.clone())?;
         let planner = Planner::new(config.planner.clone(), action.clone(), config.task, obs_dim)?;
@@ -404,7 +403,11 @@ impl RscaAgent {
         self.counters.steps += 1;
         let mut train_us = 0.0;
         let mut trained = false;
-        if self.config.online_training && self.counters.steps % self.config.train_every as u64 == 0
+        if self.config.online_training
+            && self
+                .counters
+                .steps
+                .is_multiple_of(self.config.train_every as u64)
         {
             let tt = Instant::now();
             self.ensemble

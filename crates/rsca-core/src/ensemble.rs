@@ -455,8 +455,8 @@ impl Ensemble {
             x[..o].copy_from_slice(tr.obs);
             self.action.encode_into(tr.action, &mut x[o..]);
             let y = &mut t.y[row * n_out..(row + 1) * n_out];
-            for d in 0..o {
-                y[d] = tr.next_obs[d] - tr.obs[d];
+            for ((y, n), s) in y.iter_mut().zip(tr.next_obs).zip(tr.obs) {
+                *y = n - s;
             }
             if self.learned_reward {
                 y[o] = tr.reward;
@@ -743,5 +743,145 @@ impl Ensemble {
     /// Replaces member `k`'s network (tests: identical members must give U = 0).
     pub fn set_network(&mut self, k: usize, net: Mlp) {
         self.members[k] = net;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    /// Linear toy dynamics s' = s + 0.1·a·[1, 100] with a ∈ {0, 1}: Δs has very different
+    /// scales per dimension, which standardisation must remove.
+    fn toy_data(n: usize) -> Replay {
+        let mut r = Replay::new(n, 2, 1).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..n {
+            let s = [
+                rng.random_range(-1.0..1.0f32),
+                rng.random_range(-1.0..1.0f32),
+            ];
+            let a = rng.random_range(0..2) as f32;
+            let next = [s[0] + 0.1 * a + 0.01 * s[1], s[1] + 10.0 * a - 0.5 * s[0]];
+            r.push(&s, &[a], &next, 0.0, false, 1.0).unwrap();
+        }
+        r
+    }
+
+    fn small_cfg() -> EnsembleConfig {
+        EnsembleConfig {
+            max_epochs: 30,
+            hidden: vec![32, 32],
+            lr: 3e-3,
+            ..EnsembleConfig::default()
+        }
+    }
+
+    #[test]
+    fn identical_members_have_zero_uncertainty() {
+        let mut e = Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, small_cfg()).unwrap();
+        let net = e.networks()[0].clone();
+        for k in 1..e.members() {
+            e.set_network(k, net.clone());
+        }
+        let mut s = EnsembleScratch::new();
+        assert_eq!(e.uncertainty(&[0.3, -0.2], &[0.0, 1.0], 2, &mut s), 0.0);
+    }
+
+    #[test]
+    fn uncertainty_is_eq6_and_grows_with_disagreement() {
+        let mut e = Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, small_cfg()).unwrap();
+        e.fit(&toy_data(2000)).unwrap();
+        let base = e.networks()[0].clone();
+        for k in 1..e.members() {
+            e.set_network(k, base.clone());
+        }
+        let mut s = EnsembleScratch::new();
+        let kk = e.members() as f64;
+        let mut last = 0.0;
+        for delta in [0.1f32, 0.5, 1.0, 2.0] {
+            // Member 0's prediction of output dim 1 moves by δ (standardised units).
+            let mut net = base.clone();
+            let l = net.layers_mut().last_mut().unwrap();
+            l.b[1] += delta;
+            e.set_network(0, net);
+            let u = e.uncertainty(&[0.1, 0.2], &[1.0], 1, &mut s);
+            // Population variance of {δ, 0, 0, 0, 0}: δ²(K−1)/K²; the norm of (0, var) is var.
+            let want = (delta as f64).powi(2) * (kk - 1.0) / (kk * kk);
+            assert!(
+                (u - want).abs() < 1e-5 * want.max(1e-3),
+                "δ={delta}: {u} vs {want}"
+            );
+            assert!(u > last);
+            last = u;
+        }
+    }
+
+    #[test]
+    fn standardisation_is_fixed_by_fit_and_applied() {
+        let mut e = Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, small_cfg()).unwrap();
+        let data = toy_data(4000);
+        e.fit(&data).unwrap();
+        let n = e.normaliser();
+        // Δs[1] = 10·a − 0.5·s0 with a ~ Bernoulli(½): std ≈ sqrt(25 + 0.25/3) ≈ 5.01.
+        assert!((n.out_std[1] - 5.01).abs() < 0.2, "{:?}", n.out_std);
+        assert!((n.out_mean[1] - 5.0).abs() < 0.3);
+        // One-hot inputs: mean ½, std ½.
+        assert!((n.in_mean[2] - 0.5).abs() < 0.03 && (n.in_std[2] - 0.5).abs() < 0.01);
+        // The fit predicts held-out Δs well in standardised units.
+        assert!(e.standardized_mse(&toy_data(500)).unwrap() < 0.02);
+        // Raw U = standardised variances × σ² (only dim 1 disagrees here).
+        let base = e.networks()[0].clone();
+        for k in 1..e.members() {
+            e.set_network(k, base.clone());
+        }
+        let mut net = base.clone();
+        net.layers_mut().last_mut().unwrap().b[1] += 1.0;
+        e.set_network(0, net);
+        let mut s = EnsembleScratch::new();
+        let u_std = e.uncertainty(&[0.0, 0.0], &[0.0], 1, &mut s);
+        let mut raw = e.clone();
+        raw.config.uncertainty_space = UncertaintySpace::Raw;
+        let u_raw = raw.uncertainty(&[0.0, 0.0], &[0.0], 1, &mut s);
+        let s2 = (e.normaliser().out_std[1] as f64).powi(2);
+        assert!((u_raw / u_std - s2).abs() < 1e-3 * s2);
+    }
+
+    #[test]
+    fn online_update_follows_the_lr_schedule_and_changes_weights() {
+        let mut e = Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, small_cfg()).unwrap();
+        let data = toy_data(1500);
+        e.fit(&data).unwrap();
+        assert!((e.online_lr(0) - 3e-3).abs() < 1e-9);
+        assert!((e.online_lr(100) as f64 - 3e-3 * 0.99).abs() < 1e-9);
+        assert!((e.online_lr(1000) as f64 - 3e-3 * 0.99f64.powi(10)).abs() < 1e-9);
+        let before = e.networks()[0].clone();
+        e.online_update(&data, 10).unwrap();
+        assert_ne!(&before, &e.networks()[0]);
+        assert_eq!(e.online_updates(), 1);
+    }
+
+    #[test]
+    fn fit_is_deterministic_and_errors_are_typed() {
+        let data = toy_data(600);
+        let mut a = Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, small_cfg()).unwrap();
+        let mut b = Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, small_cfg()).unwrap();
+        assert_eq!(a.fit(&data).unwrap(), b.fit(&data).unwrap());
+        assert_eq!(a, b);
+        let cfg = EnsembleConfig {
+            members: 0,
+            ..EnsembleConfig::default()
+        };
+        assert_eq!(
+            Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, cfg).unwrap_err(),
+            EnsembleError::NoMembers
+        );
+        let wrong = Replay::new(10, 3, 1).unwrap();
+        assert!(matches!(a.fit(&wrong), Err(EnsembleError::Dims { .. })));
+        let tiny = toy_data(3);
+        assert!(matches!(
+            a.fit(&tiny),
+            Err(EnsembleError::TooLittleData { .. })
+        ));
     }
 }

@@ -154,7 +154,9 @@ impl GateConfig {
         if !(self.k > 0.0 && self.k.is_finite()) {
             return Err(GateError::Slope(self.k));
         }
-        if !(self.schmitt_off < self.schmitt_on) || !self.schmitt_on.is_finite() {
+        if self.schmitt_off.partial_cmp(&self.schmitt_on) != Some(std::cmp::Ordering::Less)
+            || !self.schmitt_on.is_finite()
+        {
             return Err(GateError::Schmitt {
                 off: self.schmitt_off,
                 on: self.schmitt_on,

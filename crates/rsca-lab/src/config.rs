@@ -205,10 +205,10 @@ impl SweepConfig {
             let mut v: Vec<f64> = (0..=n)
                 .map(|i| ((lo + i as f64 * step) * 1e9).round() / 1e9)
                 .collect();
-            if let Some(last) = v.last_mut() {
-                if (*last - hi).abs() < step * 0.5 {
-                    *last = hi;
-                }
+            if let Some(last) = v.last_mut()
+                && (*last - hi).abs() < step * 0.5
+            {
+                *last = hi;
             }
             v
         };
@@ -219,7 +219,9 @@ impl SweepConfig {
             return Err(ConfigError::Levels("levels must be finite and > 0".into()));
         }
         if levels.windows(2).any(|w| w[1] <= w[0]) {
-            return Err(ConfigError::Levels("levels must be strictly increasing".into()));
+            return Err(ConfigError::Levels(
+                "levels must be strictly increasing".into(),
+            ));
         }
         Ok(levels)
     }
@@ -232,10 +234,14 @@ impl SweepConfig {
             return Err(ConfigError::Invalid("seeds must be >= 1".into()));
         }
         if self.episodes_per_level == 0 {
-            return Err(ConfigError::Invalid("episodes_per_level must be >= 1".into()));
+            return Err(ConfigError::Invalid(
+                "episodes_per_level must be >= 1".into(),
+            ));
         }
         if self.max_episode_steps == Some(0) {
-            return Err(ConfigError::Invalid("max_episode_steps must be >= 1".into()));
+            return Err(ConfigError::Invalid(
+                "max_episode_steps must be >= 1".into(),
+            ));
         }
         if self.pretrain.transitions < 20 {
             return Err(ConfigError::Invalid(
@@ -243,10 +249,14 @@ impl SweepConfig {
             ));
         }
         if self.pretrain.distill_steps == 0 {
-            return Err(ConfigError::Invalid("pretrain.distill_steps must be >= 1".into()));
+            return Err(ConfigError::Invalid(
+                "pretrain.distill_steps must be >= 1".into(),
+            ));
         }
         let a = &self.agent;
-        a.gate.validate().map_err(|e| ConfigError::Agent(e.to_string()))?;
+        a.gate
+            .validate()
+            .map_err(|e| ConfigError::Agent(e.to_string()))?;
         a.planner
             .validate()
             .map_err(|e| ConfigError::Agent(e.to_string()))?;
@@ -262,7 +272,9 @@ impl SweepConfig {
             ));
         }
         if !(a.obs_noise >= 0.0 && a.obs_noise.is_finite()) {
-            return Err(ConfigError::Agent("obs_noise must be finite and >= 0".into()));
+            return Err(ConfigError::Agent(
+                "obs_noise must be finite and >= 0".into(),
+            ));
         }
         Ok(())
     }
@@ -272,12 +284,12 @@ impl SweepConfig {
     pub fn quick(mut self) -> Self {
         self.seeds = 2;
         let d = env_defaults(&self.env).ok();
-        if self.levels.is_none() {
-            if let Some(d) = d {
-                let lo = self.level_min.unwrap_or(d.level_min);
-                let hi = self.level_max.unwrap_or(d.level_max);
-                self.level_step = Some((hi - lo) / 4.0);
-            }
+        if self.levels.is_none()
+            && let Some(d) = d
+        {
+            let lo = self.level_min.unwrap_or(d.level_min);
+            let hi = self.level_max.unwrap_or(d.level_max);
+            self.level_step = Some((hi - lo) / 4.0);
         }
         self.episodes_per_level = 1;
         self.max_episode_steps = Some(200);
@@ -320,8 +332,11 @@ mod tests {
         let mut c = SweepConfig::default();
         c.agent.ensemble.members = 0;
         assert!(matches!(c.resolved(), Err(ConfigError::Agent(m)) if m.contains("member")));
-        let mut c = SweepConfig::default();
-        c.task = Some(Task::Hopper); // CartPole's 4 observations are not Hopper's 11
+        // CartPole's 4 observations are not Hopper's 11.
+        let c = SweepConfig {
+            task: Some(Task::Hopper),
+            ..SweepConfig::default()
+        };
         assert!(matches!(c.resolved(), Err(ConfigError::Agent(m)) if m.contains("obs_dim")));
         let c = SweepConfig {
             env: "Nope-v0".into(),

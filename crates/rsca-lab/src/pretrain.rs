@@ -75,7 +75,14 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     while data.len() < n {
         random_action(&space, &mut rng, &mut a);
         let out = env.step(&a, &mut next)?;
-        data.push(&obs, &a, &next, out.reward as f32, out.terminated, env.difficulty())?;
+        data.push(
+            &obs,
+            &a,
+            &next,
+            out.reward as f32,
+            out.terminated,
+            env.difficulty(),
+        )?;
         t += 1;
         if out.terminated || out.truncated || t >= cap {
             env.reset(None, &mut obs);
@@ -88,11 +95,21 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     // 2. Ensemble fit with early stopping.
     let mut ens_cfg = config.agent.ensemble.clone();
     ens_cfg.seed = ens_cfg.seed.wrapping_add(seed.wrapping_mul(1000));
-    let mut ensemble = Ensemble::new(o, space.clone(), config.agent.task.needs_learned_reward(), ens_cfg)?;
+    let mut ensemble = Ensemble::new(
+        o,
+        space.clone(),
+        config.agent.task.needs_learned_reward(),
+        ens_cfg,
+    )?;
     let fit = ensemble.fit(&data)?;
 
     // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger).
-    let mut planner = Planner::new(config.agent.planner.clone(), space.clone(), config.agent.task, o)?;
+    let mut planner = Planner::new(
+        config.agent.planner.clone(),
+        space.clone(),
+        config.agent.task,
+        o,
+    )?;
     let mut scratch = EnsembleScratch::new();
     let mut pol_scratch = PolicyScratch::new();
     let (mut xs, mut ys) = (Vec::new(), Vec::new());
@@ -103,7 +120,10 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     for round in 0..=config.pretrain.dagger_rounds {
         let mut steps = 0;
         let mut returns = Vec::new();
-        env.reset(Some(seed.wrapping_mul(7919).wrapping_add(round as u64)), &mut obs);
+        env.reset(
+            Some(seed.wrapping_mul(7919).wrapping_add(round as u64)),
+            &mut obs,
+        );
         planner.reset();
         let (mut ep_ret, mut ep_t) = (0.0, 0);
         while steps < config.pretrain.distill_steps {
@@ -111,7 +131,14 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
                 Some(p) => p.act(&obs, &mut pol_scratch, &mut l_guess),
                 None => random_action(&space, &mut rng, &mut l_guess),
             }
-            planner.plan(&ensemble, &mut scratch, &obs, &l_guess, &mut rng, &mut cem_a);
+            planner.plan(
+                &ensemble,
+                &mut scratch,
+                &obs,
+                &l_guess,
+                &mut rng,
+                &mut cem_a,
+            );
             xs.extend_from_slice(&obs);
             ys.extend_from_slice(&cem_a);
             let act = if current.is_some() { &l_guess } else { &cem_a };
@@ -134,7 +161,14 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
         if round == 0 {
             cem_return = returns.iter().sum::<f64>() / returns.len() as f64;
         }
-        let p = policy::distill(&xs, &ys, o, &space, &config.pretrain.distill, seed.wrapping_add(round as u64))?;
+        let p = policy::distill(
+            &xs,
+            &ys,
+            o,
+            &space,
+            &config.pretrain.distill,
+            seed.wrapping_add(round as u64),
+        )?;
         current = Some(p);
     }
     let policy = current.ok_or_else(|| LabError::Invalid("no distillation round ran".into()))?;
@@ -143,7 +177,10 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     let mut total = 0.0;
     let episodes = config.pretrain.eval_episodes.max(1);
     for e in 0..episodes {
-        env.reset(Some(seed.wrapping_mul(31).wrapping_add(100 + e as u64)), &mut obs);
+        env.reset(
+            Some(seed.wrapping_mul(31).wrapping_add(100 + e as u64)),
+            &mut obs,
+        );
         let mut t = 0;
         loop {
             policy.act(&obs, &mut pol_scratch, &mut a);

@@ -178,7 +178,11 @@ fn percentile(v: &mut [f32], q: f64) -> f64 {
 }
 
 /// The loading curve and the unloading curve (re-ordered ascending) of one value.
-fn curves(r: &RunRecord, n: usize, f: impl Fn(&crate::protocol::LevelRecord) -> f64) -> (Vec<f64>, Vec<f64>) {
+fn curves(
+    r: &RunRecord,
+    n: usize,
+    f: impl Fn(&crate::protocol::LevelRecord) -> f64,
+) -> (Vec<f64>, Vec<f64>) {
     let load: Vec<f64> = r.levels[..n].iter().map(&f).collect();
     let mut unload: Vec<f64> = r.levels[n..].iter().map(&f).collect();
     unload.reverse();
@@ -186,8 +190,13 @@ fn curves(r: &RunRecord, n: usize, f: impl Fn(&crate::protocol::LevelRecord) -> 
 }
 
 fn totals(r: &RunRecord, phase: Option<Phase>, threshold: f64) -> (f64, f64, f64, f64) {
-    let (mut slow, mut dec, mut fails, mut eps, mut ret, mut sw) = (0usize, 0usize, 0usize, 0usize, 0.0, 0usize);
-    for l in r.levels.iter().filter(|l| phase.is_none_or(|p| p == l.phase)) {
+    let (mut slow, mut dec, mut fails, mut eps, mut ret, mut sw) =
+        (0usize, 0usize, 0usize, 0usize, 0.0, 0usize);
+    for l in r
+        .levels
+        .iter()
+        .filter(|l| phase.is_none_or(|p| p == l.phase))
+    {
         dec += l.decisions;
         for e in &l.episodes {
             slow += e.slow_proposed;
@@ -215,7 +224,8 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
     let (mut act, mut act_l, mut act_u) = (vec![], vec![], vec![]);
     let (mut fail, mut fail_l, mut fail_u) = (vec![], vec![], vec![]);
     let (mut ret, mut chat, mut hc, mut decs) = (vec![], vec![], vec![], vec![]);
-    let (mut ood, mut u_in, mut u_out, mut buf_end, mut lag) = (vec![], vec![], vec![], vec![], vec![]);
+    let (mut ood, mut u_in, mut u_out, mut buf_end, mut lag) =
+        (vec![], vec![], vec![], vec![], vec![]);
     let mut load_mean = vec![0.0; n];
     let mut unload_mean = vec![0.0; n];
     for r in &rec.main {
@@ -243,7 +253,11 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         u_in.push(ui);
         u_out.push(uo);
         ood.push(metrics::ood_variance_increase(&[ui], &[uo]).unwrap_or(f64::NAN));
-        let end = r.levels.last().map(|l| l.buffer_mean_difficulty).unwrap_or(f64::NAN);
+        let end = r
+            .levels
+            .last()
+            .map(|l| l.buffer_mean_difficulty)
+            .unwrap_or(f64::NAN);
         buf_end.push(end);
         lag.push((end - rec.levels[0]) / rec.levels[0]);
     }
@@ -274,11 +288,17 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         }
         None => (None, None, None),
     };
-    let measured = rec.main.first().and_then(|r| r.trace.as_ref()).and_then(|t| {
-        let raw: Vec<f64> = t.alpha_raw.iter().map(|&x| x as f64).collect();
-        let a: Vec<f64> = t.alpha.iter().map(|&x| x as f64).collect();
-        metrics::survival_margin_measured(&raw, &a, c.agent.gate.tau).ok().flatten()
-    });
+    let measured = rec
+        .main
+        .first()
+        .and_then(|r| r.trace.as_ref())
+        .and_then(|t| {
+            let raw: Vec<f64> = t.alpha_raw.iter().map(|&x| x as f64).collect();
+            let a: Vec<f64> = t.alpha.iter().map(|&x| x as f64).collect();
+            metrics::survival_margin_measured(&raw, &a, c.agent.gate.tau)
+                .ok()
+                .flatten()
+        });
     let p = &rec.pretrain;
     let mean_of = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len().max(1) as f64;
     Summary {
@@ -311,7 +331,11 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         ood_variance_increase: Stat::of(ood),
         u_nominal: Stat::of(u_in),
         u_max_level: Stat::of(u_out),
-        survival_margin_analytic: metrics::survival_margin_analytic(c.agent.gate.beta, c.agent.gate.tau).ok(),
+        survival_margin_analytic: metrics::survival_margin_analytic(
+            c.agent.gate.beta,
+            c.agent.gate.tau,
+        )
+        .ok(),
         survival_margin_measured: measured,
         buffer_mean_difficulty_at_end: Stat::of(buf_end),
         buffer_lag_at_end: Stat::of(lag),
@@ -320,7 +344,9 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
             ensemble_val_mse: Stat::of(p.iter().map(|r| mean_of(&r.fit.val_mse)).collect()),
             ensemble_epochs: Stat::of(
                 p.iter()
-                    .map(|r| r.fit.epochs.iter().sum::<usize>() as f64 / r.fit.epochs.len().max(1) as f64)
+                    .map(|r| {
+                        r.fit.epochs.iter().sum::<usize>() as f64 / r.fit.epochs.len().max(1) as f64
+                    })
                     .collect(),
             ),
             cem_nominal_return: Stat::of(p.iter().map(|r| r.cem_nominal_return).collect()),
@@ -386,7 +412,12 @@ fn level_rows(variant: &'static str, runs: &[RunRecord], threshold: f64) -> Vec<
         .collect()
 }
 
-fn band(label: &str, rows: &[&LevelRow], mean: impl Fn(&LevelRow) -> f64, sem: impl Fn(&LevelRow) -> f64) -> Band {
+fn band(
+    label: &str,
+    rows: &[&LevelRow],
+    mean: impl Fn(&LevelRow) -> f64,
+    sem: impl Fn(&LevelRow) -> f64,
+) -> Band {
     let mut rs: Vec<&&LevelRow> = rows.iter().collect();
     rs.sort_by(|a, b| a.level.total_cmp(&b.level));
     Band {
@@ -416,17 +447,29 @@ pub fn write(rec: &SweepRecords, out: &Path) -> Result<SweepOutput, LabError> {
     }
     let mut w = csv::Writer::from_writer(Vec::new());
     for r in &rows {
-        w.serialize(r).map_err(|e| LabError::Invalid(e.to_string()))?;
+        w.serialize(r)
+            .map_err(|e| LabError::Invalid(e.to_string()))?;
     }
-    let bytes = w.into_inner().map_err(|e| LabError::Invalid(e.to_string()))?;
+    let bytes = w
+        .into_inner()
+        .map_err(|e| LabError::Invalid(e.to_string()))?;
     files.push(put("levels.csv", &String::from_utf8_lossy(&bytes))?);
 
     let summary = summarise(rec);
-    let json = serde_json::to_string_pretty(&summary).map_err(|e| LabError::Invalid(e.to_string()))?;
+    let json =
+        serde_json::to_string_pretty(&summary).map_err(|e| LabError::Invalid(e.to_string()))?;
     files.push(put("summary.json", &(json + "\n"))?);
 
-    let mut plan: Vec<f32> = rec.main.iter().flat_map(|r| r.plan_us.iter().copied()).collect();
-    let mut step: Vec<f32> = rec.main.iter().flat_map(|r| r.step_us.iter().copied()).collect();
+    let mut plan: Vec<f32> = rec
+        .main
+        .iter()
+        .flat_map(|r| r.plan_us.iter().copied())
+        .collect();
+    let mut step: Vec<f32> = rec
+        .main
+        .iter()
+        .flat_map(|r| r.step_us.iter().copied())
+        .collect();
     let timing = Timing {
         wall_time_s: rec.wall_seconds,
         pretrain_s: rec.pretrain_seconds,
@@ -441,7 +484,9 @@ pub fn write(rec: &SweepRecords, out: &Path) -> Result<SweepOutput, LabError> {
 
     // Plots.
     let main_rows = |phase: &str, variant: &str| -> Vec<&LevelRow> {
-        rows.iter().filter(|r| r.phase == phase && r.variant == variant).collect()
+        rows.iter()
+            .filter(|r| r.phase == phase && r.variant == variant)
+            .collect()
     };
     let (load, unload) = (main_rows("load", "rsca"), main_rows("unload", "rsca"));
     let x_label = level_label(&c.env);
@@ -454,43 +499,101 @@ pub fn write(rec: &SweepRecords, out: &Path) -> Result<SweepOutput, LabError> {
         &p,
         &title,
         x_label,
-        &band("loading", &load, |r| r.activation_mean, |r| r.activation_sem),
-        &band("unloading", &unload, |r| r.activation_mean, |r| r.activation_sem),
-        summary.hysteresis_area.mean.is_finite().then_some(summary.hysteresis_area.mean),
+        &band(
+            "loading",
+            &load,
+            |r| r.activation_mean,
+            |r| r.activation_sem,
+        ),
+        &band(
+            "unloading",
+            &unload,
+            |r| r.activation_mean,
+            |r| r.activation_sem,
+        ),
+        summary
+            .hysteresis_area
+            .mean
+            .is_finite()
+            .then_some(summary.hysteresis_area.mean),
     )?;
     files.push(p);
 
     let mut ret_series = vec![
         band("RSCA loading", &load, |r| r.return_mean, |r| r.return_sem),
-        band("RSCA unloading", &unload, |r| r.return_mean, |r| r.return_sem),
+        band(
+            "RSCA unloading",
+            &unload,
+            |r| r.return_mean,
+            |r| r.return_sem,
+        ),
     ];
     let mut u_series = vec![
         band("U loading", &load, |r| r.u_mean, |r| r.u_sem),
         band("U unloading", &unload, |r| r.u_mean, |r| r.u_sem),
     ];
     if rec.full.is_some() {
-        let (fl, fu) = (main_rows("load", "full_ensemble"), main_rows("unload", "full_ensemble"));
-        ret_series.push(band("Full Ensemble loading", &fl, |r| r.return_mean, |r| r.return_sem));
-        ret_series.push(band("Full Ensemble unloading", &fu, |r| r.return_mean, |r| r.return_sem));
-        u_series.push(band("U Full Ensemble loading", &fl, |r| r.u_mean, |r| r.u_sem));
+        let (fl, fu) = (
+            main_rows("load", "full_ensemble"),
+            main_rows("unload", "full_ensemble"),
+        );
+        ret_series.push(band(
+            "Full Ensemble loading",
+            &fl,
+            |r| r.return_mean,
+            |r| r.return_sem,
+        ));
+        ret_series.push(band(
+            "Full Ensemble unloading",
+            &fu,
+            |r| r.return_mean,
+            |r| r.return_sem,
+        ));
+        u_series.push(band(
+            "U Full Ensemble loading",
+            &fl,
+            |r| r.u_mean,
+            |r| r.u_sem,
+        ));
     }
     let p = out.join("returns.png");
-    plot::lines_png(&p, &format!("{} return per episode", c.env), x_label, "return", &ret_series, None)?;
+    plot::lines_png(
+        &p,
+        &format!("{} return per episode", c.env),
+        x_label,
+        "return",
+        &ret_series,
+        None,
+    )?;
     files.push(p);
     let p = out.join("uncertainty.png");
-    plot::lines_png(&p, &format!("{} ensemble uncertainty U(s)", c.env), x_label, "U(s)", &u_series, None)?;
+    plot::lines_png(
+        &p,
+        &format!("{} ensemble uncertainty U(s)", c.env),
+        x_label,
+        "U(s)",
+        &u_series,
+        None,
+    )?;
     files.push(p);
 
     if let Some(t) = rec.main.first().and_then(|r| r.trace.as_ref()) {
         let stride = (t.alpha.len() / 4000).max(1);
-        let pick = |v: &[f32]| -> Vec<f64> { v.iter().step_by(stride).map(|&x| x as f64).collect() };
+        let pick =
+            |v: &[f32]| -> Vec<f64> { v.iter().step_by(stride).map(|&x| x as f64).collect() };
         let p = out.join("alpha_trace.png");
         plot::trace_png(
             &p,
-            &format!("alpha over the sweep (seed {}, every {stride}th step)", c.first_seed),
+            &format!(
+                "alpha over the sweep (seed {}, every {stride}th step)",
+                c.first_seed
+            ),
             "step / stride",
             "alpha",
-            &[("alpha_t".to_string(), pick(&t.alpha)), ("alpha_raw".to_string(), pick(&t.alpha_raw))],
+            &[
+                ("alpha_t".to_string(), pick(&t.alpha)),
+                ("alpha_raw".to_string(), pick(&t.alpha_raw)),
+            ],
             &[("0.5".to_string(), 0.5)],
         )?;
         files.push(p);

@@ -99,7 +99,10 @@ fn agent_for(
 }
 
 /// Runs the sweep protocol for every seed and returns the raw records.
-pub fn run_records(config: &SweepConfig, progress: &dyn Progress) -> Result<SweepRecords, LabError> {
+pub fn run_records(
+    config: &SweepConfig,
+    progress: &dyn Progress,
+) -> Result<SweepRecords, LabError> {
     let t0 = Instant::now();
     let config = config.resolved()?;
     let levels = config.level_list()?;
@@ -112,7 +115,9 @@ pub fn run_records(config: &SweepConfig, progress: &dyn Progress) -> Result<Swee
     let per_run = 2 * levels.len() as u64;
     let pre_units = per_run; // pre-training weighs about one sweep's worth of levels
     progress.start(config.seeds as u64 * (pre_units + per_run * variants.len() as u64));
-    let seeds: Vec<u64> = (0..config.seeds as u64).map(|i| config.first_seed + i).collect();
+    let seeds: Vec<u64> = (0..config.seeds as u64)
+        .map(|i| config.first_seed + i)
+        .collect();
 
     let pre: Vec<Pretrained> = seeds
         .par_iter()
@@ -177,7 +182,11 @@ pub fn run_records(config: &SweepConfig, progress: &dyn Progress) -> Result<Swee
 
 /// Runs the sweep and writes `config.toml`, `levels.csv`, `summary.json`, `timing.json` and
 /// the PNG plots into `out`.
-pub fn run(config: &SweepConfig, out: &Path, progress: &dyn Progress) -> Result<SweepOutput, LabError> {
+pub fn run(
+    config: &SweepConfig,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<SweepOutput, LabError> {
     let records = run_records(config, progress)?;
     results::write(&records, out)
 }
