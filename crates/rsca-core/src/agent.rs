@@ -550,3 +550,141 @@ impl RscaAgent {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::LinearPolicy;
+
+    fn cartpole_agent(gate: GateKind, seed: u64) -> RscaAgent {
+        let space = ActionSpace::Discrete { n: 2 };
+        let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
+        // Push right iff θ + 0.3·θ̇ > 0: logits (−z, +z).
+        let w = vec![0.0, 0.0, -1.0, -0.3, 0.0, 0.0, 1.0, 0.3];
+        let pol = LPolicy::Linear(LinearPolicy::new(w, vec![0.0; 2], 4, space.clone()).unwrap());
+        let mut cfg = AgentConfig {
+            seed,
+            ..AgentConfig::default()
+        };
+        cfg.gate.kind = gate;
+        RscaAgent::new(cfg, 4, space, ens, pol).unwrap()
+    }
+
+    fn input(obs: &[f32]) -> StepInput<'_> {
+        StepInput {
+            obs,
+            reward: 1.0,
+            terminated: false,
+            truncated: false,
+            difficulty: 9.8,
+            client_action: None,
+        }
+    }
+
+    #[test]
+    fn bookkeeping_training_and_done() {
+        let mut a = cartpole_agent(GateKind::AlwaysFast, 0);
+        assert_eq!(a.step(&input(&[0.0; 4])), Err(AgentError::NoEpisode));
+        let d = a.reset(&[0.0, 0.0, 0.05, 0.0], None).unwrap();
+        assert_eq!(d.action(), &[1.0]);
+        assert_eq!(d.mode, Mode::Fast);
+        for t in 1..=25u64 {
+            let d = a.step(&input(&[0.0, 0.0, -0.05, 0.0])).unwrap();
+            assert_eq!(d.action(), &[0.0]);
+            assert_eq!(d.trained, t % 10 == 0, "step {t}");
+        }
+        assert_eq!(a.replay().len(), 25);
+        assert_eq!(a.counters().online_updates, 2);
+        // The first stored transition starts from the reset observation with its action.
+        let first = a.replay().get(0).unwrap();
+        assert_eq!(first.obs, &[0.0, 0.0, 0.05, 0.0]);
+        assert_eq!(first.action, &[1.0]);
+        assert_eq!(first.difficulty, 9.8);
+        let end = a
+            .step(&StepInput {
+                terminated: true,
+                ..input(&[0.0; 4])
+            })
+            .unwrap();
+        assert!(end.done);
+        assert!(a.replay().get(25).unwrap().terminated);
+        assert_eq!(a.step(&input(&[0.0; 4])), Err(AgentError::NoEpisode));
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors() {
+        let mut a = cartpole_agent(GateKind::Rsca, 0);
+        assert!(matches!(
+            a.reset(&[0.0; 3], None),
+            Err(AgentError::Space(SpaceError::Length { .. }))
+        ));
+        assert!(matches!(
+            a.reset(&[f32::NAN, 0.0, 0.0, 0.0], None),
+            Err(AgentError::Space(SpaceError::NonFinite { .. }))
+        ));
+        a.reset(&[0.0; 4], None).unwrap();
+        let bad_reward = StepInput {
+            reward: f32::INFINITY,
+            ..input(&[0.0; 4])
+        };
+        assert!(matches!(a.step(&bad_reward), Err(AgentError::Space(_))));
+        assert!(matches!(
+            a.step(&StepInput {
+                client_action: Some(&[5.0]),
+                ..input(&[0.0; 4])
+            }),
+            Err(AgentError::Space(SpaceError::BadDiscrete(..)))
+        ));
+        // Nothing was stored by the rejected steps.
+        assert_eq!(a.replay().len(), 0);
+    }
+
+    #[test]
+    fn bad_setups_are_typed_errors() {
+        let space = ActionSpace::Discrete { n: 2 };
+        let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
+        let wrong_dims = RscaAgent::new(
+            AgentConfig::default(),
+            5,
+            space.clone(),
+            ens.clone(),
+            LPolicy::Client,
+        );
+        assert!(matches!(wrong_dims, Err(AgentError::Task(_))));
+        let mut cfg = AgentConfig::default();
+        cfg.gate.tau = -1.0;
+        assert!(matches!(
+            RscaAgent::new(cfg, 4, space.clone(), ens.clone(), LPolicy::Client),
+            Err(AgentError::Gate(GateError::Tau(_)))
+        ));
+        let mut cfg = AgentConfig::default();
+        cfg.gate.kind = GateKind::Entropy;
+        assert!(matches!(
+            RscaAgent::new(cfg, 4, space.clone(), ens.clone(), LPolicy::Client),
+            Err(AgentError::Config(_))
+        ));
+        let mut a = RscaAgent::new(AgentConfig::default(), 4, space, ens, LPolicy::Client).unwrap();
+        assert_eq!(a.reset(&[0.0; 4], None), Err(AgentError::MissingClientAction));
+        let d = a.reset(&[0.0; 4], Some(&[1.0])).unwrap();
+        assert!(d.mode == Mode::Slow || d.action() == [1.0]);
+    }
+
+    #[test]
+    fn same_seed_same_decisions_and_slow_mode_plans() {
+        let run = |seed| {
+            let mut a = cartpole_agent(GateKind::AlwaysSlow, seed);
+            let mut out = vec![];
+            let mut d = a.reset(&[0.0, 0.0, 0.02, 0.0], None).unwrap();
+            for t in 0..30 {
+                assert_eq!(d.mode, Mode::Slow);
+                assert_eq!(d.plan_iterations, 3);
+                out.push((d.action()[0], d.alpha.to_bits(), d.uncertainty.to_bits()));
+                let x = (t as f32 * 0.37).sin() * 0.05;
+                d = a.step(&input(&[x, 0.0, x, -x])).unwrap();
+            }
+            assert_eq!(a.counters().h_calls, 31);
+            out
+        };
+        assert_eq!(run(3), run(3));
+    }
+}

@@ -273,6 +273,7 @@ struct TrainScratch {
     x: Vec<f32>,
     y: Vec<f32>,
     order: Vec<usize>,
+    rows: Vec<usize>,
     bx: Vec<f32>,
     by: Vec<f32>,
     d_out: Vec<f32>,
@@ -617,7 +618,10 @@ impl Ensemble {
             return Ok(0.0);
         }
         let range = replay.recent(self.config.online_window);
-        let rows: Vec<usize> = (0..range.len()).collect();
+        // Reuse the row list: an online update allocates nothing once warm.
+        let mut rows = std::mem::take(&mut self.train.rows);
+        rows.clear();
+        rows.extend(0..range.len());
         self.gather_raw(replay, range);
         self.standardise_train_buffers();
         let lr = self.online_lr(t);
@@ -627,6 +631,7 @@ impl Ensemble {
                 loss += self.train_epoch(k, &rows, lr);
             }
         }
+        self.train.rows = rows;
         self.online_updates += 1;
         Ok(loss / (self.members.len() * self.config.online_epochs.max(1)) as f32)
     }
