@@ -72,7 +72,7 @@ fn nn_train(c: &mut Criterion) {
             BatchSize::SmallInput,
         )
     });
-    let mut mlp = mlp0.clone();
+    let mlp = mlp0.clone();
     c.bench_function("nn_forward_train_backward_batch64", |b| {
         b.iter(|| {
             grads.zero();

@@ -807,8 +807,9 @@ pub fn log_softmax_in_place(row: &mut [f32]) {
     }
     let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let sum: f32 = row.iter().map(|&v| (v - max).exp()).sum();
-    let shift = max + sum.ln();
-    row.iter_mut().for_each(|v| *v -= shift);
+    // Subtracting max first keeps the result exact-ish for large logits (1000 + 0.4 would not).
+    let lse = sum.ln();
+    row.iter_mut().for_each(|v| *v = (*v - max) - lse);
 }
 
 /// Log-softmax of `row` written to `out` (same length).
