@@ -1,5 +1,7 @@
 //! `rsca bench`: the hot kernels timed in this process on one thread, reported as median and
 //! p99 (hdrhistogram) over `n` runs. Sizes are SPEC's: CEM N=50, E=10, I=3, H=10, K=5.
+//! `plan` uses an ensemble fitted on CartPole data; `plan_hopper` an initialised one of Hopper's
+//! dimensions (obs 11, Box(3)); `uncertainty_m8` uses Hopper's dimensions with 8 candidates.
 
 use std::time::Instant;
 
@@ -64,8 +66,17 @@ fn ensemble(obs: usize, space: &ActionSpace, seed: u64) -> Result<Ensemble> {
     Ok(Ensemble::new(obs, space.clone(), false, cfg)?)
 }
 
-fn plan_entry(n: usize, obs_dim: usize, space: ActionSpace, task: Task) -> Result<Entry> {
-    let ens = ensemble(obs_dim, &space, 0)?;
+fn plan_entry(
+    n: usize,
+    obs_dim: usize,
+    space: ActionSpace,
+    task: Task,
+    fitted: Option<&Replay>,
+) -> Result<Entry> {
+    let mut ens = ensemble(obs_dim, &space, 0)?;
+    if let Some(d) = fitted {
+        ens.fit(d)?;
+    }
     let mut planner = Planner::new(CemConfig::default(), space.clone(), task, obs_dim)?;
     let mut scratch = EnsembleScratch::new();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -126,8 +137,21 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     let cart = ActionSpace::Discrete { n: 2 };
     let hop = ActionSpace::uniform_box(-1.0, 1.0, 3);
     let mut out: Vec<(&str, Entry)> = vec![
-        ("plan", plan_entry(n, 4, cart.clone(), Task::Cartpole)?),
-        ("plan_hopper", plan_entry(n, 11, hop.clone(), Task::Hopper)?),
+        // A fitted ensemble, as in a sweep (trained weights, real normaliser).
+        (
+            "plan",
+            plan_entry(
+                n,
+                4,
+                cart.clone(),
+                Task::Cartpole,
+                Some(&cartpole_data(5000, 9)?),
+            )?,
+        ),
+        (
+            "plan_hopper",
+            plan_entry(n, 11, hop.clone(), Task::Hopper, None)?,
+        ),
         ("uncertainty_m2", uncertainty_entry(n, 4, cart.clone(), 2)?),
         ("uncertainty_m8", uncertainty_entry(n, 11, hop, 8)?),
     ];

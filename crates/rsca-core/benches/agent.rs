@@ -18,8 +18,18 @@ fn ensemble(obs: usize, space: &ActionSpace) -> Ensemble {
 
 fn bench_plan(c: &mut Criterion) {
     for (name, obs_dim, space, task) in [
-        ("plan_cartpole", 4, ActionSpace::Discrete { n: 2 }, Task::Cartpole),
-        ("plan_hopper", 11, ActionSpace::uniform_box(-1.0, 1.0, 3), Task::Hopper),
+        (
+            "plan_cartpole",
+            4,
+            ActionSpace::Discrete { n: 2 },
+            Task::Cartpole,
+        ),
+        (
+            "plan_hopper",
+            11,
+            ActionSpace::uniform_box(-1.0, 1.0, 3),
+            Task::Hopper,
+        ),
     ] {
         let ens = ensemble(obs_dim, &space);
         let mut p = Planner::new(CemConfig::default(), space.clone(), task, obs_dim).unwrap();
@@ -58,7 +68,12 @@ fn bench_online_update(c: &mut Criterion) {
     for _ in 0..1000 {
         let s: [f32; 4] = std::array::from_fn(|_| rng.random_range(-0.2..0.2));
         let a = rng.random_range(0..2) as f32;
-        let n = [s[0] + 0.02 * s[1], s[1] + 0.2 * (a - 0.5), s[2] + 0.02 * s[3], s[3] + 0.3 * s[2]];
+        let n = [
+            s[0] + 0.02 * s[1],
+            s[1] + 0.2 * (a - 0.5),
+            s[2] + 0.02 * s[3],
+            s[3] + 0.3 * s[2],
+        ];
         data.push(&s, &[a], &n, 1.0, false, 9.8).unwrap();
     }
     let mut ens = ensemble(4, &cart);

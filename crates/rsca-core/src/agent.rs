@@ -664,7 +664,10 @@ mod tests {
             Err(AgentError::Config(_))
         ));
         let mut a = RscaAgent::new(AgentConfig::default(), 4, space, ens, LPolicy::Client).unwrap();
-        assert_eq!(a.reset(&[0.0; 4], None), Err(AgentError::MissingClientAction));
+        assert_eq!(
+            a.reset(&[0.0; 4], None),
+            Err(AgentError::MissingClientAction)
+        );
         let d = a.reset(&[0.0; 4], Some(&[1.0])).unwrap();
         assert!(d.mode == Mode::Slow || d.action() == [1.0]);
     }

@@ -749,6 +749,21 @@ impl Adam {
         {
             adam_update(kern, &mut layer.w, &g.dw, &mut m1.dw, &mut v1.dw, &c);
             adam_update(kern, &mut layer.b, &g.db, &mut m1.db, &mut v1.db, &c);
+            // Weight decay drives unused weights towards zero, where Adam's sign-like steps
+            // leave a few of them subnormal. Every multiply with a subnormal operand takes a
+            // microcode assist (~100 cycles per SIMD instruction on x86): 28 such weights made
+            // a CEM plan 2× slower. Flushing them to zero changes values below 1.2e-38 only.
+            flush_subnormals(&mut layer.w);
+            flush_subnormals(&mut layer.b);
+        }
+    }
+}
+
+/// Sets subnormal values to zero (see [`Adam::step`]).
+fn flush_subnormals(v: &mut [f32]) {
+    for x in v.iter_mut() {
+        if x.is_subnormal() {
+            *x = 0.0;
         }
     }
 }

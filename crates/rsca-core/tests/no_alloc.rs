@@ -34,8 +34,13 @@ static GLOBAL: Counting = Counting;
 fn agent(kind: GateKind, space: ActionSpace, obs_dim: usize) -> RscaAgent {
     let ens = Ensemble::new(obs_dim, space.clone(), false, EnsembleConfig::default()).unwrap();
     let rows = space.encoded_dim();
-    let pol = LinearPolicy::new(vec![0.1; rows * obs_dim], vec![0.0; rows], obs_dim, space.clone())
-        .unwrap();
+    let pol = LinearPolicy::new(
+        vec![0.1; rows * obs_dim],
+        vec![0.0; rows],
+        obs_dim,
+        space.clone(),
+    )
+    .unwrap();
     let mut cfg = AgentConfig::default();
     cfg.gate.kind = kind;
     if !space.is_discrete() {
@@ -74,9 +79,10 @@ fn steps_allocate(a: &mut RscaAgent, obs_dim: usize, warm: usize, measured: usiz
 fn steps_do_not_allocate() {
     for kind in [GateKind::AlwaysFast, GateKind::AlwaysSlow, GateKind::Rsca] {
         let mut a = agent(kind, ActionSpace::Discrete { n: 2 }, 4);
-        // 30 warm-up steps include three online updates; 40 measured steps include four.
-        assert_eq!(steps_allocate(&mut a, 4, 30, 40), 0, "{kind:?} CartPole");
+        // Warm = the online window (1,000 transitions) is full, so its buffers have their final
+        // size; the 40 measured steps include four online updates.
+        assert_eq!(steps_allocate(&mut a, 4, 1010, 40), 0, "{kind:?} CartPole");
         let mut h = agent(kind, ActionSpace::uniform_box(-1.0, 1.0, 3), 11);
-        assert_eq!(steps_allocate(&mut h, 11, 30, 40), 0, "{kind:?} Hopper");
+        assert_eq!(steps_allocate(&mut h, 11, 1010, 40), 0, "{kind:?} Hopper");
     }
 }

@@ -160,6 +160,10 @@ pub struct Timing {
     pub plan_median_us: f64,
     /// CEM per Slow-Mode step, µs: 99th percentile
     pub plan_p99_us: f64,
+    /// CEM per step of the Full-Ensemble baseline (plans every step), µs: median
+    pub full_ensemble_plan_median_us: f64,
+    /// … 99th percentile
+    pub full_ensemble_plan_p99_us: f64,
     /// whole agent step, µs: median
     pub step_median_us: f64,
     /// whole agent step, µs: 99th percentile
@@ -470,11 +474,19 @@ pub fn write(rec: &SweepRecords, out: &Path) -> Result<SweepOutput, LabError> {
         .iter()
         .flat_map(|r| r.step_us.iter().copied())
         .collect();
+    let mut full_plan: Vec<f32> = rec
+        .full
+        .iter()
+        .flatten()
+        .flat_map(|r| r.plan_us.iter().copied())
+        .collect();
     let timing = Timing {
         wall_time_s: rec.wall_seconds,
         pretrain_s: rec.pretrain_seconds,
         plan_median_us: percentile(&mut plan, 0.5),
         plan_p99_us: percentile(&mut plan, 0.99),
+        full_ensemble_plan_median_us: percentile(&mut full_plan, 0.5),
+        full_ensemble_plan_p99_us: percentile(&mut full_plan, 0.99),
         step_median_us: percentile(&mut step, 0.5),
         step_p99_us: percentile(&mut step, 0.99),
         threads: rayon::current_num_threads(),
