@@ -1322,9 +1322,15 @@ fn transpose(kern: Kernel, src: &[f32], rows: usize, cols: usize, dst: &mut [f32
     );
     #[cfg(target_arch = "x86_64")]
     {
+        if kern == Kernel::Avx512 && Kernel::Avx512.is_supported() {
+            // SAFETY: both slices hold rows·cols floats (checked above), distinct borrows do not
+            // overlap, and the CPU has AVX-512F.
+            unsafe { x86::transpose_avx512(src.as_ptr(), rows, cols, dst.as_mut_ptr()) };
+            return;
+        }
         if kern != Kernel::Scalar && Kernel::Avx2.is_supported() {
-            // SAFETY: both slices hold rows·cols floats (checked above) and the CPU has AVX.
-            unsafe { x86::transpose_avx(src.as_ptr(), rows, cols, dst.as_mut_ptr()) };
+            // SAFETY: as above; the CPU has AVX.
+            unsafe { x86::transpose_avx(src.as_ptr(), rows, cols, dst.as_mut_ptr(), 0, 0) };
             return;
         }
     }
@@ -1570,6 +1576,12 @@ mod x86 {
     /// not alias the other operands, and the CPU supports AVX-512F.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn gemm_avx512(g: &RawGemm) {
+        // SAFETY: forwarded unchanged.
+        unsafe { gemm_avx512_panel(g) }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn gemm_avx512_panel(g: &RawGemm) {
         let mut j = 0;
         while j < g.n {
             let cols = (g.n - j).min(64);
@@ -1584,39 +1596,15 @@ mod x86 {
                 let mr = if left >= tall { tall } else { left.min(6) };
                 // SAFETY: rows i..i+mr ≤ m and columns j..j+cols ≤ n, within the caller's extents.
                 unsafe {
-                    pick!(
-                        micro512,
-                        (mr, nv),
-                        (g, i, j, last),
+                    pick! {
+                        micro512, (mr, nv), (g, i, j, last),
                         [
-                            (1, 1),
-                            (2, 1),
-                            (3, 1),
-                            (4, 1),
-                            (5, 1),
-                            (6, 1),
-                            (12, 1),
-                            (1, 2),
-                            (2, 2),
-                            (3, 2),
-                            (4, 2),
-                            (5, 2),
-                            (6, 2),
-                            (12, 2),
-                            (1, 3),
-                            (2, 3),
-                            (3, 3),
-                            (4, 3),
-                            (5, 3),
-                            (6, 3),
-                            (1, 4),
-                            (2, 4),
-                            (3, 4),
-                            (4, 4),
-                            (5, 4),
-                            (6, 4),
+                            (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (6, 1), (12, 1), (1, 2),
+                            (2, 2), (3, 2), (4, 2), (5, 2), (6, 2), (12, 2), (1, 3), (2, 3),
+                            (3, 3), (4, 3), (5, 3), (6, 3), (1, 4), (2, 4), (3, 4), (4, 4),
+                            (5, 4), (6, 4),
                         ]
-                    )
+                    }
                 };
                 i += mr;
             }
@@ -1718,37 +1706,17 @@ mod x86 {
                 let mr = (g.m - i).min(6);
                 // SAFETY: rows i..i+mr ≤ m and columns j..j+cols ≤ n, within the caller's extents.
                 unsafe {
-                    pick!(
-                        micro256,
-                        (mr, nv, full),
-                        (g, i, j, tmask),
+                    pick! {
+                        micro256, (mr, nv, full), (g, i, j, tmask),
                         [
-                            (1, 1, true),
-                            (2, 1, true),
-                            (3, 1, true),
-                            (4, 1, true),
-                            (5, 1, true),
-                            (6, 1, true),
-                            (1, 1, false),
-                            (2, 1, false),
-                            (3, 1, false),
-                            (4, 1, false),
-                            (5, 1, false),
-                            (6, 1, false),
-                            (1, 2, true),
-                            (2, 2, true),
-                            (3, 2, true),
-                            (4, 2, true),
-                            (5, 2, true),
-                            (6, 2, true),
-                            (1, 2, false),
-                            (2, 2, false),
-                            (3, 2, false),
-                            (4, 2, false),
-                            (5, 2, false),
-                            (6, 2, false),
+                            (1, 1, true), (2, 1, true), (3, 1, true), (4, 1, true), (5, 1, true),
+                            (6, 1, true), (1, 1, false), (2, 1, false), (3, 1, false),
+                            (4, 1, false), (5, 1, false), (6, 1, false), (1, 2, true),
+                            (2, 2, true), (3, 2, true), (4, 2, true), (5, 2, true), (6, 2, true),
+                            (1, 2, false), (2, 2, false), (3, 2, false), (4, 2, false),
+                            (5, 2, false), (6, 2, false),
                         ]
-                    )
+                    }
                 };
                 i += mr;
             }
@@ -1870,45 +1838,18 @@ mod x86 {
             let r = (t.m - i).min(8);
             // SAFETY: rows i..i+r ≤ m, within the caller's extents.
             unsafe {
-                pick!(
-                    tap512,
-                    (r, ng, t.direct),
-                    (t, i),
+                pick! {
+                    tap512, (r, ng, t.direct), (t, i),
                     [
-                        (1, 1, false),
-                        (2, 1, false),
-                        (3, 1, false),
-                        (4, 1, false),
-                        (5, 1, false),
-                        (6, 1, false),
-                        (7, 1, false),
-                        (8, 1, false),
-                        (1, 2, false),
-                        (2, 2, false),
-                        (3, 2, false),
-                        (4, 2, false),
-                        (5, 2, false),
-                        (6, 2, false),
-                        (7, 2, false),
-                        (8, 2, false),
-                        (1, 1, true),
-                        (2, 1, true),
-                        (3, 1, true),
-                        (4, 1, true),
-                        (5, 1, true),
-                        (6, 1, true),
-                        (7, 1, true),
-                        (8, 1, true),
-                        (1, 2, true),
-                        (2, 2, true),
-                        (3, 2, true),
-                        (4, 2, true),
-                        (5, 2, true),
-                        (6, 2, true),
-                        (7, 2, true),
-                        (8, 2, true),
+                        (1, 1, false), (2, 1, false), (3, 1, false), (4, 1, false),
+                        (5, 1, false), (6, 1, false), (7, 1, false), (8, 1, false),
+                        (1, 2, false), (2, 2, false), (3, 2, false), (4, 2, false),
+                        (5, 2, false), (6, 2, false), (7, 2, false), (8, 2, false), (1, 1, true),
+                        (2, 1, true), (3, 1, true), (4, 1, true), (5, 1, true), (6, 1, true),
+                        (7, 1, true), (8, 1, true), (1, 2, true), (2, 2, true), (3, 2, true),
+                        (4, 2, true), (5, 2, true), (6, 2, true), (7, 2, true), (8, 2, true),
                     ]
-                )
+                }
             };
             i += r;
         }
@@ -2085,16 +2026,92 @@ mod x86 {
 
     // ---- Transpose: 8×8 blocks in registers, scalar edges ----
 
+    /// 16×16 blocks in zmm registers (four rounds of 16 shuffles), the rest as [`transpose_avx`].
+    ///
+    /// # Safety
+    /// `src` and `dst` hold `rows · cols` floats each, do not overlap, and the CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn transpose_avx512(
+        src: *const f32,
+        rows: usize,
+        cols: usize,
+        dst: *mut f32,
+    ) {
+        let r16 = rows / 16 * 16;
+        let c16 = cols / 16 * 16;
+        // SAFETY: every index is < rows·cols by the loop bounds.
+        unsafe {
+            for r0 in (0..r16).step_by(16) {
+                for c0 in (0..c16).step_by(16) {
+                    let mut r = [_mm512_setzero_ps(); 16];
+                    for k in 0..16 {
+                        r[k] = _mm512_loadu_ps(src.add((r0 + k) * cols + c0));
+                    }
+                    // Within each 128-bit lane: pairs of rows, then 4×4 blocks (u[4g + c] holds
+                    // column 4·lane + c of rows 4g..4g+4).
+                    let mut t = r;
+                    for i in 0..8 {
+                        t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+                        t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+                    }
+                    let mut u = t;
+                    for g in 0..4 {
+                        let (a, b, c, d) = (
+                            _mm512_castps_pd(t[4 * g]),
+                            _mm512_castps_pd(t[4 * g + 1]),
+                            _mm512_castps_pd(t[4 * g + 2]),
+                            _mm512_castps_pd(t[4 * g + 3]),
+                        );
+                        u[4 * g] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
+                        u[4 * g + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
+                        u[4 * g + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
+                        u[4 * g + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
+                    }
+                    // Then a 4×4 transpose of 128-bit lanes across u[c], u[4 + c], u[8 + c],
+                    // u[12 + c]: output row 4·lane + c.
+                    for c in 0..4 {
+                        let v0 = _mm512_shuffle_f32x4::<0x88>(u[c], u[4 + c]);
+                        let v1 = _mm512_shuffle_f32x4::<0xDD>(u[c], u[4 + c]);
+                        let v2 = _mm512_shuffle_f32x4::<0x88>(u[8 + c], u[12 + c]);
+                        let v3 = _mm512_shuffle_f32x4::<0xDD>(u[8 + c], u[12 + c]);
+                        let out = [
+                            _mm512_shuffle_f32x4::<0x88>(v0, v2),
+                            _mm512_shuffle_f32x4::<0x88>(v1, v3),
+                            _mm512_shuffle_f32x4::<0xDD>(v0, v2),
+                            _mm512_shuffle_f32x4::<0xDD>(v1, v3),
+                        ];
+                        for (lane, o) in out.into_iter().enumerate() {
+                            _mm512_storeu_ps(dst.add((c0 + 4 * lane + c) * rows + r0), o);
+                        }
+                    }
+                }
+            }
+            transpose_avx(src, rows, cols, dst, r16, c16);
+        }
+    }
+
+    /// 8×8 blocks in ymm registers, 4×4 in xmm, scalar edges; the `[0, done_r) × [0, done_c)`
+    /// corner (a multiple of 8 each way) is already written.
+    ///
     /// # Safety
     /// `src` and `dst` hold `rows · cols` floats each, do not overlap, and the CPU has AVX.
     #[target_feature(enable = "avx")]
-    pub(super) unsafe fn transpose_avx(src: *const f32, rows: usize, cols: usize, dst: *mut f32) {
+    pub(super) unsafe fn transpose_avx(
+        src: *const f32,
+        rows: usize,
+        cols: usize,
+        dst: *mut f32,
+        done_r: usize,
+        done_c: usize,
+    ) {
         let rb = rows / 8 * 8;
         let cb = cols / 8 * 8;
         // SAFETY: every index is < rows·cols by the loop bounds.
         unsafe {
             for r0 in (0..rb).step_by(8) {
-                for c0 in (0..cb).step_by(8) {
+                // Rows already done up to done_c start their 8×8 blocks there.
+                let c_from = if r0 < done_r { done_c } else { 0 };
+                for c0 in (c_from..cb).step_by(8) {
                     let mut v = [_mm256_setzero_ps(); 8];
                     for k in 0..8 {
                         v[k] = _mm256_loadu_ps(src.add((r0 + k) * cols + c0));
@@ -2134,10 +2151,8 @@ mod x86 {
             let r4 = rows / 4 * 4;
             let c4 = cols / 4 * 4;
             for r0 in (0..r4).step_by(4) {
-                for c0 in (0..c4).step_by(4) {
-                    if r0 < rb && c0 < cb {
-                        continue;
-                    }
+                let c_from = if r0 < rb { cb } else { 0 };
+                for c0 in (c_from..c4).step_by(4) {
                     let a = _mm_loadu_ps(src.add(r0 * cols + c0));
                     let b = _mm_loadu_ps(src.add((r0 + 1) * cols + c0));
                     let c = _mm_loadu_ps(src.add((r0 + 2) * cols + c0));
@@ -2152,9 +2167,16 @@ mod x86 {
                     _mm_storeu_ps(dst.add((c0 + 3) * rows + r0), _mm_movehl_ps(t3, t2));
                 }
             }
-            for r in 0..rows {
-                let from = if r < r4 { c4 } else { 0 };
-                for c in from..cols {
+            // Edges: the columns right of c4 (if any), then the rows below r4.
+            if c4 < cols {
+                for r in 0..r4 {
+                    for c in c4..cols {
+                        *dst.add(c * rows + r) = *src.add(r * cols + c);
+                    }
+                }
+            }
+            for r in r4..rows {
+                for c in 0..cols {
                     *dst.add(c * rows + r) = *src.add(r * cols + c);
                 }
             }
@@ -2257,6 +2279,11 @@ mod tests {
             (16, 3),
             (64, 4),
             (9, 70),
+            (32, 48),
+            (33, 17),
+            (70, 9),
+            (16, 16),
+            (48, 20),
         ] {
             let src = data(rows * cols, 3);
             let mut want = vec![0.0; rows * cols];
