@@ -4,11 +4,12 @@
 //! `criterion_main!` at the bottom. Run: `cargo bench -p rsca-core --bench kernels`.
 
 use std::hint::black_box;
+use std::time::{Duration, Instant};
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rsca_core::nn::{Adam, AdamConfig, Gradients, Mlp, Scratch, Tape, mse_loss_grad};
+use rsca_core::nn::{Adam, AdamConfig, Gradients, Kernel, Mlp, Scratch, Tape, mse_loss_grad};
 
 fn inputs(len: usize, seed: u64) -> Vec<f32> {
     use rand::Rng;
@@ -18,11 +19,15 @@ fn inputs(len: usize, seed: u64) -> Vec<f32> {
 
 /// `forward` of `n` rows through `sizes`, as the planner and the uncertainty estimate call it.
 fn bench_forward(c: &mut Criterion, name: &str, sizes: &[usize], n: usize) {
+    bench_forward_on(c, name, sizes, n, Kernel::detect());
+}
+
+fn bench_forward_on(c: &mut Criterion, name: &str, sizes: &[usize], n: usize, kernel: Kernel) {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mlp = Mlp::new(sizes, &mut rng).unwrap();
     let x = inputs(n * mlp.in_dim(), 2);
     let mut out = vec![0.0; n * mlp.out_dim()];
-    let mut scratch = Scratch::new();
+    let mut scratch = Scratch::with_kernel(kernel).unwrap();
     c.bench_function(name, |b| {
         b.iter(|| {
             mlp.forward(black_box(&x), n, &mut scratch, &mut out);
@@ -43,11 +48,19 @@ fn nn_forward(c: &mut Criterion) {
     );
 }
 
+/// The planner's forward on every kernel this CPU has, to see what other machines would get.
+fn nn_forward_kernels(c: &mut Criterion) {
+    for kernel in Kernel::supported() {
+        let name = format!("nn_forward_n50_6x64x64x4_{kernel:?}");
+        bench_forward_on(c, &name, &[6, 64, 64, 4], 50, kernel);
+    }
+}
+
 /// One ensemble-member training step: forward_train, MSE gradient, backward, Adam.
 ///
-/// Every measured step starts from the same fresh network: millions of steps on one batch would
-/// drive the gradients into subnormal numbers, which real training does not see and which are
-/// two orders of magnitude slower on x86.
+/// The network is reset to the same fresh one every 500 steps (outside the timing): millions of
+/// steps on one batch would drive the gradients into subnormal numbers, which real training does
+/// not see and which are two orders of magnitude slower on x86.
 fn nn_train(c: &mut Criterion) {
     let n = 64;
     let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -59,18 +72,26 @@ fn nn_train(c: &mut Criterion) {
     let mut grads = Gradients::zeros_like(&mlp0);
     let mut d_out = vec![0.0; n * 4];
     c.bench_function("nn_train_batch64", |b| {
-        b.iter_batched_ref(
-            || (mlp0.clone(), adam0.clone()),
-            |(mlp, adam)| {
-                grads.zero();
-                let pred = mlp.forward_train(black_box(&x), n, &mut tape);
-                let loss = mse_loss_grad(pred, &y, &mut d_out);
-                mlp.backward(&mut tape, &d_out, &mut grads, None);
-                adam.step(mlp, &grads, 1e-4);
-                black_box(loss)
-            },
-            BatchSize::SmallInput,
-        )
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            let mut done = 0;
+            while done < iters {
+                let chunk = (iters - done).min(500);
+                let (mut mlp, mut adam) = (mlp0.clone(), adam0.clone());
+                let start = Instant::now();
+                for _ in 0..chunk {
+                    grads.zero();
+                    let pred = mlp.forward_train(black_box(&x), n, &mut tape);
+                    let loss = mse_loss_grad(pred, &y, &mut d_out);
+                    mlp.backward(&mut tape, &d_out, &mut grads, None);
+                    adam.step(&mut mlp, &grads, 1e-4);
+                    black_box(loss);
+                }
+                total += start.elapsed();
+                done += chunk;
+            }
+            total
+        })
     });
     let mlp = mlp0.clone();
     c.bench_function("nn_forward_train_backward_batch64", |b| {
@@ -93,4 +114,5 @@ fn nn_train(c: &mut Criterion) {
 }
 
 criterion_group!(nn_benches, nn_forward, nn_train);
-criterion_main!(nn_benches);
+criterion_group!(nn_kernel_benches, nn_forward_kernels);
+criterion_main!(nn_benches, nn_kernel_benches);

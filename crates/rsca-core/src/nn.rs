@@ -311,8 +311,8 @@ impl Mlp {
             "forward: out must be n × out_dim"
         );
         let hidden = n * self.max_hidden();
-        grow(&mut scratch.ping, hidden);
-        grow(&mut scratch.pong, hidden);
+        scratch.ping.reserve(hidden);
+        scratch.pong.reserve(hidden);
         let Scratch {
             kernel,
             ping,
@@ -328,22 +328,22 @@ impl Mlp {
                 let dst: &mut [f32] = if l == last {
                     &mut *out
                 } else {
-                    &mut ping[..dst_len]
+                    ping.get_mut(dst_len)
                 };
                 dense(*kernel, layer, x, n, dst, pack, relu);
             } else {
                 // Layer l reads what layer l-1 wrote: ping after even layers, pong after odd.
                 let (src, dst_buf) = if l % 2 == 1 {
-                    (&ping[..], &mut pong[..])
+                    (&*ping, &mut *pong)
                 } else {
-                    (&pong[..], &mut ping[..])
+                    (&*pong, &mut *ping)
                 };
                 let dst: &mut [f32] = if l == last {
                     &mut *out
                 } else {
-                    &mut dst_buf[..dst_len]
+                    dst_buf.get_mut(dst_len)
                 };
-                dense(*kernel, layer, &src[..src_len], n, dst, pack, relu);
+                dense(*kernel, layer, src.get(src_len), n, dst, pack, relu);
             }
         }
     }
@@ -363,30 +363,23 @@ impl Mlp {
         tape.sizes.push(self.in_dim());
         tape.sizes.extend(self.layers.iter().map(|l| l.n_out));
         if tape.acts.len() < nl + 1 {
-            tape.acts.resize_with(nl + 1, Vec::new);
+            tape.acts.resize_with(nl + 1, Buf::default);
         }
         let Tape {
             kernel, acts, pack, ..
         } = tape;
-        grow(&mut acts[0], x.len());
-        acts[0][..x.len()].copy_from_slice(x);
+        acts[0].reserve(x.len());
+        acts[0].get_mut(x.len()).copy_from_slice(x);
         for (l, layer) in self.layers.iter().enumerate() {
             let (done, rest) = acts.split_at_mut(l + 1);
-            let src = &done[l][..n * layer.n_in];
+            let src = done[l].get(n * layer.n_in);
             let dst = &mut rest[0];
-            grow(dst, n * layer.n_out);
-            dense(
-                *kernel,
-                layer,
-                src,
-                n,
-                &mut dst[..n * layer.n_out],
-                pack,
-                l + 1 != nl,
-            );
+            dst.reserve(n * layer.n_out);
+            let dst = dst.get_mut(n * layer.n_out);
+            dense(*kernel, layer, src, n, dst, pack, l + 1 != nl);
         }
-        let acts: &'t Vec<Vec<f32>> = acts;
-        &acts[nl][..n * self.out_dim()]
+        let acts: &'t Vec<Buf> = acts;
+        acts[nl].get(n * self.out_dim())
     }
 
     /// Backward pass from `d_out = dL/d(output)` (`n × out_dim`) through the activations of the
@@ -452,8 +445,8 @@ impl Mlp {
         } = tape;
         let kern = *kernel;
         let [g0, g1] = grad;
-        grow(g0, hidden);
-        grow(g1, hidden);
+        g0.reserve(hidden);
+        g1.reserve(hidden);
         for l in (0..nl).rev() {
             let layer = &self.layers[l];
             let (k_in, k_out) = (layer.n_in, layer.n_out);
@@ -463,13 +456,17 @@ impl Mlp {
             } else {
                 (&*g0, &mut *g1)
             };
-            let dy: &[f32] = if l + 1 == nl { d_out } else { &rd[..n * k_out] };
-            let x = &acts[l][..n * k_in];
+            let dy: &[f32] = if l + 1 == nl {
+                d_out
+            } else {
+                rd.get(n * k_out)
+            };
+            let x = acts[l].get(n * k_in);
             let lg = &mut grads.layers[l];
             weight_grad(kern, x, dy, n, k_in, k_out, &mut lg.dw, dwt);
             add_rows(kern, dy, n, k_out, &mut lg.db);
             if l > 0 {
-                input_grad(kern, layer, dy, n, &mut wr[..n * k_in], Some(x), wt, pack);
+                input_grad(kern, layer, dy, n, wr.get_mut(n * k_in), Some(x), wt, pack);
             } else if let Some(di) = d_input.as_deref_mut() {
                 input_grad(kern, layer, dy, n, di, None, wt, pack);
             }
@@ -483,8 +480,8 @@ impl Mlp {
 #[derive(Clone, Debug)]
 pub struct Scratch {
     kernel: Kernel,
-    ping: Vec<f32>,
-    pong: Vec<f32>,
+    ping: Buf,
+    pong: Buf,
     pack: Vec<f32>,
 }
 
@@ -501,8 +498,8 @@ impl Scratch {
         }
         Ok(Scratch {
             kernel,
-            ping: Vec::new(),
-            pong: Vec::new(),
+            ping: Buf::default(),
+            pong: Buf::default(),
             pack: Vec::new(),
         })
     }
@@ -532,13 +529,13 @@ pub struct Tape {
     n: usize,
     sizes: Vec<usize>,
     /// `acts[0]` is the input, `acts[l + 1]` the output of layer `l` (after ReLU if hidden)
-    acts: Vec<Vec<f32>>,
+    acts: Vec<Buf>,
     /// ping-pong for the back-propagated gradient
-    grad: [Vec<f32>; 2],
+    grad: [Buf; 2],
     /// a transposed weight matrix, for `dX = dY·Wᵀ`
-    wt: Vec<f32>,
+    wt: Buf,
     /// a transposed weight gradient, for narrow layers
-    dwt: Vec<f32>,
+    dwt: Buf,
     pack: Vec<f32>,
 }
 
@@ -558,9 +555,9 @@ impl Tape {
             n: 0,
             sizes: Vec::new(),
             acts: Vec::new(),
-            grad: [Vec::new(), Vec::new()],
-            wt: Vec::new(),
-            dwt: Vec::new(),
+            grad: [Buf::default(), Buf::default()],
+            wt: Buf::default(),
+            dwt: Buf::default(),
             pack: Vec::new(),
         })
     }
@@ -572,8 +569,8 @@ impl Tape {
 
     /// Floats currently reserved, to check that steady-state training does not grow it.
     pub fn capacity(&self) -> usize {
-        self.acts.iter().map(Vec::capacity).sum::<usize>()
-            + self.grad.iter().map(Vec::capacity).sum::<usize>()
+        self.acts.iter().map(Buf::capacity).sum::<usize>()
+            + self.grad.iter().map(Buf::capacity).sum::<usize>()
             + self.wt.capacity()
             + self.dwt.capacity()
             + self.pack.capacity()
@@ -874,6 +871,40 @@ fn grow(v: &mut Vec<f32>, len: usize) {
     }
 }
 
+/// A growable buffer whose contents start on a 64-byte boundary, so that rows whose width is a
+/// multiple of 16 are whole cache lines: vector loads and stores that straddle two lines cost
+/// extra cycles, and the activations are the stores of the forward pass.
+#[derive(Clone, Debug, Default)]
+struct Buf {
+    v: Vec<f32>,
+}
+
+impl Buf {
+    /// Room for `len` values. Contents survive only while the buffer does not grow, which is
+    /// why every entry point reserves before it writes.
+    fn reserve(&mut self, len: usize) {
+        grow(&mut self.v, len + 15);
+    }
+
+    fn offset(&self) -> usize {
+        self.v.as_ptr().align_offset(64).min(15)
+    }
+
+    fn get(&self, len: usize) -> &[f32] {
+        let o = self.offset();
+        &self.v[o..o + len]
+    }
+
+    fn get_mut(&mut self, len: usize) -> &mut [f32] {
+        let o = self.offset();
+        &mut self.v[o..o + len]
+    }
+
+    fn capacity(&self) -> usize {
+        self.v.capacity()
+    }
+}
+
 /// Narrow outputs (≤ 8) waste most of a vector register in the row-times-matrix form; there the
 /// "tap" form computes four partial sums per output instead. The rule depends on the shape only,
 /// so a given layer always sums in the same order.
@@ -948,11 +979,11 @@ fn weight_grad(
     k_in: usize,
     k_out: usize,
     dw: &mut [f32],
-    dwt: &mut Vec<f32>,
+    dwt: &mut Buf,
 ) {
     if lane_fill(k_in) > lane_fill(k_out) {
-        grow(dwt, k_in * k_out);
-        let t = &mut dwt[..k_in * k_out];
+        dwt.reserve(k_in * k_out);
+        let t = dwt.get_mut(k_in * k_out);
         transpose(kern, dw, k_in, k_out, t);
         gemm(
             kern,
@@ -1002,7 +1033,7 @@ fn input_grad(
     n: usize,
     dx: &mut [f32],
     mask: Option<&[f32]>,
-    wt: &mut Vec<f32>,
+    wt: &mut Buf,
     pack: &mut Vec<f32>,
 ) {
     let (k_in, k_out) = (layer.n_in, layer.n_out);
@@ -1028,8 +1059,8 @@ fn input_grad(
             pack,
         );
     } else {
-        grow(wt, k_in * k_out);
-        let t = &mut wt[..k_in * k_out];
+        wt.reserve(k_in * k_out);
+        let t = wt.get_mut(k_in * k_out);
         transpose(kern, &layer.w, k_in, k_out, t);
         gemm(
             kern,
