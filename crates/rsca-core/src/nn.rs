@@ -10,12 +10,23 @@
 //! **Bitwise identical on every kernel.** Every output element is computed by the same sequence of
 //! fused multiply-adds in the same order whichever [`Kernel`] runs it: vectorisation is only ever
 //! across independent outputs, never across a sum. So a seed gives the same weights, predictions
-//! and decisions on an AVX-512 server, an AVX2 laptop and an ARM machine, and the tests compare the
-//! SIMD paths with the scalar reference for exact equality. The order is chosen per layer *shape*
-//! (never per batch size), so a row's output does not depend on how many rows travel with it.
+//! and trained networks on an AVX-512 server, an AVX2 laptop and an ARM machine, and the tests
+//! compare the SIMD paths with the scalar reference for exact equality. The order is chosen per
+//! layer *shape* (never per batch size), so a row's output does not depend on how many rows travel
+//! with it. (The softmax helpers call `exp`/`ln`, whose last bit is up to the platform's libm.)
+//!
+//! Kernels, per layer shape:
+//! - the general GEMM keeps a block of up to 6 rows × 64 columns (24 zmm, or 6 × 16 in ymm) in
+//!   registers for the whole sum, broadcasting one input per row and FMA-ing it into the block,
+//!   with bias, ReLU or the ReLU mask applied before the single store;
+//! - outputs at most 8 wide (the 4-wide dynamics head) would waste most of each register, so a
+//!   128-bit lane holds four partial sums of one output instead ("taps"), combined pairwise at
+//!   the end: four times fewer FMAs;
+//! - `dX = dY·Wᵀ` transposes `W` in registers (16 × 16 blocks) and reuses the GEMM; `dW += Xᵀ·dY`
+//!   is the GEMM with strided inputs, in whichever orientation fills the vector lanes better.
 //!
 //! Layout: weights are row-major `[n_in × n_out]` (`w[i * n_out + j]`), batches are row-major
-//! `[n × width]`. Nothing needs special alignment.
+//! `[n × width]`. Nothing needs special alignment; the internal buffers are cache-line aligned.
 
 use rand::Rng;
 use rand::distr::{Distribution, Uniform};
