@@ -885,9 +885,22 @@ fn grow(v: &mut Vec<f32>, len: usize) {
 /// A growable buffer whose contents start on a 64-byte boundary, so that rows whose width is a
 /// multiple of 16 are whole cache lines: vector loads and stores that straddle two lines cost
 /// extra cycles, and the activations are the stores of the forward pass.
-#[derive(Clone, Debug, Default)]
+#[derive(Debug, Default)]
 struct Buf {
     v: Vec<f32>,
+}
+
+/// A derived clone would copy the raw vector, whose new allocation may sit at another offset from
+/// a cache line, and so shift the contents; this copies what `get` sees instead.
+impl Clone for Buf {
+    fn clone(&self) -> Self {
+        let mut out = Buf::default();
+        if let Some(len) = self.v.len().checked_sub(15) {
+            out.reserve(len);
+            out.get_mut(len).copy_from_slice(self.get(len));
+        }
+        out
+    }
 }
 
 impl Buf {

@@ -168,5 +168,5 @@ fn nn_adam_fits_sine() {
         before > 0.1,
         "the untrained net should not fit sin already ({before})"
     );
-    assert!(after < 5e-3, "MSE {before} → {after}");
+    assert!(after < 1e-3, "MSE {before} → {after}");
 }

@@ -336,3 +336,23 @@ fn nn_gradients_accumulate_zero_and_scale() {
             .all(|l| l.dw.iter().chain(&l.db).all(|&g| g == 0.0))
     );
 }
+
+#[test]
+fn nn_cloned_tape_backpropagates_the_same() {
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let mlp = Mlp::new(&[6, 64, 64, 4], &mut rng).unwrap();
+    let x = values(33 * 6, &mut rng);
+    let d_out = values(33 * 4, &mut rng);
+    let mut tape = Tape::new();
+    let out = mlp.forward_train(&x, 33, &mut tape).to_vec();
+    // Clones land at arbitrary addresses; the recorded activations must travel intact.
+    let mut clones: Vec<Tape> = (0..8).map(|_| tape.clone()).collect();
+    let mut want = Gradients::zeros_like(&mlp);
+    mlp.backward(&mut tape, &d_out, &mut want, None);
+    for c in &mut clones {
+        let mut got = Gradients::zeros_like(&mlp);
+        mlp.backward(c, &d_out, &mut got, None);
+        assert_eq!(got, want);
+        assert_eq!(mlp.forward_train(&x, 33, c), &out[..]);
+    }
+}
