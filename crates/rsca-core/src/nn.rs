@@ -1274,20 +1274,26 @@ fn gemm(kern: Kernel, mut g: Gemm<'_>) {
     gemm_scalar(g);
 }
 
-/// The reference: one output at a time, the sum over `p` in order.
+/// The reference: each output's sum over `p` in order, one fused multiply-add per term. The row
+/// of C is the accumulator and `j` the inner loop, so compilers can vectorise across outputs
+/// (e.g. NEON on ARM) without changing any output's sequence of operations.
 fn gemm_scalar(g: Gemm<'_>) {
     for i in 0..g.m {
-        for j in 0..g.n {
-            let ci = i * g.ldc + j;
-            let mut acc = match g.init {
-                Init::Zero => 0.0,
-                Init::Bias(b) => b[j],
-                Init::Accumulate => g.c[ci],
-            };
-            for p in 0..g.k {
-                acc = g.a[i * g.a_rs + p * g.a_cs].mul_add(g.b[p * g.ldb + j], acc);
+        let row = &mut g.c[i * g.ldc..i * g.ldc + g.n];
+        match g.init {
+            Init::Zero => row.fill(0.0),
+            Init::Bias(b) => row.copy_from_slice(&b[..g.n]),
+            Init::Accumulate => {}
+        }
+        for p in 0..g.k {
+            let a = g.a[i * g.a_rs + p * g.a_cs];
+            let b = &g.b[p * g.ldb..p * g.ldb + g.n];
+            for (c, &b) in row.iter_mut().zip(b) {
+                *c = a.mul_add(b, *c);
             }
-            g.c[ci] = epilogue(acc, g.epi, ci);
+        }
+        for (j, c) in row.iter_mut().enumerate() {
+            *c = epilogue(*c, g.epi, i * g.ldc + j);
         }
     }
 }
