@@ -10,12 +10,23 @@
 //! **Bitwise identical on every kernel.** Every output element is computed by the same sequence of
 //! fused multiply-adds in the same order whichever [`Kernel`] runs it: vectorisation is only ever
 //! across independent outputs, never across a sum. So a seed gives the same weights, predictions
-//! and decisions on an AVX-512 server, an AVX2 laptop and an ARM machine, and the tests compare the
-//! SIMD paths with the scalar reference for exact equality. The order is chosen per layer *shape*
-//! (never per batch size), so a row's output does not depend on how many rows travel with it.
+//! and trained networks on an AVX-512 server, an AVX2 laptop and an ARM machine, and the tests
+//! compare the SIMD paths with the scalar reference for exact equality. The order is chosen per
+//! layer *shape* (never per batch size), so a row's output does not depend on how many rows travel
+//! with it. (The softmax helpers call `exp`/`ln`, whose last bit is up to the platform's libm.)
+//!
+//! Kernels, per layer shape:
+//! - the general GEMM keeps a block of up to 6 rows × 64 columns (24 zmm, or 6 × 16 in ymm) in
+//!   registers for the whole sum, broadcasting one input per row and FMA-ing it into the block,
+//!   with bias, ReLU or the ReLU mask applied before the single store;
+//! - outputs at most 8 wide (the 4-wide dynamics head) would waste most of each register, so a
+//!   128-bit lane holds four partial sums of one output instead ("taps"), combined pairwise at
+//!   the end: four times fewer FMAs;
+//! - `dX = dY·Wᵀ` transposes `W` in registers (16 × 16 blocks) and reuses the GEMM; `dW += Xᵀ·dY`
+//!   is the GEMM with strided inputs, in whichever orientation fills the vector lanes better.
 //!
 //! Layout: weights are row-major `[n_in × n_out]` (`w[i * n_out + j]`), batches are row-major
-//! `[n × width]`. Nothing needs special alignment.
+//! `[n × width]`. Nothing needs special alignment; the internal buffers are cache-line aligned.
 
 use rand::Rng;
 use rand::distr::{Distribution, Uniform};
@@ -311,8 +322,8 @@ impl Mlp {
             "forward: out must be n × out_dim"
         );
         let hidden = n * self.max_hidden();
-        grow(&mut scratch.ping, hidden);
-        grow(&mut scratch.pong, hidden);
+        scratch.ping.reserve(hidden);
+        scratch.pong.reserve(hidden);
         let Scratch {
             kernel,
             ping,
@@ -328,22 +339,22 @@ impl Mlp {
                 let dst: &mut [f32] = if l == last {
                     &mut *out
                 } else {
-                    &mut ping[..dst_len]
+                    ping.get_mut(dst_len)
                 };
                 dense(*kernel, layer, x, n, dst, pack, relu);
             } else {
                 // Layer l reads what layer l-1 wrote: ping after even layers, pong after odd.
                 let (src, dst_buf) = if l % 2 == 1 {
-                    (&ping[..], &mut pong[..])
+                    (&*ping, &mut *pong)
                 } else {
-                    (&pong[..], &mut ping[..])
+                    (&*pong, &mut *ping)
                 };
                 let dst: &mut [f32] = if l == last {
                     &mut *out
                 } else {
-                    &mut dst_buf[..dst_len]
+                    dst_buf.get_mut(dst_len)
                 };
-                dense(*kernel, layer, &src[..src_len], n, dst, pack, relu);
+                dense(*kernel, layer, src.get(src_len), n, dst, pack, relu);
             }
         }
     }
@@ -363,30 +374,23 @@ impl Mlp {
         tape.sizes.push(self.in_dim());
         tape.sizes.extend(self.layers.iter().map(|l| l.n_out));
         if tape.acts.len() < nl + 1 {
-            tape.acts.resize_with(nl + 1, Vec::new);
+            tape.acts.resize_with(nl + 1, Buf::default);
         }
         let Tape {
             kernel, acts, pack, ..
         } = tape;
-        grow(&mut acts[0], x.len());
-        acts[0][..x.len()].copy_from_slice(x);
+        acts[0].reserve(x.len());
+        acts[0].get_mut(x.len()).copy_from_slice(x);
         for (l, layer) in self.layers.iter().enumerate() {
             let (done, rest) = acts.split_at_mut(l + 1);
-            let src = &done[l][..n * layer.n_in];
+            let src = done[l].get(n * layer.n_in);
             let dst = &mut rest[0];
-            grow(dst, n * layer.n_out);
-            dense(
-                *kernel,
-                layer,
-                src,
-                n,
-                &mut dst[..n * layer.n_out],
-                pack,
-                l + 1 != nl,
-            );
+            dst.reserve(n * layer.n_out);
+            let dst = dst.get_mut(n * layer.n_out);
+            dense(*kernel, layer, src, n, dst, pack, l + 1 != nl);
         }
-        let acts: &'t Vec<Vec<f32>> = acts;
-        &acts[nl][..n * self.out_dim()]
+        let acts: &'t Vec<Buf> = acts;
+        acts[nl].get(n * self.out_dim())
     }
 
     /// Backward pass from `d_out = dL/d(output)` (`n × out_dim`) through the activations of the
@@ -452,8 +456,8 @@ impl Mlp {
         } = tape;
         let kern = *kernel;
         let [g0, g1] = grad;
-        grow(g0, hidden);
-        grow(g1, hidden);
+        g0.reserve(hidden);
+        g1.reserve(hidden);
         for l in (0..nl).rev() {
             let layer = &self.layers[l];
             let (k_in, k_out) = (layer.n_in, layer.n_out);
@@ -463,13 +467,17 @@ impl Mlp {
             } else {
                 (&*g0, &mut *g1)
             };
-            let dy: &[f32] = if l + 1 == nl { d_out } else { &rd[..n * k_out] };
-            let x = &acts[l][..n * k_in];
+            let dy: &[f32] = if l + 1 == nl {
+                d_out
+            } else {
+                rd.get(n * k_out)
+            };
+            let x = acts[l].get(n * k_in);
             let lg = &mut grads.layers[l];
             weight_grad(kern, x, dy, n, k_in, k_out, &mut lg.dw, dwt);
             add_rows(kern, dy, n, k_out, &mut lg.db);
             if l > 0 {
-                input_grad(kern, layer, dy, n, &mut wr[..n * k_in], Some(x), wt, pack);
+                input_grad(kern, layer, dy, n, wr.get_mut(n * k_in), Some(x), wt, pack);
             } else if let Some(di) = d_input.as_deref_mut() {
                 input_grad(kern, layer, dy, n, di, None, wt, pack);
             }
@@ -483,8 +491,8 @@ impl Mlp {
 #[derive(Clone, Debug)]
 pub struct Scratch {
     kernel: Kernel,
-    ping: Vec<f32>,
-    pong: Vec<f32>,
+    ping: Buf,
+    pong: Buf,
     pack: Vec<f32>,
 }
 
@@ -501,8 +509,8 @@ impl Scratch {
         }
         Ok(Scratch {
             kernel,
-            ping: Vec::new(),
-            pong: Vec::new(),
+            ping: Buf::default(),
+            pong: Buf::default(),
             pack: Vec::new(),
         })
     }
@@ -532,13 +540,13 @@ pub struct Tape {
     n: usize,
     sizes: Vec<usize>,
     /// `acts[0]` is the input, `acts[l + 1]` the output of layer `l` (after ReLU if hidden)
-    acts: Vec<Vec<f32>>,
+    acts: Vec<Buf>,
     /// ping-pong for the back-propagated gradient
-    grad: [Vec<f32>; 2],
+    grad: [Buf; 2],
     /// a transposed weight matrix, for `dX = dY·Wᵀ`
-    wt: Vec<f32>,
+    wt: Buf,
     /// a transposed weight gradient, for narrow layers
-    dwt: Vec<f32>,
+    dwt: Buf,
     pack: Vec<f32>,
 }
 
@@ -558,9 +566,9 @@ impl Tape {
             n: 0,
             sizes: Vec::new(),
             acts: Vec::new(),
-            grad: [Vec::new(), Vec::new()],
-            wt: Vec::new(),
-            dwt: Vec::new(),
+            grad: [Buf::default(), Buf::default()],
+            wt: Buf::default(),
+            dwt: Buf::default(),
             pack: Vec::new(),
         })
     }
@@ -572,8 +580,8 @@ impl Tape {
 
     /// Floats currently reserved, to check that steady-state training does not grow it.
     pub fn capacity(&self) -> usize {
-        self.acts.iter().map(Vec::capacity).sum::<usize>()
-            + self.grad.iter().map(Vec::capacity).sum::<usize>()
+        self.acts.iter().map(Buf::capacity).sum::<usize>()
+            + self.grad.iter().map(Buf::capacity).sum::<usize>()
             + self.wt.capacity()
             + self.dwt.capacity()
             + self.pack.capacity()
@@ -889,6 +897,53 @@ fn grow(v: &mut Vec<f32>, len: usize) {
     }
 }
 
+/// A growable buffer whose contents start on a 64-byte boundary, so that rows whose width is a
+/// multiple of 16 are whole cache lines: vector loads and stores that straddle two lines cost
+/// extra cycles, and the activations are the stores of the forward pass.
+#[derive(Debug, Default)]
+struct Buf {
+    v: Vec<f32>,
+}
+
+/// A derived clone would copy the raw vector, whose new allocation may sit at another offset from
+/// a cache line, and so shift the contents; this copies what `get` sees instead.
+impl Clone for Buf {
+    fn clone(&self) -> Self {
+        let mut out = Buf::default();
+        if let Some(len) = self.v.len().checked_sub(15) {
+            out.reserve(len);
+            out.get_mut(len).copy_from_slice(self.get(len));
+        }
+        out
+    }
+}
+
+impl Buf {
+    /// Room for `len` values. Contents survive only while the buffer does not grow, which is
+    /// why every entry point reserves before it writes.
+    fn reserve(&mut self, len: usize) {
+        grow(&mut self.v, len + 15);
+    }
+
+    fn offset(&self) -> usize {
+        self.v.as_ptr().align_offset(64).min(15)
+    }
+
+    fn get(&self, len: usize) -> &[f32] {
+        let o = self.offset();
+        &self.v[o..o + len]
+    }
+
+    fn get_mut(&mut self, len: usize) -> &mut [f32] {
+        let o = self.offset();
+        &mut self.v[o..o + len]
+    }
+
+    fn capacity(&self) -> usize {
+        self.v.capacity()
+    }
+}
+
 /// Narrow outputs (≤ 8) waste most of a vector register in the row-times-matrix form; there the
 /// "tap" form computes four partial sums per output instead. The rule depends on the shape only,
 /// so a given layer always sums in the same order.
@@ -963,11 +1018,11 @@ fn weight_grad(
     k_in: usize,
     k_out: usize,
     dw: &mut [f32],
-    dwt: &mut Vec<f32>,
+    dwt: &mut Buf,
 ) {
     if lane_fill(k_in) > lane_fill(k_out) {
-        grow(dwt, k_in * k_out);
-        let t = &mut dwt[..k_in * k_out];
+        dwt.reserve(k_in * k_out);
+        let t = dwt.get_mut(k_in * k_out);
         transpose(kern, dw, k_in, k_out, t);
         gemm(
             kern,
@@ -1017,7 +1072,7 @@ fn input_grad(
     n: usize,
     dx: &mut [f32],
     mask: Option<&[f32]>,
-    wt: &mut Vec<f32>,
+    wt: &mut Buf,
     pack: &mut Vec<f32>,
 ) {
     let (k_in, k_out) = (layer.n_in, layer.n_out);
@@ -1043,8 +1098,8 @@ fn input_grad(
             pack,
         );
     } else {
-        grow(wt, k_in * k_out);
-        let t = &mut wt[..k_in * k_out];
+        wt.reserve(k_in * k_out);
+        let t = wt.get_mut(k_in * k_out);
         transpose(kern, &layer.w, k_in, k_out, t);
         gemm(
             kern,
@@ -1234,20 +1289,26 @@ fn gemm(kern: Kernel, mut g: Gemm<'_>) {
     gemm_scalar(g);
 }
 
-/// The reference: one output at a time, the sum over `p` in order.
+/// The reference: each output's sum over `p` in order, one fused multiply-add per term. The row
+/// of C is the accumulator and `j` the inner loop, so compilers can vectorise across outputs
+/// (e.g. NEON on ARM) without changing any output's sequence of operations.
 fn gemm_scalar(g: Gemm<'_>) {
     for i in 0..g.m {
-        for j in 0..g.n {
-            let ci = i * g.ldc + j;
-            let mut acc = match g.init {
-                Init::Zero => 0.0,
-                Init::Bias(b) => b[j],
-                Init::Accumulate => g.c[ci],
-            };
-            for p in 0..g.k {
-                acc = g.a[i * g.a_rs + p * g.a_cs].mul_add(g.b[p * g.ldb + j], acc);
+        let row = &mut g.c[i * g.ldc..i * g.ldc + g.n];
+        match g.init {
+            Init::Zero => row.fill(0.0),
+            Init::Bias(b) => row.copy_from_slice(&b[..g.n]),
+            Init::Accumulate => {}
+        }
+        for p in 0..g.k {
+            let a = g.a[i * g.a_rs + p * g.a_cs];
+            let b = &g.b[p * g.ldb..p * g.ldb + g.n];
+            for (c, &b) in row.iter_mut().zip(b) {
+                *c = a.mul_add(b, *c);
             }
-            g.c[ci] = epilogue(acc, g.epi, ci);
+        }
+        for (j, c) in row.iter_mut().enumerate() {
+            *c = epilogue(*c, g.epi, i * g.ldc + j);
         }
     }
 }
@@ -1337,9 +1398,15 @@ fn transpose(kern: Kernel, src: &[f32], rows: usize, cols: usize, dst: &mut [f32
     );
     #[cfg(target_arch = "x86_64")]
     {
+        if kern == Kernel::Avx512 && Kernel::Avx512.is_supported() {
+            // SAFETY: both slices hold rows·cols floats (checked above), distinct borrows do not
+            // overlap, and the CPU has AVX-512F.
+            unsafe { x86::transpose_avx512(src.as_ptr(), rows, cols, dst.as_mut_ptr()) };
+            return;
+        }
         if kern != Kernel::Scalar && Kernel::Avx2.is_supported() {
-            // SAFETY: both slices hold rows·cols floats (checked above) and the CPU has AVX.
-            unsafe { x86::transpose_avx(src.as_ptr(), rows, cols, dst.as_mut_ptr()) };
+            // SAFETY: as above; the CPU has AVX.
+            unsafe { x86::transpose_avx(src.as_ptr(), rows, cols, dst.as_mut_ptr(), 0, 0) };
             return;
         }
     }
@@ -1585,6 +1652,12 @@ mod x86 {
     /// not alias the other operands, and the CPU supports AVX-512F.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn gemm_avx512(g: &RawGemm) {
+        // SAFETY: forwarded unchanged.
+        unsafe { gemm_avx512_panel(g) }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn gemm_avx512_panel(g: &RawGemm) {
         let mut j = 0;
         while j < g.n {
             let cols = (g.n - j).min(64);
@@ -1599,39 +1672,15 @@ mod x86 {
                 let mr = if left >= tall { tall } else { left.min(6) };
                 // SAFETY: rows i..i+mr ≤ m and columns j..j+cols ≤ n, within the caller's extents.
                 unsafe {
-                    pick!(
-                        micro512,
-                        (mr, nv),
-                        (g, i, j, last),
+                    pick! {
+                        micro512, (mr, nv), (g, i, j, last),
                         [
-                            (1, 1),
-                            (2, 1),
-                            (3, 1),
-                            (4, 1),
-                            (5, 1),
-                            (6, 1),
-                            (12, 1),
-                            (1, 2),
-                            (2, 2),
-                            (3, 2),
-                            (4, 2),
-                            (5, 2),
-                            (6, 2),
-                            (12, 2),
-                            (1, 3),
-                            (2, 3),
-                            (3, 3),
-                            (4, 3),
-                            (5, 3),
-                            (6, 3),
-                            (1, 4),
-                            (2, 4),
-                            (3, 4),
-                            (4, 4),
-                            (5, 4),
-                            (6, 4),
+                            (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (6, 1), (12, 1), (1, 2),
+                            (2, 2), (3, 2), (4, 2), (5, 2), (6, 2), (12, 2), (1, 3), (2, 3),
+                            (3, 3), (4, 3), (5, 3), (6, 3), (1, 4), (2, 4), (3, 4), (4, 4),
+                            (5, 4), (6, 4),
                         ]
-                    )
+                    }
                 };
                 i += mr;
             }
@@ -1733,37 +1782,17 @@ mod x86 {
                 let mr = (g.m - i).min(6);
                 // SAFETY: rows i..i+mr ≤ m and columns j..j+cols ≤ n, within the caller's extents.
                 unsafe {
-                    pick!(
-                        micro256,
-                        (mr, nv, full),
-                        (g, i, j, tmask),
+                    pick! {
+                        micro256, (mr, nv, full), (g, i, j, tmask),
                         [
-                            (1, 1, true),
-                            (2, 1, true),
-                            (3, 1, true),
-                            (4, 1, true),
-                            (5, 1, true),
-                            (6, 1, true),
-                            (1, 1, false),
-                            (2, 1, false),
-                            (3, 1, false),
-                            (4, 1, false),
-                            (5, 1, false),
-                            (6, 1, false),
-                            (1, 2, true),
-                            (2, 2, true),
-                            (3, 2, true),
-                            (4, 2, true),
-                            (5, 2, true),
-                            (6, 2, true),
-                            (1, 2, false),
-                            (2, 2, false),
-                            (3, 2, false),
-                            (4, 2, false),
-                            (5, 2, false),
-                            (6, 2, false),
+                            (1, 1, true), (2, 1, true), (3, 1, true), (4, 1, true), (5, 1, true),
+                            (6, 1, true), (1, 1, false), (2, 1, false), (3, 1, false),
+                            (4, 1, false), (5, 1, false), (6, 1, false), (1, 2, true),
+                            (2, 2, true), (3, 2, true), (4, 2, true), (5, 2, true), (6, 2, true),
+                            (1, 2, false), (2, 2, false), (3, 2, false), (4, 2, false),
+                            (5, 2, false), (6, 2, false),
                         ]
-                    )
+                    }
                 };
                 i += mr;
             }
@@ -1885,45 +1914,18 @@ mod x86 {
             let r = (t.m - i).min(8);
             // SAFETY: rows i..i+r ≤ m, within the caller's extents.
             unsafe {
-                pick!(
-                    tap512,
-                    (r, ng, t.direct),
-                    (t, i),
+                pick! {
+                    tap512, (r, ng, t.direct), (t, i),
                     [
-                        (1, 1, false),
-                        (2, 1, false),
-                        (3, 1, false),
-                        (4, 1, false),
-                        (5, 1, false),
-                        (6, 1, false),
-                        (7, 1, false),
-                        (8, 1, false),
-                        (1, 2, false),
-                        (2, 2, false),
-                        (3, 2, false),
-                        (4, 2, false),
-                        (5, 2, false),
-                        (6, 2, false),
-                        (7, 2, false),
-                        (8, 2, false),
-                        (1, 1, true),
-                        (2, 1, true),
-                        (3, 1, true),
-                        (4, 1, true),
-                        (5, 1, true),
-                        (6, 1, true),
-                        (7, 1, true),
-                        (8, 1, true),
-                        (1, 2, true),
-                        (2, 2, true),
-                        (3, 2, true),
-                        (4, 2, true),
-                        (5, 2, true),
-                        (6, 2, true),
-                        (7, 2, true),
-                        (8, 2, true),
+                        (1, 1, false), (2, 1, false), (3, 1, false), (4, 1, false),
+                        (5, 1, false), (6, 1, false), (7, 1, false), (8, 1, false),
+                        (1, 2, false), (2, 2, false), (3, 2, false), (4, 2, false),
+                        (5, 2, false), (6, 2, false), (7, 2, false), (8, 2, false), (1, 1, true),
+                        (2, 1, true), (3, 1, true), (4, 1, true), (5, 1, true), (6, 1, true),
+                        (7, 1, true), (8, 1, true), (1, 2, true), (2, 2, true), (3, 2, true),
+                        (4, 2, true), (5, 2, true), (6, 2, true), (7, 2, true), (8, 2, true),
                     ]
-                )
+                }
             };
             i += r;
         }
@@ -2100,16 +2102,92 @@ mod x86 {
 
     // ---- Transpose: 8×8 blocks in registers, scalar edges ----
 
+    /// 16×16 blocks in zmm registers (four rounds of 16 shuffles), the rest as [`transpose_avx`].
+    ///
+    /// # Safety
+    /// `src` and `dst` hold `rows · cols` floats each, do not overlap, and the CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn transpose_avx512(
+        src: *const f32,
+        rows: usize,
+        cols: usize,
+        dst: *mut f32,
+    ) {
+        let r16 = rows / 16 * 16;
+        let c16 = cols / 16 * 16;
+        // SAFETY: every index is < rows·cols by the loop bounds.
+        unsafe {
+            for r0 in (0..r16).step_by(16) {
+                for c0 in (0..c16).step_by(16) {
+                    let mut r = [_mm512_setzero_ps(); 16];
+                    for k in 0..16 {
+                        r[k] = _mm512_loadu_ps(src.add((r0 + k) * cols + c0));
+                    }
+                    // Within each 128-bit lane: pairs of rows, then 4×4 blocks (u[4g + c] holds
+                    // column 4·lane + c of rows 4g..4g+4).
+                    let mut t = r;
+                    for i in 0..8 {
+                        t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+                        t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+                    }
+                    let mut u = t;
+                    for g in 0..4 {
+                        let (a, b, c, d) = (
+                            _mm512_castps_pd(t[4 * g]),
+                            _mm512_castps_pd(t[4 * g + 1]),
+                            _mm512_castps_pd(t[4 * g + 2]),
+                            _mm512_castps_pd(t[4 * g + 3]),
+                        );
+                        u[4 * g] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
+                        u[4 * g + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
+                        u[4 * g + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
+                        u[4 * g + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
+                    }
+                    // Then a 4×4 transpose of 128-bit lanes across u[c], u[4 + c], u[8 + c],
+                    // u[12 + c]: output row 4·lane + c.
+                    for c in 0..4 {
+                        let v0 = _mm512_shuffle_f32x4::<0x88>(u[c], u[4 + c]);
+                        let v1 = _mm512_shuffle_f32x4::<0xDD>(u[c], u[4 + c]);
+                        let v2 = _mm512_shuffle_f32x4::<0x88>(u[8 + c], u[12 + c]);
+                        let v3 = _mm512_shuffle_f32x4::<0xDD>(u[8 + c], u[12 + c]);
+                        let out = [
+                            _mm512_shuffle_f32x4::<0x88>(v0, v2),
+                            _mm512_shuffle_f32x4::<0x88>(v1, v3),
+                            _mm512_shuffle_f32x4::<0xDD>(v0, v2),
+                            _mm512_shuffle_f32x4::<0xDD>(v1, v3),
+                        ];
+                        for (lane, o) in out.into_iter().enumerate() {
+                            _mm512_storeu_ps(dst.add((c0 + 4 * lane + c) * rows + r0), o);
+                        }
+                    }
+                }
+            }
+            transpose_avx(src, rows, cols, dst, r16, c16);
+        }
+    }
+
+    /// 8×8 blocks in ymm registers, 4×4 in xmm, scalar edges; the `[0, done_r) × [0, done_c)`
+    /// corner (a multiple of 8 each way) is already written.
+    ///
     /// # Safety
     /// `src` and `dst` hold `rows · cols` floats each, do not overlap, and the CPU has AVX.
     #[target_feature(enable = "avx")]
-    pub(super) unsafe fn transpose_avx(src: *const f32, rows: usize, cols: usize, dst: *mut f32) {
+    pub(super) unsafe fn transpose_avx(
+        src: *const f32,
+        rows: usize,
+        cols: usize,
+        dst: *mut f32,
+        done_r: usize,
+        done_c: usize,
+    ) {
         let rb = rows / 8 * 8;
         let cb = cols / 8 * 8;
         // SAFETY: every index is < rows·cols by the loop bounds.
         unsafe {
             for r0 in (0..rb).step_by(8) {
-                for c0 in (0..cb).step_by(8) {
+                // Rows already done up to done_c start their 8×8 blocks there.
+                let c_from = if r0 < done_r { done_c } else { 0 };
+                for c0 in (c_from..cb).step_by(8) {
                     let mut v = [_mm256_setzero_ps(); 8];
                     for k in 0..8 {
                         v[k] = _mm256_loadu_ps(src.add((r0 + k) * cols + c0));
@@ -2149,10 +2227,8 @@ mod x86 {
             let r4 = rows / 4 * 4;
             let c4 = cols / 4 * 4;
             for r0 in (0..r4).step_by(4) {
-                for c0 in (0..c4).step_by(4) {
-                    if r0 < rb && c0 < cb {
-                        continue;
-                    }
+                let c_from = if r0 < rb { cb } else { 0 };
+                for c0 in (c_from..c4).step_by(4) {
                     let a = _mm_loadu_ps(src.add(r0 * cols + c0));
                     let b = _mm_loadu_ps(src.add((r0 + 1) * cols + c0));
                     let c = _mm_loadu_ps(src.add((r0 + 2) * cols + c0));
@@ -2167,9 +2243,16 @@ mod x86 {
                     _mm_storeu_ps(dst.add((c0 + 3) * rows + r0), _mm_movehl_ps(t3, t2));
                 }
             }
-            for r in 0..rows {
-                let from = if r < r4 { c4 } else { 0 };
-                for c in from..cols {
+            // Edges: the columns right of c4 (if any), then the rows below r4.
+            if c4 < cols {
+                for r in 0..r4 {
+                    for c in c4..cols {
+                        *dst.add(c * rows + r) = *src.add(r * cols + c);
+                    }
+                }
+            }
+            for r in r4..rows {
+                for c in 0..cols {
                     *dst.add(c * rows + r) = *src.add(r * cols + c);
                 }
             }
@@ -2272,6 +2355,11 @@ mod tests {
             (16, 3),
             (64, 4),
             (9, 70),
+            (32, 48),
+            (33, 17),
+            (70, 9),
+            (16, 16),
+            (48, 20),
         ] {
             let src = data(rows * cols, 3);
             let mut want = vec![0.0; rows * cols];
