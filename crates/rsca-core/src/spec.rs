@@ -14,7 +14,9 @@ pub enum SpaceError {
     #[error("Discrete action space needs n >= 1, got {0}")]
     EmptyDiscrete(usize),
     /// A Box needs `low` and `high` of the same non-zero length.
-    #[error("Box action space needs low and high of equal non-zero length (low {low}, high {high})")]
+    #[error(
+        "Box action space needs low and high of equal non-zero length (low {low}, high {high})"
+    )]
     BoxShape {
         /// length of `low`
         low: usize,
