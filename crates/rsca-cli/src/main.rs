@@ -294,6 +294,14 @@ fn print_table(s: &Summary, files: &[PathBuf]) {
         "+0.57 ± 0.12",
     );
     row(
+        "U(s) nominal / top level (vs tau)",
+        format!(
+            "{:.2e} / {:.2e} (τ={})",
+            s.u_nominal.mean, s.u_max_level.mean, s.tau
+        ),
+        "",
+    );
+    row(
         "survival margin analytic / measured",
         format!(
             "{} / {}",
