@@ -10,6 +10,7 @@
 //! The agent owns four independent random streams (gate, planner, candidates, noise), all
 //! derived from `seed`, so the same config and seed give the same decisions.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use rand::SeedableRng;
@@ -47,8 +48,14 @@ pub struct AgentConfig {
     pub replay_capacity: usize,
     /// Online ensemble update every this many steps; 10.
     pub train_every: usize,
-    /// Whether the ensemble learns online at all; true.
+    /// Whether the agent trains its ensemble itself (inline, every `train_every` steps, and the
+    /// warm-up fit); false when a host trains it elsewhere and swaps the weights in
+    /// ([`RscaAgent::set_ensemble`]); true.
     pub online_training: bool,
+    /// [project] For an ensemble that is not pre-trained: transitions collected with the L-layer
+    /// alone before the first fit (the session's own pre-training); 0 = the ensemble arrives
+    /// pre-trained.
+    pub warmup_steps: usize,
     /// Box candidates M for U(s); 8.
     pub box_candidates: usize,
     /// Box candidate noise std as a fraction of (high − low); 0.1.
@@ -69,6 +76,7 @@ impl Default for AgentConfig {
             replay_capacity: 10_000,
             train_every: 10,
             online_training: true,
+            warmup_steps: 0,
             box_candidates: 8,
             candidate_noise: 0.1,
             obs_noise: 0.0,
@@ -142,8 +150,10 @@ pub struct Decision {
     pub signal: f64,
     /// CEM iterations run (0 in Fast Mode).
     pub plan_iterations: u32,
-    /// Whether an online update ran during this step.
+    /// Whether an online update (or the warm-up fit) ran during this step.
     pub trained: bool,
+    /// The ensemble is not fitted yet: the L-layer acted and the gate was not consulted.
+    pub warming_up: bool,
     /// The episode ended with this step: `action` is not meant to be applied.
     pub done: bool,
     /// Where the time went.
@@ -195,7 +205,7 @@ pub struct RscaAgent {
     config: AgentConfig,
     obs_dim: usize,
     action: ActionSpace,
-    ensemble: Ensemble,
+    ensemble: Arc<Ensemble>,
     replay: Replay,
     gate: Gate,
     planner: Planner,
@@ -228,9 +238,10 @@ impl RscaAgent {
         config: AgentConfig,
         obs_dim: usize,
         action: ActionSpace,
-        ensemble: Ensemble,
+        ensemble: impl Into<Arc<Ensemble>>,
         policy: LPolicy,
     ) -> Result<Self, AgentError> {
+        let ensemble: Arc<Ensemble> = ensemble.into();
         action.validate()?;
         if obs_dim == 0 {
             return Err(SpaceError::EmptyObservation.into());
@@ -324,6 +335,28 @@ impl RscaAgent {
     pub fn ensemble(&self) -> &Ensemble {
         &self.ensemble
     }
+    /// A shared handle on the current ensemble (for a host that trains a copy elsewhere).
+    pub fn ensemble_handle(&self) -> Arc<Ensemble> {
+        Arc::clone(&self.ensemble)
+    }
+    /// Swaps in new weights (trained elsewhere) from the next decision on. The replacement must
+    /// have the same dimensions.
+    pub fn set_ensemble(&mut self, ensemble: Arc<Ensemble>) -> Result<(), AgentError> {
+        if ensemble.obs_dim() != self.obs_dim
+            || ensemble.action_space() != &self.action
+            || ensemble.has_learned_reward() != self.ensemble.has_learned_reward()
+        {
+            return Err(AgentError::Config(
+                "replacement ensemble has different dimensions".into(),
+            ));
+        }
+        self.ensemble = ensemble;
+        Ok(())
+    }
+    /// True while the session's own pre-training is pending (see `warmup_steps`).
+    pub fn is_warming_up(&self) -> bool {
+        self.config.warmup_steps > 0 && !self.ensemble.is_fitted()
+    }
     /// The replay buffer.
     pub fn replay(&self) -> &Replay {
         &self.replay
@@ -403,18 +436,27 @@ impl RscaAgent {
         self.counters.steps += 1;
         let mut train_us = 0.0;
         let mut trained = false;
-        if self.config.online_training
-            && self
+        if self.config.online_training {
+            let tt = Instant::now();
+            if self.is_warming_up() {
+                if self.replay.len() >= self.config.warmup_steps {
+                    Arc::make_mut(&mut self.ensemble).fit(&self.replay)?;
+                    trained = true;
+                }
+            } else if self
                 .counters
                 .steps
                 .is_multiple_of(self.config.train_every as u64)
-        {
-            let tt = Instant::now();
-            self.ensemble
-                .online_update(&self.replay, self.counters.steps)?;
-            self.counters.online_updates += 1;
-            trained = true;
-            train_us = tt.elapsed().as_secs_f32() * 1e6;
+            {
+                // Unshared (the usual case) this trains in place; shared, it copies first.
+                Arc::make_mut(&mut self.ensemble)
+                    .online_update(&self.replay, self.counters.steps)?;
+                self.counters.online_updates += 1;
+                trained = true;
+            }
+            if trained {
+                train_us = tt.elapsed().as_secs_f32() * 1e6;
+            }
         }
         let mut d = if done {
             self.in_episode = false;
@@ -429,6 +471,7 @@ impl RscaAgent {
                 signal: 0.0,
                 plan_iterations: 0,
                 trained,
+                warming_up: self.is_warming_up(),
                 done: true,
                 timings: Timings::default(),
             }
@@ -454,6 +497,33 @@ impl RscaAgent {
             (LPolicy::Client, _) => {} // unreachable: checked by the caller
         }
         let policy_us = t_pol.elapsed().as_secs_f32() * 1e6;
+        let mut action = [0.0f32; MAX_ACTION_DIM];
+        if self.is_warming_up() {
+            // Nothing to measure with yet: the L-layer acts and the data is collected.
+            action[..ad].copy_from_slice(&self.l_action);
+            self.prev_obs.copy_from_slice(obs);
+            self.prev_action.copy_from_slice(&action[..ad]);
+            self.planned_last_step = false;
+            self.counters.decisions += 1;
+            return Decision {
+                action,
+                action_len: ad,
+                mode: Mode::Fast,
+                proposed: Mode::Fast,
+                alpha: self.gate.alpha(),
+                alpha_raw: 0.0,
+                uncertainty: 0.0,
+                signal: 0.0,
+                plan_iterations: 0,
+                trained: false,
+                warming_up: true,
+                done: false,
+                timings: Timings {
+                    policy_us,
+                    ..Timings::default()
+                },
+            };
+        }
 
         // Candidate actions a_i ~ π_L(s) (SPEC §3).
         let t_u = Instant::now();
@@ -501,7 +571,6 @@ impl RscaAgent {
         };
         let g: GateStep = self.gate.step(signal, &mut self.rng_gate);
 
-        let mut action = [0.0f32; MAX_ACTION_DIM];
         let mut plan_us = 0.0;
         let mut plan_iterations = 0;
         if g.mode == Mode::Slow {
@@ -510,7 +579,7 @@ impl RscaAgent {
             }
             let t_p = Instant::now();
             let out = self.planner.plan(
-                &self.ensemble,
+                &*self.ensemble,
                 &mut self.ens_scratch,
                 obs,
                 &self.l_action,
@@ -539,6 +608,7 @@ impl RscaAgent {
             signal,
             plan_iterations,
             trained: false,
+            warming_up: false,
             done: false,
             timings: Timings {
                 uncertainty_us,
@@ -689,5 +759,50 @@ mod tests {
             out
         };
         assert_eq!(run(3), run(3));
+    }
+
+    #[test]
+    fn warm_up_collects_then_fits_then_gates() {
+        let space = ActionSpace::Discrete { n: 2 };
+        let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
+        let w = vec![0.0, 0.0, -1.0, -0.3, 0.0, 0.0, 1.0, 0.3];
+        let pol = LPolicy::Linear(LinearPolicy::new(w, vec![0.0; 2], 4, space.clone()).unwrap());
+        let cfg = AgentConfig {
+            warmup_steps: 50,
+            ..AgentConfig::default()
+        };
+        let mut a = RscaAgent::new(cfg, 4, space, ens, pol).unwrap();
+        assert!(a.is_warming_up());
+        let d = a.reset(&[0.0, 0.0, 0.01, 0.0], None).unwrap();
+        assert!(d.warming_up && d.mode == Mode::Fast);
+        for t in 1..=60usize {
+            let x = (t as f32 * 0.7).sin() * 0.05;
+            let d = a.step(&input(&[x, -x, x, 0.5 * x])).unwrap();
+            // The fit runs on the step that brings the buffer to 50 transitions.
+            assert_eq!(d.trained, t == 50 || (t > 50 && t % 10 == 0), "step {t}");
+            assert_eq!(d.warming_up, t < 50, "step {t}");
+        }
+        assert!(a.ensemble().is_fitted());
+        assert!(!a.is_warming_up());
+        assert_eq!(a.gate().alpha() > 0.0, true);
+    }
+
+    #[test]
+    fn set_ensemble_swaps_weights_and_checks_dims() {
+        let mut a = cartpole_agent(GateKind::AlwaysFast, 1);
+        let obs = [0.01, 0.0, 0.02, 0.0];
+        let u0 = a.reset(&obs, None).unwrap().uncertainty;
+        let other = EnsembleConfig {
+            seed: 99,
+            ..EnsembleConfig::default()
+        };
+        let space = ActionSpace::Discrete { n: 2 };
+        let e2 = Arc::new(Ensemble::new(4, space.clone(), false, other).unwrap());
+        a.set_ensemble(Arc::clone(&e2)).unwrap();
+        assert!(Arc::ptr_eq(&a.ensemble_handle(), &e2));
+        let u1 = a.reset(&obs, None).unwrap().uncertainty;
+        assert_ne!(u0, u1);
+        let wrong = Arc::new(Ensemble::new(5, space, false, EnsembleConfig::default()).unwrap());
+        assert!(matches!(a.set_ensemble(wrong), Err(AgentError::Config(_))));
     }
 }

@@ -293,6 +293,9 @@ pub struct Ensemble {
     norm: Normaliser,
     rngs: Vec<ChaCha8Rng>,
     online_updates: u64,
+    /// Whether [`Ensemble::fit`] has fixed the normaliser (pre-training done).
+    #[serde(default)]
+    fitted: bool,
     #[serde(skip)]
     train: TrainScratch,
 }
@@ -309,6 +312,7 @@ impl Clone for Ensemble {
             norm: self.norm.clone(),
             rngs: self.rngs.clone(),
             online_updates: self.online_updates,
+            fitted: self.fitted,
             train: TrainScratch::default(),
         }
     }
@@ -325,6 +329,7 @@ impl PartialEq for Ensemble {
             && self.norm == o.norm
             && self.rngs == o.rngs
             && self.online_updates == o.online_updates
+            && self.fitted == o.fitted
     }
 }
 
@@ -372,6 +377,7 @@ impl Ensemble {
             optims,
             rngs,
             online_updates: 0,
+            fitted: false,
             train: TrainScratch::default(),
         })
     }
@@ -407,6 +413,10 @@ impl Ensemble {
     /// Number of online updates done.
     pub fn online_updates(&self) -> u64 {
         self.online_updates
+    }
+    /// Whether pre-training ([`Ensemble::fit`]) has run.
+    pub fn is_fitted(&self) -> bool {
+        self.fitted
     }
     fn n_in(&self) -> usize {
         self.obs_dim + self.action.encoded_dim()
@@ -606,6 +616,7 @@ impl Ensemble {
             report.val_mse.push(best.0);
             report.train_mse.push(last_train);
         }
+        self.fitted = true;
         Ok(report)
     }
 
