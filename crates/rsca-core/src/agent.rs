@@ -784,7 +784,7 @@ mod tests {
         }
         assert!(a.ensemble().is_fitted());
         assert!(!a.is_warming_up());
-        assert_eq!(a.gate().alpha() > 0.0, true);
+        assert!(a.gate().alpha() > 0.0);
     }
 
     #[test]
