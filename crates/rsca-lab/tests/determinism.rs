@@ -1,18 +1,9 @@
 //! The same configuration and seed give a byte-identical `summary.json` (and `levels.csv`).
 
-use rsca_lab::{NoProgress, SweepConfig};
+mod common;
 
-fn tiny() -> SweepConfig {
-    let mut c = SweepConfig::default().quick();
-    c.seeds = 1;
-    c.levels = Some(vec![9.8, 12.4, 15.0]);
-    c.max_episode_steps = Some(80);
-    c.pretrain.transitions = 1_500;
-    c.pretrain.distill_steps = 150;
-    c.pretrain.dagger_rounds = 0;
-    c.agent.ensemble.max_epochs = 5;
-    c
-}
+use common::tiny;
+use rsca_lab::NoProgress;
 
 #[test]
 fn same_seed_same_summary_bytes() {
