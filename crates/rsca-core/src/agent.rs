@@ -60,6 +60,9 @@ pub struct AgentConfig {
     pub box_candidates: usize,
     /// Box candidate noise std as a fraction of (high − low); 0.1.
     pub candidate_noise: f32,
+    /// Lag-Aware Replay's decay γ of older transitions' weights per step with U < τ (App. C.2;
+    /// used when `ensemble.lag_aware_replay`); 0.99 [project].
+    pub lar_gamma_decay: f64,
     /// Std of Gaussian noise added to the observation before the ensemble measures U
     /// (the noise ablation, §5.6; raw observation units); 0.
     pub obs_noise: f32,
@@ -79,6 +82,7 @@ impl Default for AgentConfig {
             warmup_steps: 0,
             box_candidates: 8,
             candidate_noise: 0.1,
+            lar_gamma_decay: 0.99,
             obs_noise: 0.0,
         }
     }
@@ -223,6 +227,10 @@ pub struct RscaAgent {
     candidates: Vec<f32>,
     noisy_obs: Vec<f32>,
     l_action: Vec<f32>,
+    /// U of the last decision's state (the next stored transition starts there).
+    last_u: f64,
+    /// Lag-Aware Replay: steps so far with U < τ (each decays older weights by γ).
+    lar_decays: f64,
     counters: AgentCounters,
 }
 
@@ -274,6 +282,11 @@ impl RscaAgent {
         if !action.is_discrete() && config.box_candidates == 0 {
             return Err(AgentError::Config("box_candidates must be >= 1".into()));
         }
+        if !(config.lar_gamma_decay > 0.0 && config.lar_gamma_decay <= 1.0) {
+            return Err(AgentError::Config(
+                "lar_gamma_decay must be in (0, 1]".into(),
+            ));
+        }
         let ok = |x: f32| x >= 0.0 && x.is_finite();
         if !ok(config.candidate_noise) || !ok(config.obs_noise) {
             return Err(AgentError::Config(
@@ -321,6 +334,8 @@ impl RscaAgent {
             candidates: vec![0.0; m * action.dim()],
             noisy_obs: vec![0.0; obs_dim],
             l_action: vec![0.0; action.dim()],
+            last_u: 0.0,
+            lar_decays: 0.0,
             counters: AgentCounters::default(),
             action,
             config,
@@ -433,6 +448,14 @@ impl RscaAgent {
             input.terminated,
             input.difficulty,
         )?;
+        if self.ensemble.config().lag_aware_replay {
+            // w_i = exp(k(U(s_i) − τ)) · γ^(decays since s_i), stored as a log-weight relative
+            // to a common factor γ^(decays so far), which cancels when sampling.
+            let g = &self.config.gate;
+            let lw =
+                g.k * (self.last_u - g.tau) - self.config.lar_gamma_decay.ln() * self.lar_decays;
+            self.replay.set_last_log_weight(lw as f32);
+        }
         self.counters.steps += 1;
         let mut train_us = 0.0;
         let mut trained = false;
@@ -560,6 +583,10 @@ impl RscaAgent {
             .ensemble
             .uncertainty(u_obs, &self.candidates, m, &mut self.ens_scratch);
         let uncertainty_us = t_u.elapsed().as_secs_f32() * 1e6;
+        self.last_u = u;
+        if u < self.config.gate.tau {
+            self.lar_decays += 1.0;
+        }
 
         let signal = if self.config.gate.kind == GateKind::Entropy {
             match &self.policy {
@@ -804,5 +831,45 @@ mod tests {
         assert_ne!(u0, u1);
         let wrong = Arc::new(Ensemble::new(5, space, false, EnsembleConfig::default()).unwrap());
         assert!(matches!(a.set_ensemble(wrong), Err(AgentError::Config(_))));
+    }
+
+    #[test]
+    fn lag_aware_replay_weights_decay_older_transitions() {
+        let space = ActionSpace::Discrete { n: 2 };
+        let ecfg = EnsembleConfig {
+            lag_aware_replay: true,
+            ..EnsembleConfig::default()
+        };
+        let ens = Ensemble::new(4, space.clone(), false, ecfg).unwrap();
+        // No training: the same observation keeps the same U, isolating the decay.
+        let mut cfg = AgentConfig {
+            online_training: false,
+            ..AgentConfig::default()
+        };
+        cfg.gate.kind = GateKind::AlwaysFast;
+        let mut a = RscaAgent::new(cfg, 4, space, ens, LPolicy::Client).unwrap();
+        let obs = [0.01, 0.0, 0.01, 0.0];
+        a.reset(&obs, Some(&[0.0])).unwrap();
+        for _ in 0..20 {
+            a.step(&StepInput {
+                client_action: Some(&[1.0]),
+                ..input(&obs)
+            })
+            .unwrap();
+        }
+        // U ≪ τ throughout: each step decays every older weight by γ = 0.99, i.e. each newer
+        // transition weighs 1/0.99 more: log-weights rise by −ln 0.99 per step.
+        let r = a.replay();
+        for i in 1..r.len() {
+            let d = r.log_weight(i).unwrap() - r.log_weight(i - 1).unwrap();
+            assert!((d as f64 + 0.99f64.ln()).abs() < 1e-5, "step {i}: {d}");
+        }
+        // And the first one's is k(U − τ) with U of the reset observation, relative to the one
+        // decay its own (low-U) decision counted.
+        let u = a
+            .ensemble()
+            .uncertainty(&obs, &[0.0, 1.0], 2, &mut EnsembleScratch::new());
+        let want = 10.0 * (u - 0.5) - 0.99f64.ln();
+        assert!((r.log_weight(0).unwrap() as f64 - want).abs() < 1e-4);
     }
 }

@@ -16,8 +16,8 @@
 //! validation split; online updates train one epoch on the most recent 1,000 transitions with
 //! lr_t = lr_0·0.99^(t/100).
 
-use rand::SeedableRng;
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -69,6 +69,9 @@ pub struct EnsembleConfig {
     pub lr_decay_every: f64,
     /// Space in which U is measured; standardized.
     pub uncertainty_space: UncertaintySpace,
+    /// [project, beyond the paper] Lag-Aware Replay (App. C.2): online minibatches drawn with
+    /// probability ∝ the transitions' weights instead of uniformly; false.
+    pub lag_aware_replay: bool,
     /// Base seed: member k is initialised and shuffled from seed `seed + k` (App. C.7: 0..K−1).
     pub seed: u64,
 }
@@ -90,6 +93,7 @@ impl Default for EnsembleConfig {
             lr_decay: 0.99,
             lr_decay_every: 100.0,
             uncertainty_space: UncertaintySpace::Standardized,
+            lag_aware_replay: false,
             seed: 0,
         }
     }
@@ -274,6 +278,7 @@ struct TrainScratch {
     y: Vec<f32>,
     order: Vec<usize>,
     rows: Vec<usize>,
+    cdf: Vec<f64>,
     bx: Vec<f32>,
     by: Vec<f32>,
     d_out: Vec<f32>,
@@ -632,7 +637,11 @@ impl Ensemble {
         // Reuse the row list: an online update allocates nothing once warm.
         let mut rows = std::mem::take(&mut self.train.rows);
         rows.clear();
-        rows.extend(0..range.len());
+        if self.config.lag_aware_replay {
+            self.weighted_rows(replay, range.clone(), &mut rows);
+        } else {
+            rows.extend(0..range.len());
+        }
         self.gather_raw(replay, range);
         self.standardise_train_buffers();
         let lr = self.online_lr(t);
@@ -645,6 +654,37 @@ impl Ensemble {
         self.train.rows = rows;
         self.online_updates += 1;
         Ok(loss / (self.members.len() * self.config.online_epochs.max(1)) as f32)
+    }
+
+    /// Lag-Aware Replay (App. C.2): as many draws as the window holds, with replacement, with
+    /// probability ∝ exp(log-weight) (the weights the agent stored, w_i = exp(k·(U(s_i) − τ))
+    /// decayed by γ while U < τ). The rows are drawn once per update from the first member's
+    /// stream; every member then visits them in its own order.
+    fn weighted_rows(
+        &mut self,
+        replay: &Replay,
+        range: std::ops::Range<usize>,
+        rows: &mut Vec<usize>,
+    ) {
+        let n = range.len();
+        let cdf = &mut self.train.cdf;
+        cdf.clear();
+        let max = range
+            .clone()
+            .filter_map(|i| replay.log_weight(i))
+            .fold(f32::NEG_INFINITY, f32::max);
+        let mut acc = 0.0f64;
+        for i in range {
+            let lw = replay.log_weight(i).unwrap_or(max);
+            acc += ((lw - max) as f64).exp();
+            cdf.push(acc);
+        }
+        let rng = &mut self.rngs[0];
+        for _ in 0..n {
+            let u: f64 = rng.random::<f64>() * acc;
+            let j = cdf.partition_point(|&c| c <= u).min(n - 1);
+            rows.push(j);
+        }
     }
 
     /// lr_t = lr_0 · decay^(t / decay_every) (App. C.7).
@@ -899,5 +939,40 @@ mod tests {
             a.fit(&tiny),
             Err(EnsembleError::TooLittleData { .. })
         ));
+    }
+
+    #[test]
+    fn lag_aware_replay_samples_by_weight() {
+        let mut data = Replay::new(200, 2, 1).unwrap();
+        for i in 0..200 {
+            let x = i as f32 / 200.0;
+            data.push(&[x, 0.0], &[0.0], &[x, 0.1], 0.0, false, 1.0)
+                .unwrap();
+            // Odd transitions weigh a third of even ones.
+            data.set_last_log_weight(if i % 2 == 0 { 0.0 } else { (1.0f32 / 3.0).ln() });
+        }
+        assert_eq!(data.log_weight(0), Some(0.0));
+        let cfg = EnsembleConfig {
+            lag_aware_replay: true,
+            online_window: 200,
+            ..small_cfg()
+        };
+        let mut e = Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, cfg).unwrap();
+        let (mut even, mut odd) = (0usize, 0usize);
+        let mut rows = Vec::new();
+        for _ in 0..100 {
+            rows.clear();
+            e.weighted_rows(&data, data.recent(200), &mut rows);
+            assert_eq!(rows.len(), 200);
+            for &r in &rows {
+                if r % 2 == 0 { even += 1 } else { odd += 1 }
+            }
+        }
+        // 20,000 draws with p(even) = 3/4: 5 standard errors ≈ 0.015.
+        let p = even as f64 / (even + odd) as f64;
+        assert!((p - 0.75).abs() < 0.015, "p(even) = {p}");
+        // The online update runs with it.
+        e.fit(&data).unwrap();
+        e.online_update(&data, 10).unwrap();
     }
 }

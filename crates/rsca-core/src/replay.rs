@@ -54,6 +54,8 @@ pub struct Replay {
     reward: Vec<f32>,
     terminated: Vec<bool>,
     difficulty: Vec<f64>,
+    /// Lag-Aware Replay log-weights (see [`Replay::set_last_log_weight`]); 0 = uniform.
+    log_weight: Vec<f32>,
     /// slot of the next write
     head: usize,
     len: usize,
@@ -77,6 +79,7 @@ impl Replay {
             reward: vec![0.0; capacity],
             terminated: vec![false; capacity],
             difficulty: vec![0.0; capacity],
+            log_weight: vec![0.0; capacity],
             head: 0,
             len: 0,
             pushed: 0,
@@ -115,6 +118,7 @@ impl Replay {
         self.reward[i] = reward;
         self.terminated[i] = terminated;
         self.difficulty[i] = difficulty;
+        self.log_weight[i] = 0.0;
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
         self.pushed += 1;
@@ -184,6 +188,20 @@ impl Replay {
         }
         let s: f64 = (0..self.len).map(|i| self.difficulty[self.slot(i)]).sum();
         Some(s / self.len as f64)
+    }
+
+    /// Sets the sampling log-weight of the most recently pushed transition (Lag-Aware Replay,
+    /// App. C.2). Weights only matter relative to each other.
+    pub fn set_last_log_weight(&mut self, log_weight: f32) {
+        if self.len > 0 {
+            let s = (self.head + self.capacity - 1) % self.capacity;
+            self.log_weight[s] = log_weight;
+        }
+    }
+
+    /// The sampling log-weight of the `i`-th stored transition (0 = oldest).
+    pub fn log_weight(&self, i: usize) -> Option<f32> {
+        (i < self.len).then(|| self.log_weight[self.slot(i)])
     }
 
     /// Removes everything (capacity kept).
