@@ -11,7 +11,7 @@
 //! derived from `seed`, so the same config and seed give the same decisions.
 
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -160,6 +160,8 @@ pub struct Decision {
     pub warming_up: bool,
     /// The episode ended with this step: `action` is not meant to be applied.
     pub done: bool,
+    /// The step's time budget cut the plan short (best plan so far) or skipped it (L-layer).
+    pub deadline_missed: bool,
     /// Where the time went.
     pub timings: Timings,
 }
@@ -201,6 +203,8 @@ pub struct AgentCounters {
     pub online_updates: u64,
     /// episodes started
     pub episodes: u64,
+    /// decisions whose time budget cut or skipped the plan
+    pub deadline_misses: u64,
 }
 
 /// The RSCA agent: ensemble, replay, gate, planner and L-layer of one control loop.
@@ -231,6 +235,8 @@ pub struct RscaAgent {
     last_u: f64,
     /// Lag-Aware Replay: steps so far with U < τ (each decays older weights by γ).
     lar_decays: f64,
+    /// Running mean wall time of one CEM iteration, µs (for time budgets; 0 = unknown).
+    iter_us: f64,
     counters: AgentCounters,
 }
 
@@ -336,6 +342,7 @@ impl RscaAgent {
             l_action: vec![0.0; action.dim()],
             last_u: 0.0,
             lar_decays: 0.0,
+            iter_us: 0.0,
             counters: AgentCounters::default(),
             action,
             config,
@@ -400,6 +407,16 @@ impl RscaAgent {
         obs: &[f32],
         client_action: Option<&[f32]>,
     ) -> Result<Decision, AgentError> {
+        self.reset_within(obs, client_action, None)
+    }
+
+    /// [`RscaAgent::reset`] with a time budget for the decision (see [`RscaAgent::step_within`]).
+    pub fn reset_within(
+        &mut self,
+        obs: &[f32],
+        client_action: Option<&[f32]>,
+        budget: Option<Duration>,
+    ) -> Result<Decision, AgentError> {
         check_finite("obs", obs, self.obs_dim)?;
         self.check_client(client_action)?;
         self.counters.episodes += 1;
@@ -407,7 +424,7 @@ impl RscaAgent {
         self.planned_last_step = false;
         self.planner.reset();
         let t0 = Instant::now();
-        let mut d = self.decide(obs, client_action);
+        let mut d = self.decide(obs, client_action, budget.map(|b| (t0, b)));
         d.timings.total_us = t0.elapsed().as_secs_f32() * 1e6;
         Ok(d)
     }
@@ -423,6 +440,20 @@ impl RscaAgent {
     /// One step: records (s_{t−1}, a_{t−1}, s_t), maybe trains, and decides a_t, unless the
     /// episode ended (`done` set, no decision computed).
     pub fn step(&mut self, input: &StepInput<'_>) -> Result<Decision, AgentError> {
+        self.step_within(input, None)
+    }
+
+    /// [`RscaAgent::step`] with a time budget counted from the call: in Slow Mode, CEM stops
+    /// after the iteration that would otherwise overrun it and answers with the best plan so
+    /// far; if not even one iteration fits, the L-layer's action is used. Either way the
+    /// decision has `deadline_missed` set and the miss is counted (DESIGN "hot path" 5).
+    /// This is the one place where wall time changes a decision; without a budget the agent is
+    /// deterministic.
+    pub fn step_within(
+        &mut self,
+        input: &StepInput<'_>,
+        budget: Option<Duration>,
+    ) -> Result<Decision, AgentError> {
         if !self.in_episode {
             return Err(AgentError::NoEpisode);
         }
@@ -496,10 +527,11 @@ impl RscaAgent {
                 trained,
                 warming_up: self.is_warming_up(),
                 done: true,
+                deadline_missed: false,
                 timings: Timings::default(),
             }
         } else {
-            self.decide(input.obs, input.client_action)
+            self.decide(input.obs, input.client_action, budget.map(|b| (t0, b)))
         };
         d.trained = trained;
         d.timings.train_us = train_us;
@@ -508,7 +540,12 @@ impl RscaAgent {
     }
 
     /// Alg. 1 on a validated observation.
-    fn decide(&mut self, obs: &[f32], client_action: Option<&[f32]>) -> Decision {
+    fn decide(
+        &mut self,
+        obs: &[f32],
+        client_action: Option<&[f32]>,
+        budget: Option<(Instant, Duration)>,
+    ) -> Decision {
         let ad = self.action.dim();
         let t_pol = Instant::now();
         match (&self.policy, client_action) {
@@ -541,6 +578,7 @@ impl RscaAgent {
                 trained: false,
                 warming_up: true,
                 done: false,
+                deadline_missed: false,
                 timings: Timings {
                     policy_us,
                     ..Timings::default()
@@ -600,21 +638,41 @@ impl RscaAgent {
 
         let mut plan_us = 0.0;
         let mut plan_iterations = 0;
-        if g.mode == Mode::Slow {
+        let mut deadline_missed = false;
+        let mut mode = g.mode;
+        // Would one more CEM iteration overrun the budget?
+        let iter_us = self.iter_us;
+        let over = move || {
+            budget.is_some_and(|(t0, b)| t0.elapsed() + Duration::from_secs_f64(iter_us * 1e-6) > b)
+        };
+        if g.mode == Mode::Slow && over() {
+            // Not even one iteration fits: the L-layer answers.
+            deadline_missed = true;
+            mode = Mode::Fast;
+        }
+        if mode == Mode::Slow {
             if !self.planned_last_step {
                 self.planner.reset();
             }
             let t_p = Instant::now();
-            let out = self.planner.plan(
+            let out = self.planner.plan_within(
                 &*self.ensemble,
                 &mut self.ens_scratch,
                 obs,
                 &self.l_action,
                 &mut self.rng_plan,
                 &mut action[..ad],
+                &mut || !over(),
             );
             plan_us = t_p.elapsed().as_secs_f32() * 1e6;
             plan_iterations = out.iterations as u32;
+            deadline_missed = out.iterations < self.config.planner.iterations;
+            let per_iter = plan_us as f64 / out.iterations.max(1) as f64;
+            self.iter_us = if self.iter_us == 0.0 {
+                per_iter
+            } else {
+                0.9 * self.iter_us + 0.1 * per_iter
+            };
             self.counters.h_calls += 1;
             self.planned_last_step = true;
         } else {
@@ -624,10 +682,11 @@ impl RscaAgent {
         self.prev_obs.copy_from_slice(obs);
         self.prev_action.copy_from_slice(&action[..ad]);
         self.counters.decisions += 1;
+        self.counters.deadline_misses += u64::from(deadline_missed);
         Decision {
             action,
             action_len: ad,
-            mode: g.mode,
+            mode,
             proposed: g.proposed,
             alpha: g.alpha,
             alpha_raw: g.alpha_raw,
@@ -637,6 +696,7 @@ impl RscaAgent {
             trained: false,
             warming_up: false,
             done: false,
+            deadline_missed,
             timings: Timings {
                 uncertainty_us,
                 policy_us,
@@ -871,5 +931,30 @@ mod tests {
             .uncertainty(&obs, &[0.0, 1.0], 2, &mut EnsembleScratch::new());
         let want = 10.0 * (u - 0.5) - 0.99f64.ln();
         assert!((r.log_weight(0).unwrap() as f64 - want).abs() < 1e-4);
+    }
+
+    #[test]
+    fn time_budget_falls_back_and_counts_misses() {
+        let mut a = cartpole_agent(GateKind::AlwaysSlow, 2);
+        let obs = [0.0, 0.0, 0.02, 0.0];
+        // An ample budget: the whole plan runs.
+        let d = a
+            .reset_within(&obs, None, Some(Duration::from_secs(10)))
+            .unwrap();
+        assert_eq!(
+            (d.mode, d.plan_iterations, d.deadline_missed),
+            (Mode::Slow, 3, false)
+        );
+        // No time at all (with the iteration cost now known): the L-layer answers, and the
+        // gate's choice is still reported.
+        let d = a.step_within(&input(&obs), Some(Duration::ZERO)).unwrap();
+        assert!(d.deadline_missed);
+        assert_eq!(
+            (d.mode, d.proposed, d.plan_iterations),
+            (Mode::Fast, Mode::Slow, 0)
+        );
+        assert_eq!(d.action(), &[1.0], "the L-layer's push toward the pole");
+        assert_eq!(a.counters().deadline_misses, 1);
+        assert_eq!(a.counters().h_calls, 1);
     }
 }
