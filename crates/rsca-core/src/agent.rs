@@ -120,6 +120,47 @@ pub enum AgentError {
     MissingClientAction,
 }
 
+/// What an agent asks its host to train when it does not train itself (`online_training =
+/// false`): run [`TrainingJob::run`] anywhere, then hand the result to
+/// [`RscaAgent::set_ensemble`]. The agent keeps deciding with the old weights meanwhile.
+#[derive(Debug, Clone)]
+pub struct TrainingJob {
+    /// the weights to start from
+    pub base: Arc<Ensemble>,
+    /// a copy of the data to train on
+    pub data: Replay,
+    /// what to run
+    pub kind: TrainingKind,
+}
+
+/// The two kinds of training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrainingKind {
+    /// the session's pre-training at the end of warm-up ([`Ensemble::fit`])
+    Fit,
+    /// an online update at environment step `t` ([`Ensemble::online_update`])
+    Online {
+        /// steps since the start
+        t: u64,
+    },
+}
+
+impl TrainingJob {
+    /// Trains a copy of `base` and returns it.
+    pub fn run(&self) -> Result<Ensemble, EnsembleError> {
+        let mut e = (*self.base).clone();
+        match self.kind {
+            TrainingKind::Fit => {
+                e.fit(&self.data)?;
+            }
+            TrainingKind::Online { t } => {
+                e.online_update(&self.data, t)?;
+            }
+        }
+        Ok(e)
+    }
+}
+
 /// Time spent in each part of a step, in microseconds (reports only; never used to decide).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Timings {
@@ -237,6 +278,10 @@ pub struct RscaAgent {
     lar_decays: f64,
     /// Running mean wall time of one CEM iteration, µs (for time budgets; 0 = unknown).
     iter_us: f64,
+    /// Training due for the host (when the agent does not train itself).
+    pending: Option<TrainingKind>,
+    /// The warm-up fit was handed out and its result is not in yet.
+    fit_handed_out: bool,
     counters: AgentCounters,
 }
 
@@ -343,6 +388,8 @@ impl RscaAgent {
             last_u: 0.0,
             lar_decays: 0.0,
             iter_us: 0.0,
+            pending: None,
+            fit_handed_out: false,
             counters: AgentCounters::default(),
             action,
             config,
@@ -372,9 +419,30 @@ impl RscaAgent {
                 "replacement ensemble has different dimensions".into(),
             ));
         }
+        if ensemble.online_updates() > self.ensemble.online_updates() {
+            self.counters.online_updates += 1;
+        }
         self.ensemble = ensemble;
         Ok(())
     }
+    /// The training the host should run now, if any (only when `online_training` is false).
+    /// Copies the data it needs, so call it off the latency-critical part of a step.
+    pub fn take_training_job(&mut self) -> Option<TrainingJob> {
+        let kind = self.pending.take()?;
+        let n = match kind {
+            TrainingKind::Fit => {
+                self.fit_handed_out = true;
+                self.replay.len()
+            }
+            TrainingKind::Online { .. } => self.ensemble.config().online_window,
+        };
+        Some(TrainingJob {
+            base: Arc::clone(&self.ensemble),
+            data: self.replay.recent_copy(n),
+            kind,
+        })
+    }
+
     /// True while the session's own pre-training is pending (see `warmup_steps`).
     pub fn is_warming_up(&self) -> bool {
         self.config.warmup_steps > 0 && !self.ensemble.is_fitted()
@@ -511,6 +579,19 @@ impl RscaAgent {
             if trained {
                 train_us = tt.elapsed().as_secs_f32() * 1e6;
             }
+        } else if self.is_warming_up() {
+            if self.replay.len() >= self.config.warmup_steps && !self.fit_handed_out {
+                self.pending = Some(TrainingKind::Fit);
+            }
+        } else if self
+            .counters
+            .steps
+            .is_multiple_of(self.config.train_every as u64)
+        {
+            // A newer update supersedes one the host has not picked up.
+            self.pending = Some(TrainingKind::Online {
+                t: self.counters.steps,
+            });
         }
         let mut d = if done {
             self.in_episode = false;
@@ -956,5 +1037,49 @@ mod tests {
         assert_eq!(d.action(), &[1.0], "the L-layer's push toward the pole");
         assert_eq!(a.counters().deadline_misses, 1);
         assert_eq!(a.counters().h_calls, 1);
+    }
+
+    #[test]
+    fn host_side_training_jobs() {
+        let space = ActionSpace::Discrete { n: 2 };
+        let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
+        let cfg = AgentConfig {
+            online_training: false,
+            warmup_steps: 30,
+            ..AgentConfig::default()
+        };
+        let mut a = RscaAgent::new(cfg, 4, space, ens, LPolicy::Client).unwrap();
+        a.reset(&[0.0; 4], Some(&[0.0])).unwrap();
+        let mut obs = [0.0f32; 4];
+        let mut step = |a: &mut RscaAgent, t: usize| {
+            obs[2] = (t as f32 * 0.3).sin() * 0.05;
+            a.step(&StepInput {
+                client_action: Some(&[(t % 2) as f32]),
+                ..input(&obs)
+            })
+            .unwrap()
+        };
+        for t in 1..30 {
+            assert!(step(&mut a, t).warming_up);
+            assert!(a.take_training_job().is_none());
+        }
+        step(&mut a, 30);
+        let job = a.take_training_job().expect("warm-up fit due");
+        assert_eq!(job.kind, TrainingKind::Fit);
+        assert_eq!(job.data.len(), 30);
+        // Until the result arrives the agent keeps collecting and asks for nothing else.
+        assert!(step(&mut a, 31).warming_up);
+        assert!(a.take_training_job().is_none());
+        a.set_ensemble(Arc::new(job.run().unwrap())).unwrap();
+        assert!(!a.is_warming_up());
+        for t in 32..=40 {
+            step(&mut a, t);
+        }
+        let job = a.take_training_job().expect("online update due at step 40");
+        assert_eq!(job.kind, TrainingKind::Online { t: 40 });
+        let trained = job.run().unwrap();
+        assert_eq!(trained.online_updates(), 1);
+        a.set_ensemble(Arc::new(trained)).unwrap();
+        assert_eq!(a.counters().online_updates, 1);
     }
 }

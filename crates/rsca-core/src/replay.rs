@@ -204,6 +204,49 @@ impl Replay {
         (i < self.len).then(|| self.log_weight[self.slot(i)])
     }
 
+    /// A new buffer holding copies of the most recent `n` transitions (with their weights), for
+    /// training on another thread.
+    pub fn recent_copy(&self, n: usize) -> Replay {
+        let range = self.recent(n);
+        let mut r = Replay {
+            capacity: range.len().max(1),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            obs: Vec::with_capacity(range.len() * self.obs_dim),
+            act: Vec::with_capacity(range.len() * self.act_dim),
+            next: Vec::with_capacity(range.len() * self.obs_dim),
+            reward: Vec::with_capacity(range.len()),
+            terminated: Vec::with_capacity(range.len()),
+            difficulty: Vec::with_capacity(range.len()),
+            log_weight: Vec::with_capacity(range.len()),
+            head: 0,
+            len: range.len(),
+            pushed: range.len() as u64,
+        };
+        for i in range {
+            let s = self.slot(i);
+            let (o, a) = (self.obs_dim, self.act_dim);
+            r.obs.extend_from_slice(&self.obs[s * o..(s + 1) * o]);
+            r.act.extend_from_slice(&self.act[s * a..(s + 1) * a]);
+            r.next.extend_from_slice(&self.next[s * o..(s + 1) * o]);
+            r.reward.push(self.reward[s]);
+            r.terminated.push(self.terminated[s]);
+            r.difficulty.push(self.difficulty[s]);
+            r.log_weight.push(self.log_weight[s]);
+        }
+        if r.len == 0 {
+            // Keep the one-slot invariant of an empty buffer.
+            r.obs.resize(r.obs_dim, 0.0);
+            r.act.resize(r.act_dim, 0.0);
+            r.next.resize(r.obs_dim, 0.0);
+            r.reward.push(0.0);
+            r.terminated.push(false);
+            r.difficulty.push(0.0);
+            r.log_weight.push(0.0);
+        }
+        r
+    }
+
     /// Removes everything (capacity kept).
     pub fn clear(&mut self) {
         self.head = 0;
@@ -231,6 +274,23 @@ mod tests {
         assert_eq!(r.recent(2), 1..3);
         assert!(r.get(3).is_none());
         assert_eq!(r.total_pushed(), 5);
+    }
+
+    #[test]
+    fn recent_copy_keeps_order_and_weights() {
+        let mut r = Replay::new(4, 1, 1).unwrap();
+        for i in 0..6 {
+            let x = i as f32;
+            r.push(&[x], &[1.0], &[x], 0.0, false, x as f64).unwrap();
+            r.set_last_log_weight(-x);
+        }
+        let c = r.recent_copy(3);
+        assert_eq!(c.len(), 3);
+        let got: Vec<(f32, f32)> = (0..3)
+            .map(|i| (c.get(i).unwrap().obs[0], c.log_weight(i).unwrap()))
+            .collect();
+        assert_eq!(got, vec![(3.0, -3.0), (4.0, -4.0), (5.0, -5.0)]);
+        assert!(r.recent_copy(0).is_empty());
     }
 
     #[test]
