@@ -1,0 +1,244 @@
+//! One client's session: its agent, its training slot or model group, its deadline, and the
+//! request → decision step, independent of the transport.
+//!
+//! A session's ensemble starts untrained: the client's L-layer acts for `warmup_steps`
+//! transitions (the session's own pre-training data, SPEC §5 at the client's nominal
+//! conditions), the ensemble is fitted off the hot path, and from then on the gate decides.
+//! Online updates also run on the trainer; the session swaps finished weights in at the start
+//! of a step and never waits for them.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use rsca_core::ActionSpace;
+use rsca_core::agent::{AgentConfig, Decision, RscaAgent, StepInput};
+use rsca_core::ensemble::Ensemble;
+use rsca_core::policy::LPolicy;
+
+use crate::SessionError;
+use crate::group::{Group, Groups};
+use crate::trainer::{Trainer, WeightsSlot};
+
+/// Everything a session is built from (decoded and validated from the client's spec).
+#[derive(Debug, Clone)]
+pub struct SessionSettings {
+    /// observation length
+    pub obs_dim: usize,
+    /// action space
+    pub action: ActionSpace,
+    /// the agent (gate, planner, ensemble config, replay, warm-up, seed)
+    pub agent: AgentConfig,
+    /// the L-layer
+    pub l_layer: LPolicy,
+    /// per-step time budget
+    pub deadline: Option<Duration>,
+    /// shared model group
+    pub model_group: Option<String>,
+}
+
+/// What the client asks for.
+#[derive(Debug, Clone, Copy)]
+pub enum Request<'a> {
+    /// start an episode at `obs`
+    Reset {
+        /// s_0
+        obs: &'a [f32],
+        /// the client's own action for s_0 (`client` L-layer)
+        client_action: Option<&'a [f32]>,
+    },
+    /// one control step
+    Step {
+        /// the step's observation, reward and flags
+        input: StepInput<'a>,
+    },
+}
+
+/// Counters of one session.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SessionStats {
+    /// requests answered with a decision
+    pub decisions: u64,
+    /// requests answered with an error
+    pub errors: u64,
+    /// Slow-Mode decisions
+    pub slow: u64,
+    /// decisions whose budget cut the plan
+    pub deadline_misses: u64,
+    /// weight swaps received from the trainer
+    pub swaps: u64,
+}
+
+/// A live session.
+pub struct Session {
+    agent: RscaAgent,
+    slot: Arc<WeightsSlot>,
+    group: Option<Arc<Group>>,
+    group_version: u64,
+    deadline: Option<Duration>,
+    closed: bool,
+    stats: SessionStats,
+}
+
+impl Session {
+    /// Builds the agent (an untrained ensemble seeded from the spec) and joins the model group.
+    pub fn new(settings: SessionSettings, groups: &Groups) -> Result<Session, SessionError> {
+        let mut cfg = settings.agent.clone();
+        // The daemon trains on its trainer threads, never inside a step.
+        cfg.online_training = false;
+        if cfg.warmup_steps == 0 {
+            return Err(SessionError::Spec(
+                "warmup_steps must be >= 1: a session's ensemble is fitted on its own data".into(),
+            ));
+        }
+        let mut ens_cfg = cfg.ensemble.clone();
+        ens_cfg.seed = ens_cfg.seed.wrapping_add(cfg.seed.wrapping_mul(1000));
+        let ensemble = Ensemble::new(
+            settings.obs_dim,
+            settings.action.clone(),
+            cfg.task.needs_learned_reward(),
+            ens_cfg,
+        )
+        .map_err(|e| SessionError::Spec(e.to_string()))?;
+        let group = match &settings.model_group {
+            Some(name) => Some(groups.join(
+                name,
+                ensemble.clone(),
+                cfg.replay_capacity,
+                cfg.warmup_steps,
+                cfg.train_every,
+            )?),
+            None => None,
+        };
+        let start: Arc<Ensemble> = match &group {
+            Some(g) => g.current(),
+            None => Arc::new(ensemble),
+        };
+        let agent = RscaAgent::new(
+            cfg,
+            settings.obs_dim,
+            settings.action,
+            start,
+            settings.l_layer,
+        )
+        .map_err(|e| SessionError::Spec(e.to_string()))?;
+        Ok(Session {
+            group_version: group.as_ref().map_or(0, |g| g.version()),
+            agent,
+            slot: WeightsSlot::new(),
+            group,
+            deadline: settings.deadline,
+            closed: false,
+            stats: SessionStats::default(),
+        })
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> SessionStats {
+        self.stats
+    }
+
+    /// The agent (read-only).
+    pub fn agent(&self) -> &RscaAgent {
+        &self.agent
+    }
+
+    /// Ends the session: later requests get [`SessionError::Closed`].
+    pub fn close(&mut self) {
+        if !self.closed {
+            self.closed = true;
+            if let Some(g) = &self.group {
+                g.leave();
+            }
+        }
+    }
+
+    /// Whether the session was closed.
+    pub fn is_closed(&self) -> bool {
+        self.closed
+    }
+
+    /// Swaps in weights that finished training since the last step.
+    fn collect_weights(&mut self) {
+        let fresh = match &self.group {
+            Some(g) => {
+                g.collect();
+                let v = g.version();
+                (v != self.group_version).then(|| {
+                    self.group_version = v;
+                    g.current()
+                })
+            }
+            None => self.slot.take(),
+        };
+        if let Some(e) = fresh
+            && self.agent.set_ensemble(e).is_ok()
+        {
+            self.stats.swaps += 1;
+        }
+    }
+
+    /// Answers one request. Errors are typed and leave the session usable (except after
+    /// [`Session::close`]).
+    pub fn handle(
+        &mut self,
+        req: Request<'_>,
+        trainer: &Trainer,
+    ) -> Result<Decision, SessionError> {
+        if self.closed {
+            self.stats.errors += 1;
+            return Err(SessionError::Closed);
+        }
+        self.collect_weights();
+        let out = match req {
+            Request::Reset { obs, client_action } => self
+                .agent
+                .reset_within(obs, client_action, self.deadline)
+                .map_err(SessionError::from),
+            Request::Step { input } => {
+                let r = self.agent.step_within(&input, self.deadline);
+                if r.is_ok() {
+                    self.after_transition(trainer);
+                }
+                r.map_err(SessionError::from)
+            }
+        };
+        match &out {
+            Ok(d) => {
+                self.stats.decisions += 1;
+                self.stats.slow += u64::from(d.mode == rsca_core::Mode::Slow);
+                self.stats.deadline_misses += u64::from(d.deadline_missed);
+            }
+            Err(_) => self.stats.errors += 1,
+        }
+        out
+    }
+
+    /// Hands the new transition to the group, or this session's due training to the trainer.
+    fn after_transition(&mut self, trainer: &Trainer) {
+        match &self.group {
+            Some(g) => {
+                let r = self.agent.replay();
+                if let Some(t) = r.len().checked_sub(1).and_then(|i| r.get(i)) {
+                    g.record(t, trainer);
+                }
+            }
+            None => {
+                if !self.slot.busy()
+                    && let Some(job) = self.agent.take_training_job()
+                {
+                    trainer.submit(job, &self.slot);
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        if !self.closed
+            && let Some(g) = &self.group
+        {
+            g.leave();
+        }
+    }
+}

@@ -1,0 +1,133 @@
+//! The background trainer: ensembles refit off the hot path (DESIGN "hot path" 4).
+//!
+//! A session (or a model group) hands a [`TrainingJob`] to the trainer and keeps deciding with
+//! its current weights; the trainer's thread runs the job and publishes the new ensemble in the
+//! job's [`WeightsSlot`], from which the owner swaps it in atomically at the start of a later
+//! step. A step never waits for training: submitting never blocks (a full queue drops the job
+//! and counts it), and taking a result is one atomic swap.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::thread::JoinHandle;
+
+use arc_swap::ArcSwapOption;
+use crossbeam_channel::{Receiver, Sender, TrySendError, bounded};
+use rsca_core::agent::TrainingJob;
+use rsca_core::ensemble::Ensemble;
+use tracing::warn;
+
+/// Where finished weights wait for their owner.
+#[derive(Debug, Default)]
+pub struct WeightsSlot {
+    ready: ArcSwapOption<Ensemble>,
+    /// Jobs submitted and not finished (0 or 1 in normal operation).
+    in_flight: AtomicU64,
+}
+
+impl WeightsSlot {
+    /// An empty slot.
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self::default())
+    }
+
+    /// The newest finished ensemble, if one arrived since the last call.
+    pub fn take(&self) -> Option<Arc<Ensemble>> {
+        self.ready.swap(None)
+    }
+
+    /// Whether a job for this slot is queued or running.
+    pub fn busy(&self) -> bool {
+        self.in_flight.load(Ordering::Acquire) > 0
+    }
+}
+
+/// Counters of the trainer.
+#[derive(Debug, Default)]
+pub struct TrainerStats {
+    /// jobs finished
+    pub done: AtomicU64,
+    /// jobs dropped because the queue was full
+    pub dropped: AtomicU64,
+    /// jobs that failed
+    pub failed: AtomicU64,
+}
+
+struct Work {
+    job: TrainingJob,
+    slot: Arc<WeightsSlot>,
+}
+
+/// Handle to the trainer threads; dropping it stops them after the queued jobs.
+pub struct Trainer {
+    tx: Option<Sender<Work>>,
+    threads: Vec<JoinHandle<()>>,
+    stats: Arc<TrainerStats>,
+}
+
+impl Trainer {
+    /// Starts `threads` trainer threads with a queue of `queue` jobs.
+    pub fn start(threads: usize, queue: usize) -> std::io::Result<Trainer> {
+        let (tx, rx): (Sender<Work>, Receiver<Work>) = bounded(queue.max(1));
+        let stats = Arc::new(TrainerStats::default());
+        let mut handles = Vec::new();
+        for i in 0..threads.max(1) {
+            let rx = rx.clone();
+            let stats = Arc::clone(&stats);
+            handles.push(
+                std::thread::Builder::new()
+                    .name(format!("rsca-trainer-{i}"))
+                    .spawn(move || {
+                        for w in rx.iter() {
+                            match w.job.run() {
+                                Ok(e) => {
+                                    w.slot.ready.store(Some(Arc::new(e)));
+                                    stats.done.fetch_add(1, Ordering::Relaxed);
+                                }
+                                Err(e) => {
+                                    warn!(error = %e, "training job failed");
+                                    stats.failed.fetch_add(1, Ordering::Relaxed);
+                                }
+                            }
+                            w.slot.in_flight.fetch_sub(1, Ordering::AcqRel);
+                        }
+                    })?,
+            );
+        }
+        Ok(Trainer {
+            tx: Some(tx),
+            threads: handles,
+            stats,
+        })
+    }
+
+    /// Queues a job without blocking; returns false (and counts it) if the queue is full.
+    pub fn submit(&self, job: TrainingJob, slot: &Arc<WeightsSlot>) -> bool {
+        let Some(tx) = &self.tx else { return false };
+        slot.in_flight.fetch_add(1, Ordering::AcqRel);
+        match tx.try_send(Work {
+            job,
+            slot: Arc::clone(slot),
+        }) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                slot.in_flight.fetch_sub(1, Ordering::AcqRel);
+                self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// The trainer's counters.
+    pub fn stats(&self) -> &TrainerStats {
+        &self.stats
+    }
+}
+
+impl Drop for Trainer {
+    fn drop(&mut self) {
+        self.tx.take();
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}

@@ -1,0 +1,259 @@
+//! Sessions without a transport: warm-up then background fit and swap, typed errors on bad
+//! requests, model groups sharing one ensemble, a trainer that never blocks a step.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use rsca_core::ActionSpace;
+use rsca_core::agent::{AgentConfig, StepInput};
+use rsca_core::policy::{LPolicy, LinearPolicy};
+use rsca_daemon::SessionError;
+use rsca_daemon::group::Groups;
+use rsca_daemon::session::{Request, Session, SessionSettings};
+use rsca_daemon::trainer::Trainer;
+use rsca_envs::{CartPole, Env};
+
+fn settings(group: Option<&str>, warmup: usize) -> SessionSettings {
+    let space = ActionSpace::Discrete { n: 2 };
+    // A hand-made balancing controller: push toward where the pole falls.
+    let w = vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5];
+    let agent = AgentConfig {
+        warmup_steps: warmup,
+        ..AgentConfig::default()
+    };
+    SessionSettings {
+        obs_dim: 4,
+        action: space.clone(),
+        agent,
+        l_layer: LPolicy::Linear(LinearPolicy::new(w, vec![0.0; 2], 4, space).unwrap()),
+        deadline: None,
+        model_group: group.map(str::to_string),
+    }
+}
+
+/// Steps CartPole through `s` until `done(s)` or the wall-clock bound.
+fn drive(
+    s: &mut Session,
+    env: &mut CartPole,
+    trainer: &Trainer,
+    bound: Duration,
+    done: impl Fn(&Session) -> bool,
+) {
+    let t0 = Instant::now();
+    let mut obs = [0.0f32; 4];
+    env.reset(None, &mut obs);
+    let mut d = s
+        .handle(
+            Request::Reset {
+                obs: &obs,
+                client_action: None,
+            },
+            trainer,
+        )
+        .unwrap();
+    while !done(s) && t0.elapsed() < bound {
+        let out = env.step(d.action(), &mut obs).unwrap();
+        let input = StepInput {
+            obs: &obs,
+            reward: out.reward as f32,
+            terminated: out.terminated,
+            truncated: out.truncated,
+            difficulty: 9.8,
+            client_action: None,
+        };
+        d = s.handle(Request::Step { input }, trainer).unwrap();
+        if d.done {
+            env.reset(None, &mut obs);
+            d = s
+                .handle(
+                    Request::Reset {
+                        obs: &obs,
+                        client_action: None,
+                    },
+                    trainer,
+                )
+                .unwrap();
+        }
+    }
+}
+
+#[test]
+fn warm_up_then_background_fit_and_swap() {
+    let trainer = Trainer::start(1, 4).unwrap();
+    let groups = Groups::new();
+    let mut s = Session::new(settings(None, 300), &groups).unwrap();
+    let mut env = CartPole::new();
+    env.reset(Some(1), &mut [0.0; 4]);
+    drive(&mut s, &mut env, &trainer, Duration::from_secs(60), |s| {
+        s.stats().swaps >= 1
+    });
+    assert!(s.stats().swaps >= 1, "the fitted ensemble never arrived");
+    assert!(s.agent().ensemble().is_fitted());
+    assert!(!s.agent().is_warming_up());
+    // Online updates keep arriving.
+    let before = s.stats().swaps;
+    drive(&mut s, &mut env, &trainer, Duration::from_secs(60), |s| {
+        s.stats().swaps > before + 2
+    });
+    assert!(s.stats().swaps > before + 2);
+    assert!(
+        trainer
+            .stats()
+            .done
+            .load(std::sync::atomic::Ordering::Relaxed)
+            >= 3
+    );
+}
+
+#[test]
+fn bad_requests_are_typed_errors_and_the_session_survives() {
+    let trainer = Trainer::start(1, 4).unwrap();
+    let groups = Groups::new();
+    let mut s = Session::new(settings(None, 50), &groups).unwrap();
+    let step = |obs: &'static [f32], reward: f32| Request::Step {
+        input: StepInput {
+            obs,
+            reward,
+            terminated: false,
+            truncated: false,
+            difficulty: 9.8,
+            client_action: None,
+        },
+    };
+    assert_eq!(
+        s.handle(step(&[0.0; 4], 1.0), &trainer),
+        Err(SessionError::StepBeforeReset)
+    );
+    assert!(matches!(
+        s.handle(
+            Request::Reset {
+                obs: &[0.0; 3],
+                client_action: None
+            },
+            &trainer
+        ),
+        Err(SessionError::ObsLength {
+            got: 3,
+            expected: 4
+        })
+    ));
+    assert!(matches!(
+        s.handle(
+            Request::Reset {
+                obs: &[f32::NAN, 0.0, 0.0, 0.0],
+                client_action: None
+            },
+            &trainer
+        ),
+        Err(SessionError::NonFinite(_))
+    ));
+    s.handle(
+        Request::Reset {
+            obs: &[0.0; 4],
+            client_action: None,
+        },
+        &trainer,
+    )
+    .unwrap();
+    assert!(matches!(
+        s.handle(step(&[0.0; 4], f32::INFINITY), &trainer),
+        Err(SessionError::NonFinite(_))
+    ));
+    assert!(s.handle(step(&[0.0; 4], 1.0), &trainer).is_ok());
+    s.close();
+    assert_eq!(
+        s.handle(step(&[0.0; 4], 1.0), &trainer),
+        Err(SessionError::Closed)
+    );
+    assert_eq!(s.stats().errors, 5);
+    assert_eq!(s.stats().decisions, 2);
+    // Specs that cannot work are refused at creation.
+    let mut bad = settings(None, 0);
+    assert!(matches!(
+        Session::new(bad.clone(), &groups),
+        Err(SessionError::Spec(_))
+    ));
+    bad.agent.warmup_steps = 10;
+    bad.agent.gate.tau = -1.0;
+    assert!(matches!(Session::new(bad, &groups), Err(SessionError::Spec(m)) if m.contains("tau")));
+}
+
+#[test]
+fn model_group_members_share_one_ensemble() {
+    let trainer = Trainer::start(1, 4).unwrap();
+    let groups = Groups::new();
+    let mut a = Session::new(settings(Some("carts"), 400), &groups).unwrap();
+    let mut b = Session::new(settings(Some("carts"), 400), &groups).unwrap();
+    assert_eq!(groups.len(), 1);
+    let (mut ea, mut eb) = (CartPole::new(), CartPole::new());
+    ea.reset(Some(1), &mut [0.0; 4]);
+    eb.reset(Some(2), &mut [0.0; 4]);
+    // Each contributes half of the group's warm-up.
+    drive(&mut a, &mut ea, &trainer, Duration::from_secs(30), |s| {
+        s.agent().replay().len() >= 200
+    });
+    drive(&mut b, &mut eb, &trainer, Duration::from_secs(60), |s| {
+        s.stats().swaps >= 1
+    });
+    drive(&mut a, &mut ea, &trainer, Duration::from_secs(60), |s| {
+        s.stats().swaps >= 1
+    });
+    assert!(a.agent().ensemble().is_fitted() && b.agent().ensemble().is_fitted());
+    // Both run on the group's one fit: the normaliser fixed by it is the same object's.
+    assert_eq!(
+        a.agent().ensemble().normaliser(),
+        b.agent().ensemble().normaliser()
+    );
+    // The group's buffer holds both members' transitions.
+    let group_fit_data = a.agent().replay().len() + b.agent().replay().len();
+    assert!(group_fit_data >= 400);
+    // A member with other spaces is refused.
+    let mut other = settings(Some("carts"), 400);
+    other.obs_dim = 5;
+    other.agent.task = rsca_core::task::Task::Learned;
+    other.l_layer = LPolicy::Client;
+    assert!(matches!(
+        Session::new(other, &groups),
+        Err(SessionError::GroupMismatch(_))
+    ));
+}
+
+#[test]
+fn a_full_trainer_queue_drops_instead_of_blocking() {
+    let trainer = Trainer::start(1, 1).unwrap();
+    let slot = rsca_daemon::trainer::WeightsSlot::new();
+    let space = ActionSpace::Discrete { n: 2 };
+    let ens =
+        Arc::new(rsca_core::ensemble::Ensemble::new(4, space, false, Default::default()).unwrap());
+    let mut data = rsca_core::replay::Replay::new(3000, 4, 1).unwrap();
+    for i in 0..3000 {
+        let x = (i as f32 * 0.01).sin();
+        data.push(
+            &[x, 0.0, x, 0.0],
+            &[(i % 2) as f32],
+            &[x, 0.1, x, 0.0],
+            1.0,
+            false,
+            9.8,
+        )
+        .unwrap();
+    }
+    let job = rsca_core::agent::TrainingJob {
+        base: ens,
+        data,
+        kind: rsca_core::agent::TrainingKind::Fit,
+    };
+    let t0 = Instant::now();
+    let accepted = (0..5)
+        .filter(|_| trainer.submit(job.clone(), &slot))
+        .count();
+    assert!(t0.elapsed() < Duration::from_millis(200), "submit blocked");
+    assert!(accepted < 5);
+    assert!(
+        trainer
+            .stats()
+            .dropped
+            .load(std::sync::atomic::Ordering::Relaxed)
+            >= 1
+    );
+}
