@@ -6,6 +6,7 @@
 //! transport (iceoryx2, `rsca-ipc`) turns client messages into [`session::Request`]s.
 #![deny(missing_docs)]
 
+pub mod config;
 pub mod group;
 pub mod session;
 pub mod trainer;

@@ -1,0 +1,72 @@
+//! `rsca.toml`: the daemon's configuration. Every field has a default; CLI flags override the
+//! file; a client's session spec sets per-session values within the limits set here.
+
+use serde::{Deserialize, Serialize};
+
+/// The daemon's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Service instance: services live under `rsca/<instance>/…`; `default`.
+    pub instance: String,
+    /// Worker threads stepping sessions (0 = one per core).
+    pub workers: usize,
+    /// Background trainer threads; 1.
+    pub trainer_threads: usize,
+    /// Training jobs that may wait; further ones are dropped and counted; 64.
+    pub trainer_queue: usize,
+    /// Concurrent sessions accepted; 128.
+    pub max_sessions: usize,
+    /// Dead-client detection period, ms (DESIGN: ≤ 100); 100.
+    pub cleanup_interval_ms: u64,
+    /// Publish one telemetry record per step; true.
+    pub telemetry: bool,
+    /// Per-step time budget for sessions that set none, µs (none = unbounded).
+    pub default_deadline_us: Option<u32>,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        DaemonConfig {
+            instance: "default".into(),
+            workers: 0,
+            trainer_threads: 1,
+            trainer_queue: 64,
+            max_sessions: 128,
+            cleanup_interval_ms: 100,
+            telemetry: true,
+            default_deadline_us: None,
+        }
+    }
+}
+
+impl DaemonConfig {
+    /// Worker threads to start.
+    pub fn worker_count(&self) -> usize {
+        if self.workers > 0 {
+            self.workers
+        } else {
+            std::thread::available_parallelism().map_or(2, |n| n.get())
+        }
+    }
+
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.max_sessions == 0 || self.max_sessions > 4096 {
+            return Err(format!(
+                "max_sessions must be in 1..=4096, got {}",
+                self.max_sessions
+            ));
+        }
+        if !(1..=100).contains(&self.cleanup_interval_ms) {
+            return Err(format!(
+                "cleanup_interval_ms must be in 1..=100, got {}",
+                self.cleanup_interval_ms
+            ));
+        }
+        if self.trainer_threads == 0 || self.trainer_queue == 0 {
+            return Err("trainer_threads and trainer_queue must be >= 1".into());
+        }
+        Ok(())
+    }
+}
