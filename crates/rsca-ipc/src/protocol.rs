@@ -1,0 +1,806 @@
+//! Wire layouts, service names, codes and the stateless validation of messages.
+//!
+//! Everything a peer must agree on lives here; `docs/protocol.md` describes the same
+//! contract for implementers in other languages. The `#[repr(C)]` headers have no implicit
+//! padding: every byte is a named field, so their layout is the same in C, Python (`ctypes`)
+//! and Rust.
+
+use core::fmt;
+use core::str::FromStr;
+
+use iceoryx2::prelude::ZeroCopySend;
+use rsca_core::agent::{Decision, MAX_ACTION_DIM};
+use rsca_core::spec::Mode;
+use thiserror::Error;
+
+use crate::spec::{LLayerSpec, SessionSpec};
+
+/// Version of this protocol; a hello with another version is rejected with
+/// [`ErrorCode::WrongProtocolVersion`].
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
+pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
+
+/// Largest encoded [`SessionSpec`] a hello may carry, in bytes.
+pub const MAX_SPEC_BYTES: usize = 8192;
+
+/// Length of [`ActHeader::message`], in bytes.
+pub const MESSAGE_LEN: usize = 96;
+
+/// Instance name used when none is given.
+pub const DEFAULT_INSTANCE: &str = "default";
+
+/// Longest instance name, in bytes.
+pub const MAX_INSTANCE_LEN: usize = 32;
+
+/// Event id a peer sends after every sample (`notify()` with the default id).
+pub const EVENT_DATA: usize = 0;
+/// Event id iceoryx2 emits on a session's event service when a notifier is dropped.
+pub const EVENT_NOTIFIER_DROPPED: usize = 1;
+/// Event id iceoryx2 emits on a session's event service when a notifier's node is found dead.
+pub const EVENT_NOTIFIER_DEAD: usize = 2;
+/// Largest event id used on rsca event services.
+pub const EVENT_ID_MAX: usize = 3;
+
+/// Subscriber buffer (samples) of a session's `obs` and `act` channels.
+pub const SESSION_BUFFER: usize = 4;
+
+// ---------------------------------------------------------------------------------------------
+// Names
+// ---------------------------------------------------------------------------------------------
+
+/// An instance name that is not `[A-Za-z0-9_-]{1,32}`.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("instance name {0:?} must match [A-Za-z0-9_-]{{1,32}}")]
+pub struct InstanceNameError(pub String);
+
+/// Checks an instance name: 1 to 32 bytes of `[A-Za-z0-9_-]`.
+pub fn validate_instance(instance: &str) -> Result<(), InstanceNameError> {
+    let ok = !instance.is_empty()
+        && instance.len() <= MAX_INSTANCE_LEN
+        && instance
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(InstanceNameError(instance.to_string()))
+    }
+}
+
+/// `rsca/<instance>/hello`: the publish-subscribe service (and its event service) on which
+/// clients announce sessions.
+pub fn hello_service_name(instance: &str) -> String {
+    format!("rsca/{instance}/hello")
+}
+
+/// `rsca/<instance>/telemetry`: one [`TelemetryRecord`] per step per session.
+pub fn telemetry_service_name(instance: &str) -> String {
+    format!("rsca/{instance}/telemetry")
+}
+
+/// `rsca/<instance>/session/<id>/obs`: client → daemon observations of one session.
+pub fn obs_service_name(instance: &str, id: SessionId) -> String {
+    format!("rsca/{instance}/session/{id}/obs")
+}
+
+/// `rsca/<instance>/session/<id>/act`: daemon → client replies of one session.
+pub fn act_service_name(instance: &str, id: SessionId) -> String {
+    format!("rsca/{instance}/session/{id}/act")
+}
+
+/// `rsca/<instance>/`: the prefix of every service of an instance.
+pub fn instance_prefix(instance: &str) -> String {
+    format!("rsca/{instance}/")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Session id
+// ---------------------------------------------------------------------------------------------
+
+/// A session's identity: 128 random bits, printed as 32 lower-case hex digits (`hi` first).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default)]
+pub struct SessionId {
+    /// High 64 bits (the first 16 hex digits).
+    pub hi: u64,
+    /// Low 64 bits (the last 16 hex digits).
+    pub lo: u64,
+}
+
+/// The operating system's random source failed.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("OS randomness unavailable: {0}")]
+pub struct RandomError(pub String);
+
+impl SessionId {
+    /// A fresh id from the operating system's random source.
+    pub fn random() -> Result<Self, RandomError> {
+        let mut b = [0u8; 16];
+        getrandom::fill(&mut b).map_err(|e| RandomError(e.to_string()))?;
+        let (hi, lo) = b.split_at(8);
+        let mut h = [0u8; 8];
+        let mut l = [0u8; 8];
+        h.copy_from_slice(hi);
+        l.copy_from_slice(lo);
+        Ok(SessionId {
+            hi: u64::from_le_bytes(h),
+            lo: u64::from_le_bytes(l),
+        })
+    }
+
+    /// The id as one 128-bit number (`hi << 64 | lo`).
+    pub fn as_u128(self) -> u128 {
+        (u128::from(self.hi) << 64) | u128::from(self.lo)
+    }
+}
+
+impl fmt::Display for SessionId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:016x}{:016x}", self.hi, self.lo)
+    }
+}
+
+/// A string that is not 32 hex digits.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("session id must be 32 hex digits, got {0:?}")]
+pub struct SessionIdParseError(pub String);
+
+impl FromStr for SessionId {
+    type Err = SessionIdParseError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let err = || SessionIdParseError(s.to_string());
+        if s.len() != 32 || !s.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(err());
+        }
+        let hi = u64::from_str_radix(&s[..16], 16).map_err(|_| err())?;
+        let lo = u64::from_str_radix(&s[16..], 16).map_err(|_| err())?;
+        Ok(SessionId { hi, lo })
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Codes
+// ---------------------------------------------------------------------------------------------
+
+/// Why the daemon rejected a hello or a message; the number travels in
+/// [`ActHeader::error_code`] and never changes meaning. `0` means "no error".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ErrorCode {
+    /// 1: the hello's `protocol_version` is not [`PROTOCOL_VERSION`].
+    WrongProtocolVersion = 1,
+    /// 2: the hello's `magic` is not [`HELLO_MAGIC`].
+    BadMagic = 2,
+    /// 3: the hello's spec bytes are not a postcard-encoded [`SessionSpec`].
+    SpecUndecodable = 3,
+    /// 4: the hello's spec is longer than [`MAX_SPEC_BYTES`].
+    SpecTooLarge = 4,
+    /// 5: the spec decoded but is inconsistent or outside the daemon's limits.
+    SpecInvalid = 5,
+    /// 6: a session with this id exists already (or is being set up).
+    DuplicateSessionId = 6,
+    /// 7: `obs_len` is not the spec's `obs_dim`.
+    ObsLengthMismatch = 7,
+    /// 8: an observation, reward, difficulty or client action value is NaN or infinite.
+    NonFinite = 8,
+    /// 9: a STEP arrived with no episode in progress (before the first RESET, or after a
+    /// terminated/truncated STEP).
+    StepBeforeReset = 9,
+    /// 10: a message arrived after the session was closed.
+    SessionClosed = 10,
+    /// 11: the daemon is shutting down; the session is over.
+    ShuttingDown = 11,
+    /// 12: informational, in a DECISION: the step overran the session's deadline and answers
+    /// with the best action found in time.
+    DeadlineMissed = 12,
+    /// 13: a fault inside the daemon; the message may be retried.
+    Internal = 13,
+    /// 14: the message is malformed: unknown `kind` or `flags` bits, payload length not
+    /// `obs_len + action_len`, an action without `HAS_CLIENT_ACTION`, or a payload on CLOSE.
+    BadMessage = 14,
+    /// 15: the client action has the wrong length, is missing although the spec's L-layer is
+    /// `client`, or is not a valid Discrete index.
+    ClientActionInvalid = 15,
+    /// 16: the daemon already hosts its maximum number of sessions.
+    TooManySessions = 16,
+}
+
+impl ErrorCode {
+    /// Every code, in numeric order.
+    pub const ALL: [ErrorCode; 16] = [
+        ErrorCode::WrongProtocolVersion,
+        ErrorCode::BadMagic,
+        ErrorCode::SpecUndecodable,
+        ErrorCode::SpecTooLarge,
+        ErrorCode::SpecInvalid,
+        ErrorCode::DuplicateSessionId,
+        ErrorCode::ObsLengthMismatch,
+        ErrorCode::NonFinite,
+        ErrorCode::StepBeforeReset,
+        ErrorCode::SessionClosed,
+        ErrorCode::ShuttingDown,
+        ErrorCode::DeadlineMissed,
+        ErrorCode::Internal,
+        ErrorCode::BadMessage,
+        ErrorCode::ClientActionInvalid,
+        ErrorCode::TooManySessions,
+    ];
+
+    /// The stable number.
+    pub fn as_u32(self) -> u32 {
+        self as u32
+    }
+
+    /// The code with this number, if any.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.iter().copied().find(|c| c.as_u32() == v)
+    }
+
+    /// A short human-readable description.
+    pub fn describe(self) -> &'static str {
+        match self {
+            ErrorCode::WrongProtocolVersion => "wrong protocol version",
+            ErrorCode::BadMagic => "bad magic",
+            ErrorCode::SpecUndecodable => "spec undecodable",
+            ErrorCode::SpecTooLarge => "spec too large",
+            ErrorCode::SpecInvalid => "spec invalid",
+            ErrorCode::DuplicateSessionId => "duplicate session id",
+            ErrorCode::ObsLengthMismatch => "observation length mismatch",
+            ErrorCode::NonFinite => "non-finite value",
+            ErrorCode::StepBeforeReset => "step before reset",
+            ErrorCode::SessionClosed => "session closed",
+            ErrorCode::ShuttingDown => "daemon shutting down",
+            ErrorCode::DeadlineMissed => "deadline missed",
+            ErrorCode::Internal => "internal error",
+            ErrorCode::BadMessage => "malformed message",
+            ErrorCode::ClientActionInvalid => "client action invalid",
+            ErrorCode::TooManySessions => "too many sessions",
+        }
+    }
+}
+
+impl fmt::Display for ErrorCode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} ({})", self.describe(), self.as_u32())
+    }
+}
+
+/// [`ObsHeader::kind`]: start an episode.
+pub const KIND_RESET: u32 = 1;
+/// [`ObsHeader::kind`]: one control step.
+pub const KIND_STEP: u32 = 2;
+/// [`ObsHeader::kind`]: end the session.
+pub const KIND_CLOSE: u32 = 3;
+
+/// [`ObsHeader::flags`]: the observation is terminal.
+pub const FLAG_TERMINATED: u32 = 1;
+/// [`ObsHeader::flags`]: the episode was cut by a time limit.
+pub const FLAG_TRUNCATED: u32 = 2;
+/// [`ObsHeader::flags`]: the payload ends with the client's own action (`action_len` floats).
+pub const FLAG_HAS_CLIENT_ACTION: u32 = 4;
+/// [`ObsHeader::flags`]: [`ObsHeader::difficulty`] carries the client's difficulty tag.
+pub const FLAG_HAS_DIFFICULTY: u32 = 8;
+/// Every defined [`ObsHeader::flags`] bit.
+pub const KNOWN_OBS_FLAGS: u32 =
+    FLAG_TERMINATED | FLAG_TRUNCATED | FLAG_HAS_CLIENT_ACTION | FLAG_HAS_DIFFICULTY;
+
+/// [`ActHeader::flags`]: an online ensemble update ran during this step.
+pub const ACT_FLAG_TRAINED: u32 = 1;
+
+/// [`ActHeader::mode`] / [`TelemetryRecord::mode`]: the L-layer acted (Fast Mode).
+pub const MODE_FAST: u32 = 0;
+/// [`ActHeader::mode`] / [`TelemetryRecord::mode`]: the planner acted (Slow Mode).
+pub const MODE_SLOW: u32 = 1;
+
+/// Encodes a mode as it travels.
+pub fn mode_to_u32(m: Mode) -> u32 {
+    match m {
+        Mode::Fast => MODE_FAST,
+        Mode::Slow => MODE_SLOW,
+    }
+}
+
+/// Decodes a travelling mode (anything but [`MODE_SLOW`] is Fast).
+pub fn mode_from_u32(v: u32) -> Mode {
+    if v == MODE_SLOW {
+        Mode::Slow
+    } else {
+        Mode::Fast
+    }
+}
+
+/// [`ActHeader::status`]: what a reply is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum Status {
+    /// 1: answers the hello (seq 0): the session exists.
+    Accepted = 1,
+    /// 2: answers a RESET or STEP: the payload is the action to apply.
+    Decision = 2,
+    /// 3: answers a terminated/truncated STEP: the transition was recorded, no action.
+    Done = 3,
+    /// 4: answers the hello (seq 0): no session; `error_code` and `message` say why.
+    Rejected = 4,
+    /// 5: answers a RESET/STEP/CLOSE that was refused; the session goes on.
+    Error = 5,
+    /// 6: answers a CLOSE: the session is over.
+    Closed = 6,
+    /// 7: unsolicited, any seq: the daemon is shutting down; the session is over.
+    Shutdown = 7,
+}
+
+impl Status {
+    /// The status with this number, if any.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            1 => Status::Accepted,
+            2 => Status::Decision,
+            3 => Status::Done,
+            4 => Status::Rejected,
+            5 => Status::Error,
+            6 => Status::Closed,
+            7 => Status::Shutdown,
+            _ => return None,
+        })
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Headers
+// ---------------------------------------------------------------------------------------------
+
+/// User header of a hello sample (payload: the encoded spec, `[u8]`). 32 bytes, align 8.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("rsca_hello_header_v1")]
+#[repr(C)]
+pub struct HelloHeader {
+    /// [`HELLO_MAGIC`].
+    pub magic: u64,
+    /// [`SessionId::hi`] of the new session.
+    pub session_hi: u64,
+    /// [`SessionId::lo`] of the new session.
+    pub session_lo: u64,
+    /// [`PROTOCOL_VERSION`].
+    pub protocol_version: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+impl HelloHeader {
+    /// The header a conforming client sends for `id`.
+    pub fn new(id: SessionId) -> Self {
+        HelloHeader {
+            magic: HELLO_MAGIC,
+            session_hi: id.hi,
+            session_lo: id.lo,
+            protocol_version: PROTOCOL_VERSION,
+            reserved: 0,
+        }
+    }
+
+    /// The session id it carries.
+    pub fn session_id(&self) -> SessionId {
+        SessionId {
+            hi: self.session_hi,
+            lo: self.session_lo,
+        }
+    }
+}
+
+/// User header of an `obs` sample (payload: `obs_len` observation floats followed by
+/// `action_len` client-action floats). 32 bytes, align 8.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rsca_obs_header_v1")]
+#[repr(C)]
+pub struct ObsHeader {
+    /// Client-chosen sequence number, echoed by the reply; 1 for the first message, then +1.
+    pub seq: u64,
+    /// [`KIND_RESET`], [`KIND_STEP`] or [`KIND_CLOSE`].
+    pub kind: u32,
+    /// Bits of [`FLAG_TERMINATED`], [`FLAG_TRUNCATED`], [`FLAG_HAS_CLIENT_ACTION`],
+    /// [`FLAG_HAS_DIFFICULTY`].
+    pub flags: u32,
+    /// STEP: reward of the previous action. Ignored otherwise.
+    pub reward: f32,
+    /// The difficulty tag of the transition, if [`FLAG_HAS_DIFFICULTY`].
+    pub difficulty: f32,
+    /// Number of observation floats at the start of the payload.
+    pub obs_len: u32,
+    /// Number of client-action floats after the observation (0 without
+    /// [`FLAG_HAS_CLIENT_ACTION`]).
+    pub action_len: u32,
+}
+
+/// User header of an `act` sample (payload: the action, `[f32]`). 176 bytes, align 8.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("rsca_act_header_v1")]
+#[repr(C)]
+pub struct ActHeader {
+    /// The seq of the message this answers (0 for the hello's answer).
+    pub seq: u64,
+    /// A [`Status`] number.
+    pub status: u32,
+    /// An [`ErrorCode`] number, 0 when none.
+    pub error_code: u32,
+    /// [`MODE_FAST`] or [`MODE_SLOW`] (DECISION only).
+    pub mode: u32,
+    /// CEM iterations run (0 in Fast Mode).
+    pub plan_iterations: u32,
+    /// 1 if the step overran the session's deadline, else 0.
+    pub deadline_missed: u32,
+    /// Bits of [`ACT_FLAG_TRAINED`].
+    pub flags: u32,
+    /// α_t after this step.
+    pub alpha: f64,
+    /// σ(k(x − τ)) of this step.
+    pub alpha_raw: f64,
+    /// U(s_t).
+    pub uncertainty: f64,
+    /// L-layer time, µs.
+    pub policy_us: f32,
+    /// U(s) time, µs.
+    pub uncertainty_us: f32,
+    /// CEM time, µs.
+    pub plan_us: f32,
+    /// Online-update time, µs.
+    pub train_us: f32,
+    /// Whole step inside the daemon, µs.
+    pub total_us: f32,
+    /// Zero.
+    pub reserved: u32,
+    /// REJECTED/ERROR: UTF-8 explanation, NUL-padded (may be empty).
+    pub message: [u8; MESSAGE_LEN],
+}
+
+impl Default for ActHeader {
+    fn default() -> Self {
+        ActHeader {
+            seq: 0,
+            status: 0,
+            error_code: 0,
+            mode: MODE_FAST,
+            plan_iterations: 0,
+            deadline_missed: 0,
+            flags: 0,
+            alpha: 0.0,
+            alpha_raw: 0.0,
+            uncertainty: 0.0,
+            policy_us: 0.0,
+            uncertainty_us: 0.0,
+            plan_us: 0.0,
+            train_us: 0.0,
+            total_us: 0.0,
+            reserved: 0,
+            message: [0; MESSAGE_LEN],
+        }
+    }
+}
+
+impl ActHeader {
+    /// A reply header with only `seq`, `status` and `error_code` set.
+    pub fn status(seq: u64, status: Status, code: Option<ErrorCode>) -> Self {
+        ActHeader {
+            seq,
+            status: status as u32,
+            error_code: code.map_or(0, ErrorCode::as_u32),
+            ..ActHeader::default()
+        }
+    }
+
+    /// Writes `msg` into [`ActHeader::message`], cut at a character boundary to fit.
+    pub fn set_message(&mut self, msg: &str) {
+        self.message = encode_message(msg);
+    }
+
+    /// The message as text (up to the first NUL; invalid UTF-8 is replaced).
+    pub fn message_text(&self) -> String {
+        decode_message(&self.message)
+    }
+}
+
+/// Encodes a message into the fixed NUL-padded field, cut at a UTF-8 boundary.
+pub fn encode_message(msg: &str) -> [u8; MESSAGE_LEN] {
+    let mut out = [0u8; MESSAGE_LEN];
+    let mut end = msg.len().min(MESSAGE_LEN);
+    while !msg.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&msg.as_bytes()[..end]);
+    out
+}
+
+/// Decodes the fixed NUL-padded message field.
+pub fn decode_message(bytes: &[u8; MESSAGE_LEN]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(MESSAGE_LEN);
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
+/// One step of one session as the daemon reports it on `telemetry`. 56 bytes, align 8.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rsca_telemetry_v1")]
+#[repr(C)]
+pub struct TelemetryRecord {
+    /// [`SessionId::hi`].
+    pub session_hi: u64,
+    /// [`SessionId::lo`].
+    pub session_lo: u64,
+    /// The session's step counter (transitions observed).
+    pub step: u64,
+    /// α_t.
+    pub alpha: f64,
+    /// U(s_t).
+    pub uncertainty: f64,
+    /// [`MODE_FAST`] or [`MODE_SLOW`].
+    pub mode: u32,
+    /// Time from receiving the observation to sending the reply, µs.
+    pub latency_us: f32,
+    /// The client's difficulty tag, NaN when the client gave none.
+    pub difficulty: f32,
+    /// 1 if the step overran the session's deadline, else 0.
+    pub deadline_missed: u32,
+}
+
+impl TelemetryRecord {
+    /// The session id it carries.
+    pub fn session_id(&self) -> SessionId {
+        SessionId {
+            hi: self.session_hi,
+            lo: self.session_lo,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Validation
+// ---------------------------------------------------------------------------------------------
+
+/// What an observation message asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObsKind {
+    /// Start an episode at `obs`.
+    Reset,
+    /// One control step.
+    Step,
+    /// End the session.
+    Close,
+}
+
+/// A validated observation message, borrowing its floats from the sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObsMessage<'a> {
+    /// The client's sequence number.
+    pub seq: u64,
+    /// RESET, STEP or CLOSE.
+    pub kind: ObsKind,
+    /// s_t (`obs_dim` finite floats; empty for CLOSE).
+    pub obs: &'a [f32],
+    /// STEP: reward of the previous action (finite). 0 otherwise.
+    pub reward: f32,
+    /// STEP: s_t is terminal.
+    pub terminated: bool,
+    /// STEP: the episode was cut by a time limit.
+    pub truncated: bool,
+    /// The difficulty tag, if the client sent one (finite).
+    pub difficulty: Option<f32>,
+    /// The client's own L-layer action (valid for the spec's action space), if sent.
+    pub client_action: Option<&'a [f32]>,
+}
+
+impl ObsMessage<'_> {
+    /// A STEP that ends the episode (terminated or truncated).
+    pub fn is_done(&self) -> bool {
+        self.kind == ObsKind::Step && (self.terminated || self.truncated)
+    }
+}
+
+/// Validates an observation message against its session's spec: kind, flags, lengths,
+/// finiteness, and the client action. Stateless (episode state is the endpoint's business);
+/// never panics, whatever the header and payload hold.
+pub fn validate_obs_message<'a>(
+    header: &ObsHeader,
+    payload: &'a [f32],
+    spec: &SessionSpec,
+) -> Result<ObsMessage<'a>, ErrorCode> {
+    let kind = match header.kind {
+        KIND_RESET => ObsKind::Reset,
+        KIND_STEP => ObsKind::Step,
+        KIND_CLOSE => ObsKind::Close,
+        _ => return Err(ErrorCode::BadMessage),
+    };
+    if header.flags & !KNOWN_OBS_FLAGS != 0 {
+        return Err(ErrorCode::BadMessage);
+    }
+    let obs_len = header.obs_len as usize;
+    let action_len = header.action_len as usize;
+    if obs_len.checked_add(action_len) != Some(payload.len()) {
+        return Err(ErrorCode::BadMessage);
+    }
+    let has_action = header.flags & FLAG_HAS_CLIENT_ACTION != 0;
+    if !has_action && action_len != 0 {
+        return Err(ErrorCode::BadMessage);
+    }
+    let terminated = header.flags & FLAG_TERMINATED != 0;
+    let truncated = header.flags & FLAG_TRUNCATED != 0;
+    if kind == ObsKind::Close {
+        if !payload.is_empty() || header.flags != 0 {
+            return Err(ErrorCode::BadMessage);
+        }
+        return Ok(ObsMessage {
+            seq: header.seq,
+            kind,
+            obs: &[],
+            reward: 0.0,
+            terminated: false,
+            truncated: false,
+            difficulty: None,
+            client_action: None,
+        });
+    }
+    if kind == ObsKind::Reset && (terminated || truncated) {
+        return Err(ErrorCode::BadMessage);
+    }
+    if obs_len != spec.obs_dim as usize {
+        return Err(ErrorCode::ObsLengthMismatch);
+    }
+    let (obs, action) = payload.split_at(obs_len);
+    if !obs.iter().all(|x| x.is_finite()) {
+        return Err(ErrorCode::NonFinite);
+    }
+    let reward = if kind == ObsKind::Step {
+        if !header.reward.is_finite() {
+            return Err(ErrorCode::NonFinite);
+        }
+        header.reward
+    } else {
+        0.0
+    };
+    let difficulty = if header.flags & FLAG_HAS_DIFFICULTY != 0 {
+        if !header.difficulty.is_finite() {
+            return Err(ErrorCode::NonFinite);
+        }
+        Some(header.difficulty)
+    } else {
+        None
+    };
+    let client_action = if has_action {
+        if action.len() != spec.action.dim() {
+            return Err(ErrorCode::ClientActionInvalid);
+        }
+        if !action.iter().all(|x| x.is_finite()) {
+            return Err(ErrorCode::NonFinite);
+        }
+        if spec.action.check(action).is_err() {
+            return Err(ErrorCode::ClientActionInvalid);
+        }
+        Some(action)
+    } else {
+        let done = terminated || truncated;
+        if matches!(spec.l_layer, LLayerSpec::Client) && !done {
+            return Err(ErrorCode::ClientActionInvalid);
+        }
+        None
+    };
+    Ok(ObsMessage {
+        seq: header.seq,
+        kind,
+        obs,
+        reward,
+        terminated,
+        truncated,
+        difficulty,
+        client_action,
+    })
+}
+
+/// Fills a DECISION/DONE reply header from an agent decision (`seq` and the rest are the
+/// caller's).
+pub fn decision_header(seq: u64, d: &Decision, deadline_missed: bool) -> ActHeader {
+    let status = if d.done {
+        Status::Done
+    } else {
+        Status::Decision
+    };
+    ActHeader {
+        seq,
+        status: status as u32,
+        error_code: if deadline_missed {
+            ErrorCode::DeadlineMissed.as_u32()
+        } else {
+            0
+        },
+        mode: mode_to_u32(d.mode),
+        plan_iterations: d.plan_iterations,
+        deadline_missed: u32::from(deadline_missed),
+        flags: if d.trained { ACT_FLAG_TRAINED } else { 0 },
+        alpha: d.alpha,
+        alpha_raw: d.alpha_raw,
+        uncertainty: d.uncertainty,
+        policy_us: d.timings.policy_us,
+        uncertainty_us: d.timings.uncertainty_us,
+        plan_us: d.timings.plan_us,
+        train_us: d.timings.train_us,
+        total_us: d.timings.total_us,
+        reserved: 0,
+        message: [0; MESSAGE_LEN],
+    }
+}
+
+/// Largest action a reply carries (rsca-core's [`MAX_ACTION_DIM`]).
+pub const MAX_REPLY_ACTION: usize = MAX_ACTION_DIM;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_are_as_documented() {
+        use core::mem::{align_of, offset_of, size_of};
+        assert_eq!(size_of::<HelloHeader>(), 32);
+        assert_eq!(align_of::<HelloHeader>(), 8);
+        assert_eq!(size_of::<ObsHeader>(), 32);
+        assert_eq!(offset_of!(ObsHeader, reward), 16);
+        assert_eq!(offset_of!(ObsHeader, action_len), 28);
+        assert_eq!(size_of::<ActHeader>(), 176);
+        assert_eq!(offset_of!(ActHeader, alpha), 32);
+        assert_eq!(offset_of!(ActHeader, policy_us), 56);
+        assert_eq!(offset_of!(ActHeader, total_us), 72);
+        assert_eq!(offset_of!(ActHeader, message), 80);
+        assert_eq!(size_of::<TelemetryRecord>(), 56);
+        assert_eq!(offset_of!(TelemetryRecord, mode), 40);
+        assert_eq!(offset_of!(TelemetryRecord, deadline_missed), 52);
+        assert_eq!(HELLO_MAGIC, 0x4f4c_4548_4143_5352);
+    }
+
+    #[test]
+    fn session_id_round_trips() {
+        let id = SessionId {
+            hi: 0x0123_4567_89ab_cdef,
+            lo: 0xfedc_ba98_7654_3210,
+        };
+        let s = id.to_string();
+        assert_eq!(s, "0123456789abcdeffedcba9876543210");
+        assert_eq!(s.parse::<SessionId>(), Ok(id));
+        assert!("xyz".parse::<SessionId>().is_err());
+        assert!(
+            "+123456789abcdeffedcba9876543210"
+                .parse::<SessionId>()
+                .is_err()
+        );
+        let a = SessionId::random().unwrap();
+        let b = SessionId::random().unwrap();
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn instance_names() {
+        assert!(validate_instance("default").is_ok());
+        assert!(validate_instance("a-b_C9").is_ok());
+        assert!(validate_instance("").is_err());
+        assert!(validate_instance("a/b").is_err());
+        assert!(validate_instance(&"x".repeat(33)).is_err());
+        assert!(validate_instance(&"x".repeat(32)).is_ok());
+    }
+
+    #[test]
+    fn codes_are_stable() {
+        for (i, c) in ErrorCode::ALL.iter().enumerate() {
+            assert_eq!(c.as_u32(), i as u32 + 1);
+            assert_eq!(ErrorCode::from_u32(c.as_u32()), Some(*c));
+        }
+        assert_eq!(ErrorCode::from_u32(0), None);
+        assert_eq!(Status::from_u32(7), Some(Status::Shutdown));
+        assert_eq!(Status::from_u32(0), None);
+    }
+
+    #[test]
+    fn message_field_cuts_at_char_boundary() {
+        let long = "é".repeat(60); // 120 bytes
+        let m = encode_message(&long);
+        let back = decode_message(&m);
+        assert_eq!(back.len(), 96);
+        assert!(back.chars().all(|c| c == 'é'));
+        assert_eq!(decode_message(&encode_message("hi")), "hi");
+    }
+}

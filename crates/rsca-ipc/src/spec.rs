@@ -1,0 +1,484 @@
+//! [`SessionSpec`]: what a client asks of the daemon for one session, its limits and its codec.
+//!
+//! On the wire the spec is [postcard](https://docs.rs/postcard) (serde), at most
+//! [`MAX_SPEC_BYTES`] long; `docs/protocol.md` gives the byte layout. postcard cannot carry
+//! rsca-core's internally tagged `ActionSpace` (`{"kind": "box", …}`), so in binary formats the
+//! action space travels as an externally tagged enum (variant index, then fields); human-readable
+//! formats (JSON, TOML) keep rsca-core's own shape.
+
+use rsca_core::ActionSpace;
+use rsca_core::gate::{GateConfig, GateError, GateKind};
+use rsca_core::planner::{CemConfig, PlannerError};
+use rsca_core::spec::SpaceError;
+use rsca_core::task::{Task, TaskMismatch};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::protocol::{ErrorCode, MAX_SPEC_BYTES};
+
+/// The L-layer a session uses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LLayerSpec {
+    /// The client sends its own policy's action with every RESET and non-final STEP.
+    Client,
+    /// `a = clip(W·s + b)` (Box) or `argmax(W·s + b)` (Discrete).
+    Linear {
+        /// Row-major `[rows × obs_dim]`, rows = Box dimension or Discrete `n`.
+        weights: Vec<f32>,
+        /// `[rows]`.
+        bias: Vec<f32>,
+    },
+}
+
+/// One session's configuration, sent in the hello.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SessionSpec {
+    /// Observation dimension (floats per observation).
+    pub obs_dim: u32,
+    /// The action space.
+    #[serde(with = "action_wire")]
+    pub action: ActionSpace,
+    /// The planner's reward and termination.
+    pub task: Task,
+    /// The gate.
+    pub gate: GateConfig,
+    /// The CEM planner.
+    pub planner: CemConfig,
+    /// The L-layer.
+    pub l_layer: LLayerSpec,
+    /// Seed of the session's random streams.
+    pub seed: u64,
+    /// A name for checkpoints and monitors (`[A-Za-z0-9_.-]`, ≤ 64 bytes, not starting with `.`).
+    pub name: Option<String>,
+    /// Sessions with the same model group share one ensemble (same charset as `name`).
+    pub model_group: Option<String>,
+    /// Per-step deadline in µs; a plan that would overrun answers early and counts a miss.
+    pub deadline_us: Option<u32>,
+    /// Transitions collected before the session's ensemble is first fitted; 1000.
+    pub warmup_steps: u32,
+    /// Online ensemble update every this many steps; 10.
+    pub train_every: u32,
+    /// Replay buffer capacity; 10,000.
+    pub replay_capacity: u32,
+    /// Std of the noise added to observations before U is measured (§5.6); 0.
+    pub obs_noise: f32,
+}
+
+impl Default for SessionSpec {
+    fn default() -> Self {
+        SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole)
+    }
+}
+
+impl SessionSpec {
+    /// A spec with SPEC.md's defaults for everything but the shapes and the task.
+    pub fn new(obs_dim: u32, action: ActionSpace, task: Task) -> Self {
+        SessionSpec {
+            obs_dim,
+            action,
+            task,
+            gate: GateConfig::default(),
+            planner: CemConfig::default(),
+            l_layer: LLayerSpec::Client,
+            seed: 0,
+            name: None,
+            model_group: None,
+            deadline_us: None,
+            warmup_steps: 1000,
+            train_every: 10,
+            replay_capacity: 10_000,
+            obs_noise: 0.0,
+        }
+    }
+
+    /// Checks everything against the protocol and `limits`; never panics.
+    pub fn validate(&self, limits: &Limits) -> Result<(), SpecError> {
+        if self.obs_dim == 0 {
+            return Err(SpaceError::EmptyObservation.into());
+        }
+        let obs_dim = self.obs_dim as usize;
+        limit("obs_dim", obs_dim as u64, limits.max_obs_dim as u64)?;
+        // Bound the sizes before validate() walks the bounds.
+        let (dim, encoded) = match &self.action {
+            ActionSpace::Discrete { n } => (1, *n),
+            ActionSpace::Box { low, high } => (low.len().max(high.len()), low.len()),
+        };
+        limit("action dimension", dim as u64, limits.max_action_dim as u64)?;
+        limit(
+            "encoded action dimension",
+            encoded as u64,
+            limits.max_action_dim as u64,
+        )?;
+        self.action.validate()?;
+        self.task.check(obs_dim, &self.action)?;
+        self.gate.validate()?;
+        if self.gate.kind == GateKind::Entropy {
+            return Err(SpecError::Unsupported(
+                "entropy gating needs a distilled MLP L-layer, which a session spec cannot carry",
+            ));
+        }
+        self.planner.validate()?;
+        let p = &self.planner;
+        limit("planner.samples", p.samples as u64, limits.max_cem_samples)?;
+        limit(
+            "planner.iterations",
+            p.iterations as u64,
+            limits.max_cem_iterations,
+        )?;
+        limit("planner.horizon", p.horizon as u64, limits.max_cem_horizon)?;
+        if let LLayerSpec::Linear { weights, bias } = &self.l_layer {
+            let rows = self.action.encoded_dim();
+            if weights.len() != rows * obs_dim || bias.len() != rows {
+                return Err(SpecError::LinearShape {
+                    rows,
+                    cols: obs_dim,
+                    weights: weights.len(),
+                    bias: bias.len(),
+                });
+            }
+            if !weights.iter().chain(bias).all(|x| x.is_finite()) {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer",
+                    why: "linear weights and bias must be finite",
+                });
+            }
+        }
+        for (field, s) in [("name", &self.name), ("model_group", &self.model_group)] {
+            if let Some(s) = s {
+                check_label(field, s, limits.max_string_bytes)?;
+            }
+        }
+        if let Some(d) = self.deadline_us {
+            if d == 0 {
+                return Err(SpecError::OutOfRange {
+                    field: "deadline_us",
+                    why: "must be >= 1 when set",
+                });
+            }
+            limit(
+                "deadline_us",
+                u64::from(d),
+                u64::from(limits.max_deadline_us),
+            )?;
+        }
+        if self.train_every == 0 {
+            return Err(SpecError::OutOfRange {
+                field: "train_every",
+                why: "must be >= 1",
+            });
+        }
+        if self.replay_capacity == 0 {
+            return Err(SpecError::OutOfRange {
+                field: "replay_capacity",
+                why: "must be >= 1",
+            });
+        }
+        limit(
+            "replay_capacity",
+            u64::from(self.replay_capacity),
+            u64::from(limits.max_replay_capacity),
+        )?;
+        limit(
+            "warmup_steps",
+            u64::from(self.warmup_steps),
+            u64::from(limits.max_warmup_steps),
+        )?;
+        if !(self.obs_noise.is_finite() && self.obs_noise >= 0.0) {
+            return Err(SpecError::OutOfRange {
+                field: "obs_noise",
+                why: "must be finite and >= 0",
+            });
+        }
+        Ok(())
+    }
+
+    /// The postcard encoding, at most [`MAX_SPEC_BYTES`] long.
+    pub fn encode(&self) -> Result<Vec<u8>, SpecError> {
+        let bytes =
+            postcard::to_allocvec(self).map_err(|e| SpecError::Undecodable(e.to_string()))?;
+        if bytes.len() > MAX_SPEC_BYTES {
+            return Err(SpecError::TooLarge(bytes.len()));
+        }
+        Ok(bytes)
+    }
+
+    /// Decodes a hello's spec bytes: bounded, no trailing bytes; never panics.
+    pub fn decode(bytes: &[u8]) -> Result<Self, SpecError> {
+        if bytes.len() > MAX_SPEC_BYTES {
+            return Err(SpecError::TooLarge(bytes.len()));
+        }
+        let (spec, rest) = postcard::take_from_bytes::<SessionSpec>(bytes)
+            .map_err(|e| SpecError::Undecodable(e.to_string()))?;
+        if !rest.is_empty() {
+            return Err(SpecError::Undecodable(format!(
+                "{} trailing bytes after the spec",
+                rest.len()
+            )));
+        }
+        Ok(spec)
+    }
+}
+
+/// Upper bounds the daemon enforces on a spec (defaults: the protocol's own maxima).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Largest `obs_dim`; 1024.
+    pub max_obs_dim: u32,
+    /// Largest action dimension, and largest Discrete `n`; 64 (rsca-core's `MAX_ACTION_DIM`).
+    pub max_action_dim: u32,
+    /// Longest `name` / `model_group`, bytes; 64.
+    pub max_string_bytes: u32,
+    /// Largest `replay_capacity`; 1,000,000.
+    pub max_replay_capacity: u32,
+    /// Largest `warmup_steps`; 1,000,000.
+    pub max_warmup_steps: u32,
+    /// Largest `deadline_us`; 10 s.
+    pub max_deadline_us: u32,
+    /// Largest CEM sample count N; 4096.
+    pub max_cem_samples: u64,
+    /// Largest CEM iteration count I; 64.
+    pub max_cem_iterations: u64,
+    /// Largest CEM horizon H; 256.
+    pub max_cem_horizon: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_obs_dim: 1024,
+            max_action_dim: rsca_core::agent::MAX_ACTION_DIM as u32,
+            max_string_bytes: 64,
+            max_replay_capacity: 1_000_000,
+            max_warmup_steps: 1_000_000,
+            max_deadline_us: 10_000_000,
+            max_cem_samples: 4096,
+            max_cem_iterations: 64,
+            max_cem_horizon: 256,
+        }
+    }
+}
+
+/// Everything that can be wrong with a spec.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SpecError {
+    /// The bytes are not a postcard-encoded spec (or have trailing bytes).
+    #[error("spec undecodable: {0}")]
+    Undecodable(String),
+    /// The encoding is longer than `MAX_SPEC_BYTES`.
+    #[error("spec is {0} bytes, the limit is {MAX_SPEC_BYTES}")]
+    TooLarge(usize),
+    /// The action space or observation dimension is malformed.
+    #[error("spec spaces: {0}")]
+    Space(#[from] SpaceError),
+    /// The task does not fit the spaces.
+    #[error("spec task: {0}")]
+    Task(#[from] TaskMismatch),
+    /// Gate parameters.
+    #[error("spec gate: {0}")]
+    Gate(#[from] GateError),
+    /// Planner parameters.
+    #[error("spec planner: {0}")]
+    Planner(#[from] PlannerError),
+    /// A size above the daemon's limit.
+    #[error("spec {field} is {got}, the limit is {max}")]
+    Limit {
+        /// which value
+        field: &'static str,
+        /// its value
+        got: u64,
+        /// the limit
+        max: u64,
+    },
+    /// Linear L-layer weights of the wrong shape.
+    #[error(
+        "linear L-layer needs {rows}x{cols} weights and {rows} biases, got {weights} and {bias}"
+    )]
+    LinearShape {
+        /// output rows (Box dimension or Discrete n)
+        rows: usize,
+        /// obs_dim
+        cols: usize,
+        /// weights given
+        weights: usize,
+        /// biases given
+        bias: usize,
+    },
+    /// A value outside its range.
+    #[error("spec {field}: {why}")]
+    OutOfRange {
+        /// which field
+        field: &'static str,
+        /// the rule it breaks
+        why: &'static str,
+    },
+    /// A combination the daemon cannot host.
+    #[error("spec unsupported: {0}")]
+    Unsupported(&'static str),
+}
+
+impl SpecError {
+    /// The error code a daemon answers this with.
+    pub fn code(&self) -> ErrorCode {
+        match self {
+            SpecError::Undecodable(_) => ErrorCode::SpecUndecodable,
+            SpecError::TooLarge(_) => ErrorCode::SpecTooLarge,
+            _ => ErrorCode::SpecInvalid,
+        }
+    }
+}
+
+fn limit(field: &'static str, got: u64, max: u64) -> Result<(), SpecError> {
+    if got > max {
+        Err(SpecError::Limit { field, got, max })
+    } else {
+        Ok(())
+    }
+}
+
+fn check_label(field: &'static str, s: &str, max: u32) -> Result<(), SpecError> {
+    limit(field, s.len() as u64, u64::from(max))?;
+    let ok = !s.is_empty()
+        && !s.starts_with('.')
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(SpecError::OutOfRange {
+            field,
+            why: "must be non-empty [A-Za-z0-9_.-], not starting with '.'",
+        })
+    }
+}
+
+/// The action space as it travels in binary formats: externally tagged (postcard cannot
+/// decode rsca-core's internally tagged enum).
+mod action_wire {
+    use rsca_core::ActionSpace;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    enum Wire {
+        Discrete { n: u32 },
+        Box { low: Vec<f32>, high: Vec<f32> },
+    }
+
+    pub fn serialize<S: Serializer>(a: &ActionSpace, s: S) -> Result<S::Ok, S::Error> {
+        if s.is_human_readable() {
+            return a.serialize(s);
+        }
+        let w = match a {
+            ActionSpace::Discrete { n } => Wire::Discrete {
+                n: u32::try_from(*n).map_err(serde::ser::Error::custom)?,
+            },
+            ActionSpace::Box { low, high } => Wire::Box {
+                low: low.clone(),
+                high: high.clone(),
+            },
+        };
+        w.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<ActionSpace, D::Error> {
+        if d.is_human_readable() {
+            return ActionSpace::deserialize(d);
+        }
+        Ok(match Wire::deserialize(d)? {
+            Wire::Discrete { n } => ActionSpace::Discrete { n: n as usize },
+            Wire::Box { low, high } => ActionSpace::Box { low, high },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pendulum() -> SessionSpec {
+        let mut s = SessionSpec::new(3, ActionSpace::uniform_box(-2.0, 2.0, 1), Task::Pendulum);
+        s.l_layer = LLayerSpec::Linear {
+            weights: vec![0.1, 0.2, 0.3],
+            bias: vec![0.0],
+        };
+        s.name = Some("pend-1".into());
+        s.deadline_us = Some(5000);
+        s
+    }
+
+    #[test]
+    fn round_trips_through_postcard() {
+        for s in [SessionSpec::default(), pendulum()] {
+            s.validate(&Limits::default()).unwrap();
+            let b = s.encode().unwrap();
+            assert!(b.len() < 256, "{} bytes", b.len());
+            assert_eq!(SessionSpec::decode(&b).unwrap(), s);
+        }
+    }
+
+    #[test]
+    fn json_keeps_core_shape() {
+        let s = pendulum();
+        let j = serde_json::to_string(&s).unwrap();
+        assert!(j.contains("\"kind\":\"box\""), "{j}");
+        assert_eq!(serde_json::from_str::<SessionSpec>(&j).unwrap(), s);
+    }
+
+    #[test]
+    fn rejects_bad_specs() {
+        let l = Limits::default();
+        let mut s = pendulum();
+        s.task = Task::Cartpole;
+        assert!(matches!(s.validate(&l), Err(SpecError::Task(_))));
+        let mut s = pendulum();
+        s.action = ActionSpace::Box {
+            low: vec![1.0],
+            high: vec![0.0],
+        };
+        assert!(matches!(s.validate(&l), Err(SpecError::Space(_))));
+        let mut s = pendulum();
+        s.gate.beta = 2.0;
+        assert!(matches!(s.validate(&l), Err(SpecError::Gate(_))));
+        let mut s = pendulum();
+        s.planner.samples = 1_000_000;
+        assert!(matches!(s.validate(&l), Err(SpecError::Limit { .. })));
+        let mut s = pendulum();
+        s.l_layer = LLayerSpec::Linear {
+            weights: vec![0.0; 2],
+            bias: vec![0.0],
+        };
+        assert!(matches!(s.validate(&l), Err(SpecError::LinearShape { .. })));
+        let mut s = pendulum();
+        s.name = Some("../etc".into());
+        assert!(matches!(s.validate(&l), Err(SpecError::OutOfRange { .. })));
+        let mut s = pendulum();
+        s.name = Some("x".repeat(65));
+        assert!(matches!(s.validate(&l), Err(SpecError::Limit { .. })));
+        let mut s = SessionSpec::new(2000, ActionSpace::Discrete { n: 2 }, Task::Learned);
+        assert!(matches!(s.validate(&l), Err(SpecError::Limit { .. })));
+        s.obs_dim = 0;
+        assert!(matches!(s.validate(&l), Err(SpecError::Space(_))));
+        let s = SessionSpec::new(4, ActionSpace::Discrete { n: 1 << 40 }, Task::Learned);
+        assert!(matches!(s.validate(&l), Err(SpecError::Limit { .. })));
+    }
+
+    #[test]
+    fn decode_rejects_garbage_and_oversize() {
+        assert!(matches!(
+            SessionSpec::decode(&[0xff; 10]),
+            Err(SpecError::Undecodable(_))
+        ));
+        assert!(matches!(
+            SessionSpec::decode(&vec![0; MAX_SPEC_BYTES + 1]),
+            Err(SpecError::TooLarge(_))
+        ));
+        let mut b = SessionSpec::default().encode().unwrap();
+        b.push(0);
+        assert!(matches!(
+            SessionSpec::decode(&b),
+            Err(SpecError::Undecodable(_))
+        ));
+    }
+}
