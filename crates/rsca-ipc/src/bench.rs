@@ -311,11 +311,11 @@ pub struct EchoStats {
     pub lost: u64,
 }
 
-/// Answers one message of an echo session; returns false once it is closed.
-fn echo_one(ep: &mut SessionEndpoint, stats: &mut EchoStats) -> Result<bool, ServerError> {
+/// Answers one message of an echo session.
+fn echo_one(ep: &mut SessionEndpoint, stats: &mut EchoStats) -> Result<(), ServerError> {
     let dim = ep.spec().action.dim();
     let Some(msg) = ep.try_recv() else {
-        return Ok(true);
+        return Ok(());
     };
     match msg {
         Err(code) => {
@@ -324,7 +324,6 @@ fn echo_one(ep: &mut SessionEndpoint, stats: &mut EchoStats) -> Result<bool, Ser
         }
         Ok(m) if m.kind == ObsKind::Close => {
             ep.reply_closed()?;
-            return Ok(false);
         }
         Ok(m) => {
             let mut action = [0.0f32; crate::protocol::MAX_REPLY_ACTION];
@@ -344,12 +343,13 @@ fn echo_one(ep: &mut SessionEndpoint, stats: &mut EchoStats) -> Result<bool, Ser
             stats.decisions += 1;
         }
     }
-    Ok(true)
+    Ok(())
 }
 
 /// A daemon stand-in on `server`: accepts every valid hello and answers every RESET/STEP with
-/// a DECISION whose action echoes the first observation floats (`alpha` = the seq), until
-/// `stop` is set; then sends SHUTDOWN to every session.
+/// a DECISION whose action echoes the first observation floats (`alpha` = the seq), every
+/// invalid message with its ERROR, CLOSE with CLOSED, until `stop` is set or a termination
+/// signal arrives (blocking strategies); then sends SHUTDOWN to every session.
 pub fn echo_server(
     server: &mut Server,
     wait: WaitStrategy,
@@ -372,18 +372,14 @@ pub fn echo_server(
                 Err(_) => stats.rejected += 1,
             }
         }
-        let mut i = 0;
-        while i < sessions.len() {
-            let mut open = true;
-            while open && sessions[i].has_pending() {
-                open = echo_one(&mut sessions[i], &mut stats)?;
-            }
-            if open {
-                i += 1;
-            } else {
-                sessions.swap_remove(i);
+        for ep in &mut sessions {
+            while ep.has_pending() {
+                echo_one(ep, &mut stats)?;
             }
         }
+        // A closed session stays until its client's ports are gone, so that a message sent
+        // after CLOSE is answered with SESSION_CLOSED.
+        sessions.retain(|s| !(s.is_closed() && !s.client_alive()));
         if last_cleanup.elapsed() > Duration::from_millis(100) {
             let gone = server.cleanup_dead_clients();
             stats.lost += gone.len() as u64;

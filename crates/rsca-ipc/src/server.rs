@@ -164,12 +164,27 @@ impl SessionShared {
     }
 }
 
+/// How long the ports that carried a REJECTED stay alive at most: a sample of a publisher
+/// that is gone before the subscriber connected to it is lost, so the daemon keeps them until
+/// the client dropped its subscriber (it got the answer) or this long.
+const REJECTION_LINGER: Duration = Duration::from_secs(5);
+
+/// The ports of one rejection, kept until the client has read it.
+struct RejectionPorts {
+    since: Instant,
+    act: ActService,
+    publisher: Publisher<Ipc, [f32], ActHeader>,
+    _event: EventService,
+    notifier: Notifier<Ipc>,
+}
+
 /// The daemon's endpoints of one instance: the hello channel and the session registry.
 pub struct Server {
     instance: String,
     opts: ServerOptions,
     pending: HashMap<SessionId, SessionSpec>,
     sessions: HashMap<SessionId, Weak<SessionShared>>,
+    rejections: HashMap<SessionId, RejectionPorts>,
     shutting_down: bool,
     hello_sub: Subscriber<Ipc, [u8], HelloHeader>,
     hello_listener: Arc<Listener<Ipc>>,
@@ -225,6 +240,7 @@ impl Server {
             opts,
             pending: HashMap::new(),
             sessions: HashMap::new(),
+            rejections: HashMap::new(),
             shutting_down: false,
             hello_sub,
             hello_listener: Arc::new(hello_listener),
@@ -273,6 +289,9 @@ impl Server {
     /// session's `act` channel here and returned as `Err` for the daemon's log; a good one is
     /// returned as `Ok` and awaits [`Server::accept`] or [`Server::reject`]. `None`: no hello.
     pub fn poll_hello(&mut self) -> Option<Result<HelloRequest, RejectedHello>> {
+        if !self.rejections.is_empty() {
+            self.reap_rejections();
+        }
         let sample = match self.hello_sub.receive() {
             Ok(Some(s)) => s,
             Ok(None) | Err(_) => return None,
@@ -351,11 +370,42 @@ impl Server {
     }
 
     fn send_rejection(
-        &self,
+        &mut self,
         id: SessionId,
         code: ErrorCode,
         message: &str,
     ) -> Result<(), ServerError> {
+        self.reap_rejections();
+        if !self.rejections.contains_key(&id) {
+            let ports = self.rejection_ports(id)?;
+            self.rejections.insert(id, ports);
+        }
+        let Some(ports) = self.rejections.get_mut(&id) else {
+            return Err(ServerError::ClientGone(id));
+        };
+        ports.since = Instant::now();
+        let mut header = ActHeader::status(0, Status::Rejected, Some(code));
+        header.set_message(message);
+        let mut sample = ports
+            .publisher
+            .loan_slice_uninit(0)
+            .map_err(ipc_err("act loan"))
+            .map_err(ServerError::Ipc)?;
+        *sample.user_header_mut() = header;
+        sample
+            .write_from_slice(&[])
+            .send()
+            .map_err(ipc_err("act send"))
+            .map_err(ServerError::Ipc)?;
+        ports
+            .notifier
+            .notify()
+            .map_err(ipc_err("act notify"))
+            .map_err(ServerError::Ipc)?;
+        Ok(())
+    }
+
+    fn rejection_ports(&self, id: SessionId) -> Result<RejectionPorts, ServerError> {
         let name = service_name(&act_service_name(&self.instance, id)).map_err(ServerError::Ipc)?;
         let act = session_pubsub::<ActHeader>(&self.node, &name)
             .open()
@@ -376,23 +426,22 @@ impl Server {
             .create()
             .map_err(ipc_err("act notifier"))
             .map_err(ServerError::Ipc)?;
-        let mut header = ActHeader::status(0, Status::Rejected, Some(code));
-        header.set_message(message);
-        let mut sample = publisher
-            .loan_slice_uninit(0)
-            .map_err(ipc_err("act loan"))
-            .map_err(ServerError::Ipc)?;
-        *sample.user_header_mut() = header;
-        sample
-            .write_from_slice(&[])
-            .send()
-            .map_err(ipc_err("act send"))
-            .map_err(ServerError::Ipc)?;
-        notifier
-            .notify()
-            .map_err(ipc_err("act notify"))
-            .map_err(ServerError::Ipc)?;
-        Ok(())
+        Ok(RejectionPorts {
+            since: Instant::now(),
+            act,
+            publisher,
+            _event: event,
+            notifier,
+        })
+    }
+
+    /// Drops the ports of rejections that were read (the client's subscriber is gone) or
+    /// are older than [`REJECTION_LINGER`].
+    fn reap_rejections(&mut self) {
+        self.rejections.retain(|_, r| {
+            r.since.elapsed() < REJECTION_LINGER
+                && r.act.dynamic_config().number_of_subscribers() > 0
+        });
     }
 
     /// Accepts a pending hello: opens the session's services, creates the daemon's ports,
@@ -568,6 +617,7 @@ impl Server {
     /// periodically (≤ 100 ms). Each id is reported once.
     pub fn cleanup_dead_clients(&mut self) -> Vec<SessionId> {
         self.node.try_cleanup_dead_nodes();
+        self.reap_rejections();
         self.prune();
         let mut gone = Vec::new();
         for (id, w) in &self.sessions {
