@@ -379,7 +379,7 @@ pub fn echo_server(
         }
         // A closed session stays until its client's ports are gone, so that a message sent
         // after CLOSE is answered with SESSION_CLOSED.
-        sessions.retain(|s| !(s.is_closed() && !s.client_alive()));
+        sessions.retain(|s| !s.is_closed() || s.client_alive());
         if last_cleanup.elapsed() > Duration::from_millis(100) {
             let gone = server.cleanup_dead_clients();
             stats.lost += gone.len() as u64;

@@ -2,8 +2,8 @@
 //!
 //! Simulators (clients) send observations, the rsca daemon answers actions, through iceoryx2
 //! zero-copy shared memory. The full contract, byte by byte, for writing a client in another
-//! language is [`docs/protocol.md`](https://github.com/rsca/rsca/blob/main/docs/protocol.md)
-//! (in this repository: `docs/protocol.md`). In short:
+//! language is `docs/protocol.md` at the root of the repository, rendered here as
+//! [`protocol_doc`]. In short:
 //!
 //! - Services live under `rsca/<instance>/…` ([`protocol::validate_instance`]:
 //!   `[A-Za-z0-9_-]{1,32}`, default [`DEFAULT_INSTANCE`]).
@@ -19,9 +19,13 @@
 //!   [`SessionSpec::decode`]/[`SessionSpec::validate`] never panic on any input.
 //!
 //! [`Client`] is the blocking client; [`Server`] and [`SessionEndpoint`] are the daemon's side;
-//! [`TelemetryPublisher`]/[`TelemetrySubscriber`] carry telemetry; [`bench`] measures the
+//! [`TelemetryPublisher`]/[`TelemetrySubscriber`] carry telemetry; [`bench`](mod@bench) measures the
 //! bare iceoryx2 floor and provides an echo stand-in for a daemon.
 #![deny(missing_docs)]
+
+/// The protocol specification (`docs/protocol.md`), included verbatim.
+#[doc = include_str!("../../../docs/protocol.md")]
+pub mod protocol_doc {}
 
 pub mod bench;
 pub mod client;

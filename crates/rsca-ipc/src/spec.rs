@@ -420,7 +420,9 @@ mod tests {
 
     #[test]
     fn json_keeps_core_shape() {
-        let s = pendulum();
+        let mut s = pendulum();
+        // JSON has no infinity (serde_json writes null): use a finite shock threshold.
+        s.gate.theta_shock = 1e9;
         let j = serde_json::to_string(&s).unwrap();
         assert!(j.contains("\"kind\":\"box\""), "{j}");
         assert_eq!(serde_json::from_str::<SessionSpec>(&j).unwrap(), s);
@@ -480,5 +482,26 @@ mod tests {
             SessionSpec::decode(&b),
             Err(SpecError::Undecodable(_))
         ));
+    }
+}
+
+#[cfg(test)]
+mod golden {
+    use super::*;
+
+    /// The bytes `docs/protocol.md` shows for `SessionSpec::default()`.
+    const DEFAULT_SPEC: &str = "04 00 02 00 00 cd cc cc cc cc cc ec 3f 00 00 00 00 00 00 e0 3f \
+        00 00 00 00 00 00 24 40 00 00 00 00 00 00 00 f0 7f 00 00 00 00 00 00 14 40 33 33 33 \
+        33 33 33 e3 3f 9a 99 99 99 99 99 d9 3f 00 00 00 00 00 00 00 e0 3f 32 0a 03 0a 00 00 \
+        80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 0a 90 4e 00 00 00 00";
+
+    #[test]
+    fn default_spec_encoding_is_the_documented_one() {
+        let want: Vec<u8> = DEFAULT_SPEC
+            .split_whitespace()
+            .map(|h| u8::from_str_radix(h, 16).unwrap())
+            .collect();
+        assert_eq!(SessionSpec::default().encode().unwrap(), want);
+        assert_eq!(want.len(), 101);
     }
 }
