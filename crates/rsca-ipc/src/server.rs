@@ -674,9 +674,6 @@ impl Server {
     }
 }
 
-/// What the daemon answers a DECISION with, when it has no rsca-core [`Decision`] at hand.
-pub type ReplyHeader = ActHeader;
-
 /// The daemon's end of one session: receive observations, send replies.
 pub struct SessionEndpoint {
     shared: Arc<SessionShared>,

@@ -89,3 +89,40 @@ fn sixteen_clients_at_once() {
     assert_eq!(stats.accepted, 16);
     common::assert_clean(&inst);
 }
+
+#[test]
+fn sixty_four_sessions_at_once() {
+    let inst = common::instance();
+    let daemon = common::EchoDaemon::start(&inst, WaitStrategy::Block);
+    let mut clients: Vec<Client> = (0..64)
+        .map(|_| Client::connect(&inst, &spec(), opts(WaitStrategy::Block)).expect("connect"))
+        .collect();
+    for c in &mut clients {
+        c.reset(&[0.0; 4], None).expect("reset");
+    }
+    for round in 0..10 {
+        for (k, c) in clients.iter_mut().enumerate() {
+            let x = (round * 100 + k) as f32;
+            let r = c
+                .step(&[x, 0.0, 0.0, 0.0], 0.0, false, false, None, None)
+                .expect("step");
+            assert_eq!(r.action[0], x);
+        }
+    }
+    for c in clients {
+        c.close().expect("close");
+    }
+    let stats = daemon.stop();
+    assert_eq!(stats.accepted, 64);
+    assert_eq!(stats.decisions, 64 * 11);
+    common::assert_clean(&inst);
+}
+
+#[test]
+fn ports_are_send() {
+    fn send<T: Send>() {}
+    send::<Client>();
+    send::<rsca_ipc::Server>();
+    send::<rsca_ipc::SessionEndpoint>();
+    send::<rsca_ipc::TelemetryPublisher>();
+}

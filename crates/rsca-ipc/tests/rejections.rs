@@ -266,3 +266,26 @@ fn bad_messages_get_their_error_and_the_session_goes_on() {
     assert_eq!(stats.errors, 12);
     common::assert_clean(&inst);
 }
+
+#[test]
+fn a_full_daemon_rejects_with_too_many_sessions() {
+    let inst = common::instance();
+    let daemon = common::EchoDaemon::start_with(
+        &inst,
+        WaitStrategy::Block,
+        rsca_ipc::ServerOptions {
+            max_sessions: 2,
+            ..rsca_ipc::ServerOptions::default()
+        },
+    );
+    let mut a = Client::connect(&inst, &spec(), opts()).expect("a");
+    let b = Client::connect(&inst, &spec(), opts()).expect("b");
+    let (code, _) = rejected(Client::connect(&inst, &spec(), opts()));
+    assert_eq!(code, ErrorCode::TooManySessions);
+    a.reset(&[0.0; 4], None).expect("reset");
+    healthy_step(&mut a, 1);
+    drop(b);
+    a.close().expect("close");
+    daemon.stop();
+    common::assert_clean(&inst);
+}
