@@ -2,7 +2,7 @@
 //! creates a service and the side that opens it name the same limits.
 
 use iceoryx2::node::{Node, NodeBuilder};
-use iceoryx2::prelude::{EventId, NodeName, ServiceName};
+use iceoryx2::prelude::{EventId, NodeName, ServiceName, SignalHandlingMode};
 use iceoryx2::service::builder::event::Builder as EventBuilder;
 use iceoryx2::service::builder::publish_subscribe::Builder as PubSubBuilder;
 
@@ -57,10 +57,13 @@ pub(crate) fn service_name(name: &str) -> Result<ServiceName, String> {
     ServiceName::new(name).map_err(|e| format!("service name {name:?}: {e:?}"))
 }
 
+/// A node with signal handling disabled: rsca never waits on a node, and a library must not
+/// change its host process's SIGINT/SIGTERM behaviour (the daemon's WaitSet opts in itself).
 pub(crate) fn create_node(name: &str) -> Result<Node<Ipc>, String> {
     let node_name = NodeName::new(name).map_err(|e| format!("node name {name:?}: {e:?}"))?;
     NodeBuilder::new()
         .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(ipc_err("create node"))
 }
