@@ -1,6 +1,8 @@
-//! `rsca` — the command line: `sweep` (the paper's forward–backward protocol) and `bench`.
+//! `rsca` — the command line: `demo`, `serve`, `sweep` (the paper's forward–backward protocol)
+//! and `bench`.
 
 mod bench;
+mod serve;
 
 use std::path::PathBuf;
 use std::sync::Mutex;
@@ -29,6 +31,10 @@ enum Command {
     Sweep(Box<SweepArgs>),
     /// Measure the kernels (plan, uncertainty, online update, pre-training) on one thread.
     Bench(bench::BenchArgs),
+    /// Run the daemon: serve RSCA decisions to simulator clients over shared memory.
+    Serve(serve::ServeArgs),
+    /// A daemon plus N built-in CartPole clients under a gravity sweep, over real shared memory.
+    Demo(serve::DemoArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -376,9 +382,12 @@ fn main() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
+    rsca_ipc::quiet_iceoryx2_log();
     let cli = Cli::parse();
     match cli.command {
         Command::Sweep(a) => run_sweep(&a),
         Command::Bench(a) => bench::run(&a),
+        Command::Serve(a) => serve::serve(&a),
+        Command::Demo(a) => serve::demo(&a),
     }
 }

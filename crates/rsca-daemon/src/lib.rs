@@ -7,9 +7,12 @@
 #![deny(missing_docs)]
 
 pub mod config;
+pub mod daemon;
 pub mod group;
 pub mod session;
 pub mod trainer;
+
+pub use daemon::{Daemon, DaemonError, DaemonReport};
 
 use rsca_core::SpaceError;
 use rsca_core::agent::AgentError;

@@ -52,3 +52,9 @@ pub use server::{
 pub use spec::{LLayerSpec, Limits, SessionSpec, SpecError};
 pub use telemetry::{TelemetryError, TelemetryPublisher, TelemetrySubscriber};
 pub use wait::WaitStrategy;
+
+/// Limits iceoryx2's own log output to errors: its "no config file was loaded" notice at the
+/// first service is noise for rsca's users (the defaults are what rsca expects).
+pub fn quiet_iceoryx2_log() {
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+}

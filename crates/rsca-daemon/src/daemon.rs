@@ -1,0 +1,356 @@
+//! `Daemon::run`: the long-running service loop over iceoryx2 (DESIGN "Protocol", "Sessions").
+//!
+//! The main thread owns the [`Server`]: it waits on the hello listener, accepts or rejects
+//! sessions, runs iceoryx2's dead-node cleanup every `cleanup_interval_ms` (≤ 100 ms), and
+//! turns SIGINT/SIGTERM into a clean shutdown that tells every client. Each accepted session
+//! gets its own thread, which blocks on the session's listener and answers its messages, so
+//! sessions run in parallel and one session's CEM never queues behind another's; training runs
+//! on the shared [`Trainer`] threads.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use rsca_core::agent::{AgentConfig, StepInput};
+use rsca_core::ensemble::EnsembleConfig;
+use rsca_core::policy::{LPolicy, LinearPolicy};
+use rsca_ipc::protocol::{ObsKind, mode_to_u32};
+use rsca_ipc::{
+    ErrorCode, LLayerSpec, Server, ServerOptions, SessionEndpoint, SessionId, SessionSpec,
+    TelemetryPublisher, TelemetryRecord, WaitStrategy, Wake,
+};
+use thiserror::Error;
+use tracing::{info, warn};
+
+use crate::SessionError;
+use crate::config::DaemonConfig;
+use crate::group::Groups;
+use crate::session::{Request, Session, SessionSettings};
+use crate::trainer::Trainer;
+
+/// Why the daemon could not start or had to stop.
+#[derive(Debug, Error)]
+pub enum DaemonError {
+    /// The configuration is invalid.
+    #[error("config: {0}")]
+    Config(String),
+    /// The iceoryx2 endpoints failed (another daemon on this instance, bad instance name…).
+    #[error(transparent)]
+    Server(#[from] rsca_ipc::ServerError),
+    /// A thread could not be started.
+    #[error("thread: {0}")]
+    Thread(String),
+}
+
+/// What a daemon did, returned when it stops.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct DaemonReport {
+    /// sessions accepted
+    pub accepted: u64,
+    /// hellos rejected
+    pub rejected: u64,
+    /// sessions whose client died
+    pub dead_clients: u64,
+    /// decisions sent
+    pub decisions: u64,
+    /// deadline misses
+    pub deadline_misses: u64,
+}
+
+struct Shared {
+    stop: AtomicBool,
+    decisions: AtomicU64,
+    deadline_misses: AtomicU64,
+    telemetry: Option<Mutex<TelemetryPublisher>>,
+}
+
+struct SessionThread {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<()>,
+}
+
+/// Converts a validated spec into what a session is built from.
+pub fn settings_from_spec(
+    spec: &SessionSpec,
+    config: &DaemonConfig,
+) -> Result<SessionSettings, SessionError> {
+    let obs_dim = spec.obs_dim as usize;
+    let l_layer = match &spec.l_layer {
+        LLayerSpec::Client => LPolicy::Client,
+        LLayerSpec::Linear { weights, bias } => LPolicy::Linear(
+            LinearPolicy::new(weights.clone(), bias.clone(), obs_dim, spec.action.clone())
+                .map_err(|e| SessionError::Spec(e.to_string()))?,
+        ),
+    };
+    let agent = AgentConfig {
+        seed: spec.seed,
+        task: spec.task,
+        gate: spec.gate.clone(),
+        planner: spec.planner.clone(),
+        ensemble: EnsembleConfig::default(),
+        replay_capacity: spec.replay_capacity as usize,
+        train_every: spec.train_every.max(1) as usize,
+        online_training: false,
+        warmup_steps: spec.warmup_steps as usize,
+        obs_noise: spec.obs_noise,
+        ..AgentConfig::default()
+    };
+    let deadline = spec
+        .deadline_us
+        .or(config.default_deadline_us)
+        .map(|us| Duration::from_micros(us as u64));
+    Ok(SessionSettings {
+        obs_dim,
+        action: spec.action.clone(),
+        agent,
+        l_layer,
+        deadline,
+        model_group: spec.model_group.clone(),
+    })
+}
+
+/// A typed error → the protocol's error code.
+fn code_of(e: &SessionError) -> ErrorCode {
+    match e {
+        SessionError::Spec(_) | SessionError::GroupMismatch(_) => ErrorCode::SpecInvalid,
+        SessionError::StepBeforeReset => ErrorCode::StepBeforeReset,
+        SessionError::ObsLength { .. } => ErrorCode::ObsLengthMismatch,
+        SessionError::NonFinite(_) => ErrorCode::NonFinite,
+        SessionError::BadAction(_) | SessionError::MissingClientAction => {
+            ErrorCode::ClientActionInvalid
+        }
+        SessionError::Closed => ErrorCode::SessionClosed,
+        SessionError::Agent(_) | SessionError::Internal(_) => ErrorCode::Internal,
+    }
+}
+
+/// One session's thread: wait on its listener, answer each message in order.
+fn serve_session(
+    mut ep: SessionEndpoint,
+    mut session: Session,
+    trainer: Arc<Trainer>,
+    shared: Arc<Shared>,
+    stop: Arc<AtomicBool>,
+    strategy: WaitStrategy,
+) {
+    let id = ep.id();
+    let (mut obs, mut act) = (Vec::new(), Vec::new());
+    while !stop.load(Ordering::Acquire) && !shared.stop.load(Ordering::Acquire) {
+        match ep.wait(strategy, Duration::from_millis(50)) {
+            Ok(true) => {}
+            Ok(false) => {
+                if !ep.client_alive() {
+                    break;
+                }
+                continue;
+            }
+            Err(e) => {
+                warn!(session = %id, error = %e, "session wait failed");
+                break;
+            }
+        }
+        while let Some(msg) = ep.try_recv() {
+            let t_recv = Instant::now();
+            // Copy out of the sample so the reply can borrow the endpoint.
+            let parsed = msg.map(|m| {
+                obs.clear();
+                obs.extend_from_slice(m.obs);
+                act.clear();
+                let has_act = m.client_action.is_some_and(|a| {
+                    act.extend_from_slice(a);
+                    true
+                });
+                (
+                    m.kind,
+                    m.reward,
+                    m.terminated,
+                    m.truncated,
+                    m.difficulty,
+                    has_act,
+                )
+            });
+            let reply = match parsed {
+                Err(code) => ep.reply_error(code, code.describe()),
+                Ok((ObsKind::Close, ..)) => {
+                    session.close();
+                    ep.reply_closed()
+                }
+                Ok((kind, reward, terminated, truncated, difficulty, has_act)) => {
+                    let client_action = has_act.then_some(&act[..]);
+                    let req = match kind {
+                        ObsKind::Reset => Request::Reset {
+                            obs: &obs,
+                            client_action,
+                        },
+                        _ => Request::Step {
+                            input: StepInput {
+                                obs: &obs,
+                                reward,
+                                terminated,
+                                truncated,
+                                difficulty: difficulty.map_or(f64::NAN, f64::from),
+                                client_action,
+                            },
+                        },
+                    };
+                    match session.handle(req, &trainer) {
+                        Ok(d) => {
+                            shared.decisions.fetch_add(1, Ordering::Relaxed);
+                            if d.deadline_missed {
+                                shared.deadline_misses.fetch_add(1, Ordering::Relaxed);
+                            }
+                            let r = ep.reply_decision(&d, d.deadline_missed);
+                            if let Some(t) = &shared.telemetry
+                                && let Ok(p) = t.lock()
+                            {
+                                let _ = p.publish(&TelemetryRecord {
+                                    session_hi: id.hi,
+                                    session_lo: id.lo,
+                                    step: session.agent().counters().steps,
+                                    alpha: d.alpha,
+                                    uncertainty: d.uncertainty,
+                                    mode: mode_to_u32(d.mode),
+                                    latency_us: t_recv.elapsed().as_secs_f32() * 1e6,
+                                    difficulty: difficulty.unwrap_or(f32::NAN),
+                                    deadline_missed: u32::from(d.deadline_missed),
+                                });
+                            }
+                            r
+                        }
+                        Err(e) => {
+                            warn!(session = %id, error = %e, "request refused");
+                            ep.reply_error(code_of(&e), &e.to_string())
+                        }
+                    }
+                }
+            };
+            if let Err(e) = reply {
+                warn!(session = %id, error = %e, "reply failed");
+            }
+        }
+    }
+    info!(session = %id, decisions = session.stats().decisions, "session ended");
+}
+
+/// The daemon (a library, so the CLI, the Python package and tests can host it).
+pub struct Daemon;
+
+impl Daemon {
+    /// Serves until `stop` is set or SIGINT/SIGTERM arrives; then tells every client and returns.
+    pub fn run(config: &DaemonConfig, stop: Arc<AtomicBool>) -> Result<DaemonReport, DaemonError> {
+        config.validate().map_err(DaemonError::Config)?;
+        let mut server = Server::new(
+            &config.instance,
+            ServerOptions {
+                max_sessions: config.max_sessions,
+                ..ServerOptions::default()
+            },
+        )?;
+        let trainer = Arc::new(
+            Trainer::start(config.trainer_threads, config.trainer_queue)
+                .map_err(|e| DaemonError::Thread(e.to_string()))?,
+        );
+        let telemetry = if config.telemetry {
+            match server.telemetry_publisher() {
+                Ok(p) => Some(Mutex::new(p)),
+                Err(e) => {
+                    warn!(error = %e, "telemetry disabled");
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        let shared = Arc::new(Shared {
+            stop: AtomicBool::new(false),
+            decisions: AtomicU64::new(0),
+            deadline_misses: AtomicU64::new(0),
+            telemetry,
+        });
+        let groups = Groups::new();
+        let mut threads: HashMap<SessionId, SessionThread> = HashMap::new();
+        let mut report = DaemonReport::default();
+        let interval = Duration::from_millis(config.cleanup_interval_ms);
+        let mut last_cleanup = Instant::now();
+        info!(instance = %config.instance, "rsca daemon serving");
+        'serve: while !stop.load(Ordering::Acquire) {
+            let wakes = server.wait(&[], interval)?;
+            for w in wakes {
+                match w {
+                    Wake::Terminate => break 'serve,
+                    Wake::Hello => {}
+                    Wake::Session(_) => {}
+                }
+            }
+            while let Some(hello) = server.poll_hello() {
+                let req = match hello {
+                    Ok(r) => r,
+                    Err(rej) => {
+                        warn!(session = %rej.id, code = %rej.code, message = %rej.message, "hello rejected");
+                        report.rejected += 1;
+                        continue;
+                    }
+                };
+                let built =
+                    settings_from_spec(&req.spec, config).and_then(|s| Session::new(s, &groups));
+                let session = match built {
+                    Ok(s) => s,
+                    Err(e) => {
+                        warn!(session = %req.id, error = %e, "session refused");
+                        let _ = server.reject(req.id, code_of(&e), &e.to_string());
+                        report.rejected += 1;
+                        continue;
+                    }
+                };
+                let ep = match server.accept(req.id) {
+                    Ok(ep) => ep,
+                    Err(e) => {
+                        warn!(session = %req.id, error = %e, "accept failed");
+                        continue;
+                    }
+                };
+                let st = Arc::new(AtomicBool::new(false));
+                let (tr, sh, st2) = (Arc::clone(&trainer), Arc::clone(&shared), Arc::clone(&st));
+                let handle = std::thread::Builder::new()
+                    .name(format!("rsca-session-{}", &req.id.to_string()[..8]))
+                    .spawn(move || serve_session(ep, session, tr, sh, st2, WaitStrategy::Block))
+                    .map_err(|e| DaemonError::Thread(e.to_string()))?;
+                threads.insert(req.id, SessionThread { stop: st, handle });
+                report.accepted += 1;
+            }
+            if last_cleanup.elapsed() >= interval {
+                last_cleanup = Instant::now();
+                for id in server.cleanup_dead_clients() {
+                    report.dead_clients += 1;
+                    if let Some(t) = threads.get(&id) {
+                        t.stop.store(true, Ordering::Release);
+                    }
+                    info!(session = %id, "client gone: session closed");
+                }
+                // Reap finished session threads.
+                let done: Vec<SessionId> = threads
+                    .iter()
+                    .filter(|(_, t)| t.handle.is_finished())
+                    .map(|(id, _)| *id)
+                    .collect();
+                for id in done {
+                    if let Some(t) = threads.remove(&id) {
+                        let _ = t.handle.join();
+                    }
+                }
+            }
+        }
+        info!("rsca daemon shutting down");
+        shared.stop.store(true, Ordering::Release);
+        let told = server.shutdown();
+        info!(clients = told, "clients told");
+        for (_, t) in threads.drain() {
+            let _ = t.handle.join();
+        }
+        report.decisions = shared.decisions.load(Ordering::Relaxed);
+        report.deadline_misses = shared.deadline_misses.load(Ordering::Relaxed);
+        Ok(report)
+    }
+}
