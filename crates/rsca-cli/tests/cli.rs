@@ -127,3 +127,43 @@ fn bench_json_has_the_documented_shape() {
         assert!(e["n"].as_u64().unwrap() >= 20, "{k}");
     }
 }
+
+#[test]
+fn demo_runs_clients_through_the_daemon_and_reports_the_gate() {
+    let o = rsca()
+        .args([
+            "demo",
+            "--clients",
+            "3",
+            "--seconds",
+            "2",
+            "--rate",
+            "100",
+            "--warmup",
+            "50",
+        ])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(out.contains("slow%") && out.contains("rtt p99"), "{out}");
+    // Three client rows with ~200 paced steps each, and the daemon's summary.
+    let rows: Vec<&str> = out
+        .lines()
+        .filter(|l| {
+            l.split_whitespace()
+                .next()
+                .is_some_and(|w| w.parse::<u32>().is_ok())
+        })
+        .collect();
+    assert_eq!(rows.len(), 3, "{out}");
+    for r in rows {
+        let steps: u64 = r.split_whitespace().nth(1).unwrap().parse().unwrap();
+        assert!((100..=220).contains(&steps), "{r}");
+    }
+    assert!(out.contains("daemon: 3 sessions"), "{out}");
+}

@@ -1,0 +1,282 @@
+//! The daemon across real processes: `rsca serve` spawned here, clients in this process and in
+//! child processes, signals sent with `kill`.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::{CallbackProgression, Service};
+use rsca_core::task::Task;
+use rsca_core::{ActionSpace, Mode};
+use rsca_envs::{CartPole, Env};
+use rsca_ipc::{
+    Client, ClientError, ClientOptions, Ipc, LLayerSpec, SessionId, SessionSpec, WaitStrategy,
+};
+
+fn instance() -> String {
+    format!("t{}", &SessionId::random().unwrap().to_string()[..24])
+}
+
+fn serve(instance: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_rsca"))
+        .args(["serve", "--instance", instance])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn rsca serve")
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .expect("kill")
+        .success();
+    assert!(ok, "kill {sig} failed");
+}
+
+fn spec(seed: u64) -> SessionSpec {
+    let mut s = SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole);
+    s.l_layer = LLayerSpec::Linear {
+        weights: vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5],
+        bias: vec![0.0; 2],
+    };
+    s.seed = seed;
+    s.warmup_steps = 100;
+    s
+}
+
+fn connect(instance: &str, seed: u64, timeout: Duration) -> Client {
+    let t0 = Instant::now();
+    loop {
+        let opts = ClientOptions {
+            wait: WaitStrategy::Hybrid { spin_us: 20 },
+            timeout,
+        };
+        match Client::connect(instance, &spec(seed), opts) {
+            Ok(c) => return c,
+            Err(ClientError::DaemonUnavailable { .. })
+                if t0.elapsed() < Duration::from_secs(10) =>
+            {
+                std::thread::sleep(Duration::from_millis(20))
+            }
+            Err(e) => panic!("connect: {e}"),
+        }
+    }
+}
+
+/// Steps a CartPole through `client` for `n` steps; returns the first error.
+fn run(client: &mut Client, env: &mut CartPole, n: usize) -> Result<(usize, usize), ClientError> {
+    let mut obs = [0.0f32; 4];
+    env.reset(None, &mut obs);
+    let mut a = client.reset(&obs, None)?.action[0];
+    let mut last_seq = 0;
+    let mut slow = 0;
+    for _ in 0..n {
+        let o = env.step(&[a], &mut obs).unwrap();
+        let r = client.step(
+            &obs,
+            o.reward as f32,
+            o.terminated,
+            o.truncated,
+            None,
+            Some(9.8),
+        )?;
+        assert!(r.seq > last_seq, "replies out of order");
+        last_seq = r.seq;
+        slow += usize::from(r.mode == Mode::Slow);
+        if r.is_done() {
+            env.reset(None, &mut obs);
+            a = client.reset(&obs, None)?.action[0];
+        } else {
+            assert!(r.action[0] == 0.0 || r.action[0] == 1.0);
+            a = r.action[0];
+        }
+    }
+    Ok((n, slow))
+}
+
+fn services_of(instance: &str) -> Vec<String> {
+    let prefix = format!("rsca/{instance}/");
+    let mut v = Vec::new();
+    let _ = Ipc::list(Config::global_config(), |s| {
+        let name = s.static_details.name().as_str().to_string();
+        if name.starts_with(&prefix) {
+            v.push(name);
+        }
+        CallbackProgression::Continue
+    });
+    v
+}
+
+fn wait_exit(child: &mut Child, bound: Duration) -> Option<std::process::ExitStatus> {
+    let t0 = Instant::now();
+    while t0.elapsed() < bound {
+        if let Ok(Some(s)) = child.try_wait() {
+            return Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+#[test]
+fn serve_round_trip_then_sigterm_tells_clients_and_exits_clean() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    let mut client = connect(&inst, 1, Duration::from_secs(5));
+    let mut env = CartPole::new();
+    env.reset(Some(3), &mut [0.0; 4]);
+    // Past the warm-up (100 transitions): the ensemble is fitted in the background meanwhile.
+    run(&mut client, &mut env, 600).expect("600 steps through the daemon");
+    signal(&daemon, "-TERM");
+    let status =
+        wait_exit(&mut daemon, Duration::from_secs(10)).expect("daemon exits after SIGTERM");
+    assert!(status.success(), "exit status {status:?}");
+    // The client hears about it instead of hanging.
+    let t0 = Instant::now();
+    let err = run(&mut client, &mut env, 10).expect_err("daemon is gone");
+    assert!(t0.elapsed() < Duration::from_secs(6));
+    assert!(
+        matches!(
+            err,
+            ClientError::DaemonUnavailable { .. } | ClientError::Rejected { .. }
+        ),
+        "{err:?}"
+    );
+    drop(client);
+    for _ in 0..100 {
+        if services_of(&inst).is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        services_of(&inst).is_empty(),
+        "stale: {:?}",
+        services_of(&inst)
+    );
+}
+
+#[test]
+fn sigkill_daemon_gives_daemon_unavailable_then_a_restart_serves() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    let mut client = connect(&inst, 2, Duration::from_secs(2));
+    let mut env = CartPole::new();
+    env.reset(Some(4), &mut [0.0; 4]);
+    run(&mut client, &mut env, 50).unwrap();
+    signal(&daemon, "-KILL");
+    let _ = daemon.wait();
+    let t0 = Instant::now();
+    let err = run(&mut client, &mut env, 10).expect_err("daemon was killed");
+    assert!(
+        t0.elapsed() < Duration::from_secs(4),
+        "took {:?}",
+        t0.elapsed()
+    );
+    assert!(
+        matches!(err, ClientError::DaemonUnavailable { .. }),
+        "{err:?}"
+    );
+    drop(client);
+    // A new daemon cleans up after the dead one and serves.
+    let mut again = serve(&inst);
+    let mut c2 = connect(&inst, 3, Duration::from_secs(5));
+    run(&mut c2, &mut env, 200).expect("the restarted daemon serves");
+    drop(c2);
+    signal(&again, "-TERM");
+    assert!(wait_exit(&mut again, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
+
+/// Child side of `a_killed_client_does_not_harm_the_others` (runs only when spawned by it).
+#[test]
+fn child_client_loop() {
+    let Ok(inst) = std::env::var("RSCA_TEST_CHILD_INSTANCE") else {
+        return;
+    };
+    rsca_ipc::quiet_iceoryx2_log();
+    let mut client = connect(&inst, 9, Duration::from_secs(5));
+    let mut env = CartPole::new();
+    env.reset(Some(9), &mut [0.0; 4]);
+    println!("child connected");
+    loop {
+        if run(&mut client, &mut env, 1000).is_err() {
+            return;
+        }
+    }
+}
+
+#[test]
+fn a_killed_client_does_not_harm_the_others() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    let mut ours = connect(&inst, 4, Duration::from_secs(5));
+    let mut env = CartPole::new();
+    env.reset(Some(5), &mut [0.0; 4]);
+    run(&mut ours, &mut env, 100).unwrap();
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "child_client_loop", "--nocapture"])
+        .env("RSCA_TEST_CHILD_INSTANCE", &inst)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Let the child step a while alongside us, then kill it mid-session.
+    run(&mut ours, &mut env, 500).unwrap();
+    signal(&child, "-KILL");
+    let _ = child.wait();
+    // We keep stepping without an error.
+    run(&mut ours, &mut env, 1000).expect("the other client is unaffected");
+    drop(ours);
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
+
+/// Child side of `sixteen_concurrent_client_processes…`: 300 checked steps, then "ok".
+#[test]
+fn child_client_steps() {
+    let Ok(inst) = std::env::var("RSCA_TEST_STEPS_INSTANCE") else {
+        return;
+    };
+    rsca_ipc::quiet_iceoryx2_log();
+    let seed: u64 = std::env::var("RSCA_TEST_SEED").unwrap().parse().unwrap();
+    let mut c = connect(&inst, seed, Duration::from_secs(10));
+    let mut env = CartPole::new();
+    env.reset(Some(seed), &mut [0.0; 4]);
+    let (n, _) = run(&mut c, &mut env, 300).expect("client steps");
+    c.close().expect("close");
+    println!("ok {n}");
+}
+
+#[test]
+fn sixteen_concurrent_client_processes_get_their_own_replies_in_order() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    let children: Vec<Child> = (0..16u64)
+        .map(|i| {
+            Command::new(std::env::current_exe().unwrap())
+                .args(["--exact", "child_client_steps", "--nocapture"])
+                .env("RSCA_TEST_STEPS_INSTANCE", &inst)
+                .env("RSCA_TEST_SEED", (100 + i).to_string())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for c in children {
+        let out = c.wait_with_output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && text.contains("ok 300"),
+            "child: {text}"
+        );
+    }
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
