@@ -280,3 +280,110 @@ fn sixteen_concurrent_client_processes_get_their_own_replies_in_order() {
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
+
+#[test]
+fn decisions_through_the_daemon_equal_the_in_process_agent() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    let mut sp = spec(7);
+    sp.inline_training = true;
+    // A threshold low enough that the gate really switches between the layers.
+    sp.gate.tau = 0.005;
+    let opts = ClientOptions {
+        wait: WaitStrategy::Hybrid { spin_us: 20 },
+        timeout: Duration::from_secs(10),
+    };
+    let t0 = Instant::now();
+    let mut client = loop {
+        match Client::connect(&inst, &sp, opts) {
+            Ok(c) => break c,
+            Err(ClientError::DaemonUnavailable { .. })
+                if t0.elapsed() < Duration::from_secs(10) =>
+            {
+                std::thread::sleep(Duration::from_millis(20))
+            }
+            Err(e) => panic!("{e}"),
+        }
+    };
+    type Row = (u32, bool, u64, u64);
+    let drive = |step: &mut dyn FnMut(&[f32], f32, bool, bool, bool) -> Row| -> Vec<Row> {
+        let mut env = CartPole::new();
+        let mut obs = [0.0f32; 4];
+        env.reset(Some(11), &mut obs);
+        let mut rows = vec![];
+        let mut r = step(&obs, 0.0, false, false, true);
+        for _ in 0..400 {
+            rows.push(r);
+            let o = env.step(&[r.0 as f32], &mut obs).unwrap();
+            r = step(&obs, o.reward as f32, o.terminated, o.truncated, false);
+            if o.terminated || o.truncated {
+                env.reset(None, &mut obs);
+                r = step(&obs, 0.0, false, false, true);
+            }
+        }
+        rows
+    };
+    let remote = drive(&mut |obs, reward, term, trunc, reset| {
+        let r = if reset {
+            client.reset(obs, None).unwrap()
+        } else {
+            client
+                .step(obs, reward, term, trunc, None, Some(9.8))
+                .unwrap()
+        };
+        let a = r.action.first().copied().unwrap_or(0.0) as u32;
+        (
+            a,
+            r.mode == Mode::Slow,
+            r.alpha.to_bits(),
+            r.uncertainty.to_bits(),
+        )
+    });
+    let settings =
+        rsca_daemon::daemon::settings_from_spec(&sp, &rsca_daemon::config::DaemonConfig::default())
+            .unwrap();
+    let groups = rsca_daemon::group::Groups::new();
+    let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
+    let mut local = rsca_daemon::session::Session::new(settings, &groups).unwrap();
+    let here = drive(&mut |obs, reward, term, trunc, reset| {
+        use rsca_daemon::session::Request;
+        let req = if reset {
+            Request::Reset {
+                obs,
+                client_action: None,
+            }
+        } else {
+            Request::Step {
+                input: rsca_core::agent::StepInput {
+                    obs,
+                    reward,
+                    terminated: term,
+                    truncated: trunc,
+                    difficulty: 9.8,
+                    client_action: None,
+                },
+            }
+        };
+        let d = local.handle(req, &trainer).unwrap();
+        let a = if d.done { 0 } else { d.action()[0] as u32 };
+        (
+            a,
+            d.mode == Mode::Slow,
+            d.alpha.to_bits(),
+            d.uncertainty.to_bits(),
+        )
+    });
+    assert!(
+        remote.iter().filter(|r| r.1).count() > 5,
+        "the H-layer should act sometimes"
+    );
+    assert!(
+        remote.iter().filter(|r| !r.1).count() > 5,
+        "and the L-layer too"
+    );
+    assert_eq!(remote, here);
+    drop(client);
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}

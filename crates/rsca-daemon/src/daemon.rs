@@ -92,7 +92,7 @@ pub fn settings_from_spec(
         ensemble: EnsembleConfig::default(),
         replay_capacity: spec.replay_capacity as usize,
         train_every: spec.train_every.max(1) as usize,
-        online_training: false,
+        online_training: spec.inline_training,
         warmup_steps: spec.warmup_steps as usize,
         obs_noise: spec.obs_noise,
         ..AgentConfig::default()

@@ -82,9 +82,9 @@ pub struct Session {
 impl Session {
     /// Builds the agent (an untrained ensemble seeded from the spec) and joins the model group.
     pub fn new(settings: SessionSettings, groups: &Groups) -> Result<Session, SessionError> {
-        let mut cfg = settings.agent.clone();
-        // The daemon trains on its trainer threads, never inside a step.
-        cfg.online_training = false;
+        // `online_training` false (the default of specs): the daemon trains on its trainer
+        // threads, never inside a step; true: inline, deterministic (`inline_training`).
+        let cfg = settings.agent.clone();
         if cfg.warmup_steps == 0 {
             return Err(SessionError::Spec(
                 "warmup_steps must be >= 1: a session's ensemble is fitted on its own data".into(),

@@ -19,6 +19,7 @@ fn settings(group: Option<&str>, warmup: usize) -> SessionSettings {
     let w = vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5];
     let agent = AgentConfig {
         warmup_steps: warmup,
+        online_training: false,
         ..AgentConfig::default()
     };
     SessionSettings {

@@ -64,6 +64,10 @@ pub struct SessionSpec {
     pub replay_capacity: u32,
     /// Std of the noise added to observations before U is measured (§5.6); 0.
     pub obs_noise: f32,
+    /// Train inside the step (the warm-up fit and every online update) instead of on the
+    /// daemon's trainer threads: slower steps, but the decisions are then a function of the
+    /// messages alone, equal to an in-process `RscaAgent`'s; false.
+    pub inline_training: bool,
 }
 
 impl Default for SessionSpec {
@@ -90,6 +94,7 @@ impl SessionSpec {
             train_every: 10,
             replay_capacity: 10_000,
             obs_noise: 0.0,
+            inline_training: false,
         }
     }
 
@@ -493,7 +498,7 @@ mod golden {
     const DEFAULT_SPEC: &str = "04 00 02 00 00 cd cc cc cc cc cc ec 3f 00 00 00 00 00 00 e0 3f \
         00 00 00 00 00 00 24 40 00 00 00 00 00 00 00 f0 7f 00 00 00 00 00 00 14 40 33 33 33 \
         33 33 33 e3 3f 9a 99 99 99 99 99 d9 3f 00 00 00 00 00 00 00 e0 3f 32 0a 03 0a 00 00 \
-        80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 0a 90 4e 00 00 00 00";
+        80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 0a 90 4e 00 00 00 00 00";
 
     #[test]
     fn default_spec_encoding_is_the_documented_one() {
@@ -502,6 +507,6 @@ mod golden {
             .map(|h| u8::from_str_radix(h, 16).unwrap())
             .collect();
         assert_eq!(SessionSpec::default().encode().unwrap(), want);
-        assert_eq!(want.len(), 101);
+        assert_eq!(want.len(), 102);
     }
 }
