@@ -306,8 +306,11 @@ fn decisions_through_the_daemon_equal_the_in_process_agent() {
             Err(e) => panic!("{e}"),
         }
     };
+    /// (action, slow, α bits, U bits) of one decision.
     type Row = (u32, bool, u64, u64);
-    let drive = |step: &mut dyn FnMut(&[f32], f32, bool, bool, bool) -> Row| -> Vec<Row> {
+    /// (obs, reward, terminated, truncated, is_reset) → decision.
+    type Stepper<'a> = dyn FnMut(&[f32], f32, bool, bool, bool) -> Row + 'a;
+    let drive = |step: &mut Stepper<'_>| -> Vec<Row> {
         let mut env = CartPole::new();
         let mut obs = [0.0f32; 4];
         env.reset(Some(11), &mut obs);
