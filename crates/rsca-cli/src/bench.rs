@@ -17,8 +17,19 @@ use rsca_core::replay::Replay;
 use rsca_core::task::Task;
 use serde::Serialize;
 
+#[derive(clap::Subcommand)]
+pub enum BenchCommand {
+    /// Round trip through the daemon (spin, block, hybrid) beside the raw iceoryx2 floor.
+    Ipc(crate::bench_ipc::IpcArgs),
+    /// Largest number of 100 Hz CartPole clients with zero deadline misses.
+    Capacity(crate::bench_ipc::CapacityArgs),
+}
+
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct BenchArgs {
+    #[command(subcommand)]
+    which: Option<BenchCommand>,
     /// Print one JSON object on stdout (otherwise a table).
     #[arg(long)]
     json: bool,
@@ -133,6 +144,11 @@ fn cartpole_data(n: usize, seed: u64) -> Result<Replay> {
 }
 
 pub fn run(a: &BenchArgs) -> Result<()> {
+    match &a.which {
+        Some(BenchCommand::Ipc(x)) => return crate::bench_ipc::ipc(x),
+        Some(BenchCommand::Capacity(x)) => return crate::bench_ipc::capacity(x),
+        None => {}
+    }
     let n = a.n.max(1);
     let cart = ActionSpace::Discrete { n: 2 };
     let hop = ActionSpace::uniform_box(-1.0, 1.0, 3);

@@ -2,6 +2,7 @@
 //! and `bench`.
 
 mod bench;
+mod bench_ipc;
 mod serve;
 
 use std::path::PathBuf;

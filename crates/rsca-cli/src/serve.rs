@@ -96,43 +96,72 @@ pub struct DemoArgs {
     instance: Option<String>,
 }
 
+/// What one built-in CartPole client does.
+#[derive(Debug, Clone)]
+pub struct ClientPlan {
+    /// control rate (0 = as fast as possible)
+    pub rate: f64,
+    /// run time
+    pub seconds: f64,
+    /// warm-up transitions before the session's first fit
+    pub warmup: u32,
+    /// gravity rises from 9.8 to this at half time and falls back (or stays, with `fixed_g`)
+    pub g_max: f64,
+    /// hold gravity at `g_max` for the whole run
+    pub fixed_g: bool,
+    /// per-step deadline, µs
+    pub deadline_us: Option<u32>,
+    /// the gate
+    pub gate: GateKind,
+    /// how the client waits for replies
+    pub wait: WaitStrategy,
+}
+
 /// A hand-made CartPole controller as the L-layer: push toward where the pole falls.
-fn cartpole_spec(seed: u64, a: &DemoArgs, gate: GateKind) -> SessionSpec {
+fn cartpole_spec(seed: u64, p: &ClientPlan) -> SessionSpec {
     let mut s = SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole);
     s.l_layer = LLayerSpec::Linear {
         weights: vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5],
         bias: vec![0.0; 2],
     };
-    s.gate.kind = gate;
+    s.gate.kind = p.gate;
     s.seed = seed;
-    s.warmup_steps = a.warmup;
-    s.deadline_us = a
-        .deadline_us
-        .or_else(|| (a.rate > 0.0).then(|| (0.5e6 / a.rate) as u32));
+    s.warmup_steps = p.warmup;
+    s.deadline_us = p.deadline_us;
     s
 }
 
 #[derive(Default)]
-struct ClientResult {
-    steps: u64,
-    slow: u64,
-    alpha_sum: f64,
-    misses: u64,
-    episodes: u64,
-    returns: f64,
-    late_ticks: u64,
-    rtt: Option<Histogram<u64>>,
-    error: Option<String>,
+pub struct ClientResult {
+    /// decisions received
+    pub steps: u64,
+    /// Slow-Mode decisions
+    pub slow: u64,
+    /// Σα
+    pub alpha_sum: f64,
+    /// daemon-reported deadline misses
+    pub misses: u64,
+    /// finished episodes
+    pub episodes: u64,
+    /// Σ returns of finished episodes
+    pub returns: f64,
+    /// ticks started more than 2 ms late
+    pub late_ticks: u64,
+    /// round trips, µs
+    pub rtt: Option<Histogram<u64>>,
+    /// what stopped the client early
+    pub error: Option<String>,
 }
 
 fn connect_with_retry(
     instance: &str,
     spec: &SessionSpec,
+    wait: WaitStrategy,
     until: Instant,
 ) -> Result<Client, ClientError> {
     loop {
         let opts = ClientOptions {
-            wait: WaitStrategy::Hybrid { spin_us: 20 },
+            wait,
             timeout: Duration::from_secs(5),
         };
         match Client::connect(instance, spec, opts) {
@@ -144,26 +173,25 @@ fn connect_with_retry(
     }
 }
 
-fn run_client(
-    i: usize,
-    instance: &str,
-    a: &DemoArgs,
-    gate: GateKind,
-    stop: &AtomicBool,
-) -> ClientResult {
+/// Runs one CartPole client against the daemon on `instance`.
+pub fn run_client(i: usize, instance: &str, a: &ClientPlan, stop: &AtomicBool) -> ClientResult {
     let mut r = ClientResult {
         rtt: Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
         ..ClientResult::default()
     };
-    let spec = cartpole_spec(i as u64, a, gate);
-    let mut client =
-        match connect_with_retry(instance, &spec, Instant::now() + Duration::from_secs(10)) {
-            Ok(c) => c,
-            Err(e) => {
-                r.error = Some(e.to_string());
-                return r;
-            }
-        };
+    let spec = cartpole_spec(i as u64, a);
+    let mut client = match connect_with_retry(
+        instance,
+        &spec,
+        a.wait,
+        Instant::now() + Duration::from_secs(10),
+    ) {
+        Ok(c) => c,
+        Err(e) => {
+            r.error = Some(e.to_string());
+            return r;
+        }
+    };
     let mut env = CartPole::new();
     let mut obs = [0.0f32; 4];
     env.reset(Some(1000 + i as u64), &mut obs);
@@ -177,17 +205,12 @@ fn run_client(
     let mut last = (0.0f32, false, false);
     while t0.elapsed() < total && !stop.load(Ordering::Relaxed) {
         if let Some(p) = period {
-            // Sleep to ~1 ms before the tick, then spin (FACTS: pacing noise floor).
+            // Sleep to the tick: with many clients on two cores a spin before each tick
+            // would take the daemon's CPU (sleep lateness here: p99 ≈ 0.3–0.5 ms).
             let due = t0 + p * tick as u32;
             let now = Instant::now();
             if due > now {
-                let left = due - now;
-                if left > Duration::from_millis(1) {
-                    std::thread::sleep(left - Duration::from_millis(1));
-                }
-                while Instant::now() < due {
-                    std::hint::spin_loop();
-                }
+                std::thread::sleep(due - now);
             } else if now - due > Duration::from_millis(2) {
                 r.late_ticks += 1;
             }
@@ -195,7 +218,11 @@ fn run_client(
         }
         // Gravity rises 9.8 → g_max over the first half and falls back over the second.
         let phase = (t0.elapsed().as_secs_f64() / a.seconds).min(1.0);
-        let g = 9.8 + (a.g_max - 9.8) * (1.0 - (2.0 * phase - 1.0).abs());
+        let g = if a.fixed_g {
+            a.g_max
+        } else {
+            9.8 + (a.g_max - 9.8) * (1.0 - (2.0 * phase - 1.0).abs())
+        };
         let _ = env.set_difficulty(g);
         let sent = Instant::now();
         let reply = if pending_reset {
@@ -212,7 +239,7 @@ fn run_client(
         };
         let rtt = sent.elapsed().as_nanos() as u64;
         if let Some(h) = r.rtt.as_mut() {
-            let _ = h.record(rtt.clamp(1, 60_000_000_000) / 1000);
+            let _ = h.record((rtt / 1000).clamp(1, 60_000_000));
         }
         if reply.is_done() {
             r.episodes += 1;
@@ -241,6 +268,22 @@ fn run_client(
     }
     let _ = client.close();
     r
+}
+
+/// Runs `n` clients, each in its own thread, until they finish.
+pub fn run_clients(instance: &str, n: usize, plan: &ClientPlan) -> Vec<ClientResult> {
+    let client_stop = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        let hs: Vec<_> = (0..n)
+            .map(|i| {
+                let cs = &client_stop;
+                s.spawn(move || run_client(i, instance, plan, cs))
+            })
+            .collect();
+        hs.into_iter()
+            .map(|h| h.join().unwrap_or_default())
+            .collect()
+    })
 }
 
 pub fn demo(a: &DemoArgs) -> Result<()> {
@@ -276,18 +319,19 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         "rsca demo: daemon on instance {instance:?}; {} CartPole clients at {} Hz for {} s, gravity 9.8 → {} → 9.8, gate {}",
         a.clients, a.rate, a.seconds, a.g_max, a.gate
     );
-    let client_stop = AtomicBool::new(false);
-    let results: Vec<ClientResult> = std::thread::scope(|s| {
-        let hs: Vec<_> = (0..a.clients)
-            .map(|i| {
-                let (inst, cs) = (&instance, &client_stop);
-                s.spawn(move || run_client(i, inst, a, gate, cs))
-            })
-            .collect();
-        hs.into_iter()
-            .map(|h| h.join().unwrap_or_default())
-            .collect()
-    });
+    let plan = ClientPlan {
+        rate: a.rate,
+        seconds: a.seconds,
+        warmup: a.warmup,
+        g_max: a.g_max,
+        fixed_g: false,
+        deadline_us: a
+            .deadline_us
+            .or_else(|| (a.rate > 0.0).then(|| (0.5e6 / a.rate) as u32)),
+        gate,
+        wait: WaitStrategy::Hybrid { spin_us: 20 },
+    };
+    let results = run_clients(&instance, a.clients, &plan);
     stop.store(true, Ordering::Release);
     let report = daemon
         .join()

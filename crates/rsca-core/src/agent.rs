@@ -748,11 +748,14 @@ impl RscaAgent {
             plan_us = t_p.elapsed().as_secs_f32() * 1e6;
             plan_iterations = out.iterations as u32;
             deadline_missed = out.iterations < self.config.planner.iterations;
+            // A slow, outlier-clamped running mean: one plan stretched by preemption must not
+            // make the next steps give up planning.
             let per_iter = plan_us as f64 / out.iterations.max(1) as f64;
             self.iter_us = if self.iter_us == 0.0 {
                 per_iter
             } else {
-                0.9 * self.iter_us + 0.1 * per_iter
+                let x = per_iter.clamp(0.5 * self.iter_us, 2.0 * self.iter_us);
+                0.95 * self.iter_us + 0.05 * x
             };
             self.counters.h_calls += 1;
             self.planned_last_step = true;

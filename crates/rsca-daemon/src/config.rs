@@ -3,6 +3,18 @@
 
 use serde::{Deserialize, Serialize};
 
+/// How a session's thread waits for its client's next message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SessionWait {
+    /// Sleep on the session's event (costs a wake-up, ~50 µs across cores here; no CPU).
+    Block,
+    /// Busy-poll (lowest latency; one core per busy session).
+    Spin,
+    /// Spin 20 µs after each reply, then block.
+    Hybrid,
+}
+
 /// The daemon's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -23,6 +35,8 @@ pub struct DaemonConfig {
     pub telemetry: bool,
     /// Per-step time budget for sessions that set none, µs (none = unbounded).
     pub default_deadline_us: Option<u32>,
+    /// How session threads wait for messages; hybrid.
+    pub session_wait: SessionWait,
 }
 
 impl Default for DaemonConfig {
@@ -36,6 +50,7 @@ impl Default for DaemonConfig {
             cleanup_interval_ms: 100,
             telemetry: true,
             default_deadline_us: None,
+            session_wait: SessionWait::Hybrid,
         }
     }
 }

@@ -25,7 +25,7 @@ use thiserror::Error;
 use tracing::{info, warn};
 
 use crate::SessionError;
-use crate::config::DaemonConfig;
+use crate::config::{DaemonConfig, SessionWait};
 use crate::group::Groups;
 use crate::session::{Request, Session, SessionSettings};
 use crate::trainer::Trainer;
@@ -313,9 +313,14 @@ impl Daemon {
                 };
                 let st = Arc::new(AtomicBool::new(false));
                 let (tr, sh, st2) = (Arc::clone(&trainer), Arc::clone(&shared), Arc::clone(&st));
+                let wait = match config.session_wait {
+                    SessionWait::Block => WaitStrategy::Block,
+                    SessionWait::Spin => WaitStrategy::Spin,
+                    SessionWait::Hybrid => WaitStrategy::Hybrid { spin_us: 20 },
+                };
                 let handle = std::thread::Builder::new()
                     .name(format!("rsca-session-{}", &req.id.to_string()[..8]))
-                    .spawn(move || serve_session(ep, session, tr, sh, st2, WaitStrategy::Block))
+                    .spawn(move || serve_session(ep, session, tr, sh, st2, wait))
                     .map_err(|e| DaemonError::Thread(e.to_string()))?;
                 threads.insert(req.id, SessionThread { stop: st, handle });
                 report.accepted += 1;

@@ -1,0 +1,260 @@
+//! `rsca bench ipc` and `rsca bench capacity`: the daemon measured through real shared memory.
+//!
+//! `ipc`: round trip of a Rust client through the daemon with a trivial decision (always-fast
+//! gate, the session kept in its warm-up so only the L-layer runs) for spin, block and hybrid
+//! waits on both sides, beside a raw iceoryx2 ping-pong of the same sizes measured in the same
+//! run. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
+//! real gate and CEM) with zero deadline misses over the run, for the RSCA gate and the
+//! always-slow gate.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use hdrhistogram::Histogram;
+use rsca_core::gate::GateKind;
+use rsca_daemon::Daemon;
+use rsca_daemon::config::{DaemonConfig, SessionWait};
+use rsca_ipc::bench::{BENCH_OBS, bench_spec, raw_ping_pong};
+use rsca_ipc::{Client, ClientError, ClientOptions, SessionId, WaitStrategy};
+use serde_json::{Value, json};
+
+use crate::serve::{ClientPlan, run_clients};
+
+#[derive(Args)]
+pub struct IpcArgs {
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Round trips measured per strategy.
+    #[arg(long, default_value_t = 20_000)]
+    n: usize,
+}
+
+#[derive(Args)]
+pub struct CapacityArgs {
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Seconds each trial runs.
+    #[arg(long, default_value_t = 30.0)]
+    seconds: f64,
+    /// Largest client count tried.
+    #[arg(long, default_value_t = 128)]
+    max_clients: usize,
+    /// Warm-up transitions before each session's first fit.
+    #[arg(long, default_value_t = 300)]
+    warmup: u32,
+}
+
+fn fresh_instance(tag: &str) -> Result<String> {
+    let id = SessionId::random().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(format!("{tag}{}", &id.to_string()[..16]))
+}
+
+struct Hosted {
+    stop: Arc<AtomicBool>,
+    handle: Option<
+        std::thread::JoinHandle<Result<rsca_daemon::DaemonReport, rsca_daemon::DaemonError>>,
+    >,
+}
+
+impl Hosted {
+    fn start(config: DaemonConfig) -> Result<Hosted> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = Arc::clone(&stop);
+        let handle = std::thread::Builder::new()
+            .name("rsca-daemon".into())
+            .spawn(move || Daemon::run(&config, s))?;
+        Ok(Hosted {
+            stop,
+            handle: Some(handle),
+        })
+    }
+    fn stop(mut self) -> Result<rsca_daemon::DaemonReport> {
+        self.stop.store(true, Ordering::Release);
+        let h = self.handle.take().context("daemon already stopped")?;
+        Ok(h.join().map_err(|_| anyhow::anyhow!("daemon panicked"))??)
+    }
+}
+
+fn quantiles(h: &Histogram<u64>) -> (f64, f64, f64) {
+    let q = |p| h.value_at_quantile(p) as f64 / 1000.0;
+    (q(0.5), q(0.99), q(0.999))
+}
+
+/// Client → daemon → client round trips with a trivial decision, in ns.
+fn daemon_round_trips(
+    n: usize,
+    wait: WaitStrategy,
+    session_wait: SessionWait,
+) -> Result<Histogram<u64>> {
+    let instance = fresh_instance("bi")?;
+    let daemon = Hosted::start(DaemonConfig {
+        instance: instance.clone(),
+        telemetry: false,
+        session_wait,
+        ..DaemonConfig::default()
+    })?;
+    let mut spec = bench_spec();
+    spec.gate.kind = GateKind::AlwaysFast;
+    spec.warmup_steps = 1_000_000; // never fitted: the decision is the L-layer's alone
+    let opts = ClientOptions {
+        wait,
+        timeout: Duration::from_secs(5),
+    };
+    let t0 = Instant::now();
+    let mut client = loop {
+        match Client::connect(&instance, &spec, opts) {
+            Ok(c) => break c,
+            Err(ClientError::DaemonUnavailable { .. })
+                if t0.elapsed() < Duration::from_secs(10) =>
+            {
+                std::thread::sleep(Duration::from_millis(10))
+            }
+            Err(e) => bail!("connect: {e}"),
+        }
+    };
+    let obs = vec![0.01f32; BENCH_OBS];
+    client.reset(&obs, None)?;
+    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+    for i in 0..n + 1000 {
+        let t = Instant::now();
+        client.step(&obs, 0.0, false, false, None, None)?;
+        if i >= 1000 {
+            h.record((t.elapsed().as_nanos() as u64).max(1))?;
+        }
+    }
+    client.close()?;
+    daemon.stop()?;
+    Ok(h)
+}
+
+pub fn ipc(a: &IpcArgs) -> Result<()> {
+    let mut out = serde_json::Map::new();
+    for (name, wait, sw) in [
+        ("spin", WaitStrategy::Spin, SessionWait::Spin),
+        ("block", WaitStrategy::Block, SessionWait::Block),
+        (
+            "hybrid",
+            WaitStrategy::Hybrid { spin_us: 20 },
+            SessionWait::Hybrid,
+        ),
+    ] {
+        let raw =
+            raw_ping_pong(&fresh_instance("br")?, a.n, wait).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let h = daemon_round_trips(a.n, wait, sw)?;
+        let (p50, p99, p999) = quantiles(&h);
+        out.insert(
+            name.into(),
+            json!({
+                "p50_us": p50, "p99_us": p99, "p999_us": p999,
+                "raw_p50_us": raw.p50_us, "raw_p99_us": raw.p99_us,
+                "ratio_to_raw": p50 / raw.p50_us, "n": h.len(),
+            }),
+        );
+        if !a.json {
+            println!(
+                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  ratio {:>5.2}",
+                raw.p50_us,
+                p50 / raw.p50_us
+            );
+        }
+    }
+    if a.json {
+        println!("{}", Value::Object(out));
+    }
+    Ok(())
+}
+
+/// One capacity trial: `n` clients at 100 Hz for `seconds`; returns (misses, rtt p99 µs, errors).
+fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<(u64, f64, usize)> {
+    let instance = fresh_instance("bc")?;
+    let daemon = Hosted::start(DaemonConfig {
+        instance: instance.clone(),
+        telemetry: false,
+        ..DaemonConfig::default()
+    })?;
+    let plan = ClientPlan {
+        rate: 100.0,
+        seconds: a.seconds,
+        warmup: a.warmup,
+        g_max: 15.0,
+        fixed_g: true,
+        deadline_us: Some(10_000),
+        gate,
+        wait: WaitStrategy::Hybrid { spin_us: 20 },
+    };
+    let results = run_clients(&instance, n, &plan);
+    daemon.stop()?;
+    let mut all = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
+    let mut misses = 0;
+    let mut errors = 0;
+    for r in &results {
+        misses += r.misses;
+        errors += usize::from(r.error.is_some());
+        if let Some(h) = &r.rtt {
+            all.add(h)?;
+            // A reply later than the period is a miss too, whatever the daemon thought.
+            misses += h.count_between(10_000, u64::MAX);
+        }
+    }
+    Ok((misses, all.value_at_quantile(0.99) as f64, errors))
+}
+
+/// Largest n in 1..=max with a clean trial (doubling, then bisection).
+fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
+    let mut good = (0usize, f64::NAN);
+    let mut bad = None;
+    let mut n = 1;
+    while n <= a.max_clients {
+        let (m, p99, e) = trial(n, gate, a)?;
+        eprintln!("capacity {gate:?}: {n} clients → {m} misses, {e} errors, rtt p99 {p99:.0} µs");
+        if m == 0 && e == 0 {
+            good = (n, p99);
+            n *= 2;
+        } else {
+            bad = Some(n);
+            break;
+        }
+    }
+    if let Some(mut hi) = bad {
+        let mut lo = good.0;
+        while hi - lo > 1 {
+            let mid = (lo + hi) / 2;
+            let (m, p99, e) = trial(mid, gate, a)?;
+            eprintln!(
+                "capacity {gate:?}: {mid} clients → {m} misses, {e} errors, rtt p99 {p99:.0} µs"
+            );
+            if m == 0 && e == 0 {
+                lo = mid;
+                good = (mid, p99);
+            } else {
+                hi = mid;
+            }
+        }
+    }
+    Ok(good)
+}
+
+pub fn capacity(a: &CapacityArgs) -> Result<()> {
+    if !(a.seconds > 0.0 && a.seconds.is_finite()) || a.max_clients == 0 {
+        bail!("--seconds must be > 0 and --max-clients >= 1");
+    }
+    let (rn, rp) = capacity_of(GateKind::Rsca, a)?;
+    let (sn, sp) = capacity_of(GateKind::AlwaysSlow, a)?;
+    let v = json!({
+        "rsca_gate": {"max_clients": rn, "p99_us": rp},
+        "always_slow": {"max_clients": sn, "p99_us": sp},
+        "seconds_per_trial": a.seconds,
+    });
+    if a.json {
+        println!("{v}");
+    } else {
+        println!("RSCA gate:   {rn} clients at 100 Hz with zero misses (rtt p99 {rp:.0} µs)");
+        println!("always-slow: {sn} clients at 100 Hz with zero misses (rtt p99 {sp:.0} µs)");
+    }
+    Ok(())
+}
