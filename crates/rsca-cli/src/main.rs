@@ -4,6 +4,7 @@
 mod bench;
 mod bench_ipc;
 mod serve;
+mod top;
 
 use std::path::PathBuf;
 use std::sync::Mutex;
@@ -36,6 +37,8 @@ enum Command {
     Serve(serve::ServeArgs),
     /// A daemon plus N built-in CartPole clients under a gravity sweep, over real shared memory.
     Demo(serve::DemoArgs),
+    /// A live table of a daemon's sessions from its telemetry.
+    Top(top::TopArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -390,5 +393,6 @@ fn main() -> Result<()> {
         Command::Bench(a) => bench::run(&a),
         Command::Serve(a) => serve::serve(&a),
         Command::Demo(a) => serve::demo(&a),
+        Command::Top(a) => top::top(&a),
     }
 }

@@ -390,3 +390,36 @@ fn decisions_through_the_daemon_equal_the_in_process_agent() {
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
+
+#[test]
+fn top_once_lists_the_live_sessions_from_telemetry() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    let mut client = connect(&inst, 21, Duration::from_secs(5));
+    let id = client.id().to_string();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let out = std::thread::scope(|s| {
+        let stepper = s.spawn(|| {
+            let mut env = CartPole::new();
+            env.reset(Some(21), &mut [0.0; 4]);
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                run(&mut client, &mut env, 50).unwrap();
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        });
+        let o = Command::new(env!("CARGO_BIN_EXE_rsca"))
+            .args(["top", "--instance", &inst, "--once", "--interval-ms", "600"])
+            .output()
+            .unwrap();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        stepper.join().unwrap();
+        o
+    });
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains(&id), "session {id} not in:\n{text}");
+    drop(client);
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
