@@ -301,6 +301,10 @@ pub struct Ensemble {
     /// Whether [`Ensemble::fit`] has fixed the normaliser (pre-training done).
     #[serde(default)]
     fitted: bool,
+    /// 1/std of every input, and (Discrete) the standardised one-hot row of every action:
+    /// derived from the normaliser, so the hot path multiplies instead of dividing.
+    inv_in_std: Vec<f32>,
+    onehot_std: Vec<f32>,
     #[serde(skip)]
     train: TrainScratch,
 }
@@ -318,6 +322,8 @@ impl Clone for Ensemble {
             rngs: self.rngs.clone(),
             online_updates: self.online_updates,
             fitted: self.fitted,
+            inv_in_std: self.inv_in_std.clone(),
+            onehot_std: self.onehot_std.clone(),
             train: TrainScratch::default(),
         }
     }
@@ -383,8 +389,11 @@ impl Ensemble {
             rngs,
             online_updates: 0,
             fitted: false,
+            inv_in_std: vec![],
+            onehot_std: vec![],
             train: TrainScratch::default(),
-        })
+        }
+        .with_input_table())
     }
 
     /// The configuration.
@@ -430,18 +439,46 @@ impl Ensemble {
         self.obs_dim + usize::from(self.learned_reward)
     }
 
+    fn with_input_table(mut self) -> Self {
+        self.rebuild_input_table();
+        self
+    }
+
+    /// Recomputes the derived input table from the normaliser.
+    fn rebuild_input_table(&mut self) {
+        self.inv_in_std = self.norm.in_std.iter().map(|s| 1.0 / s).collect();
+        self.onehot_std.clear();
+        if let ActionSpace::Discrete { n } = self.action {
+            let o = self.obs_dim;
+            for j in 0..n {
+                for i in 0..n {
+                    let x = if i == j { 1.0 } else { 0.0 };
+                    self.onehot_std
+                        .push((x - self.norm.in_mean[o + i]) * self.inv_in_std[o + i]);
+                }
+            }
+        }
+    }
+
     /// Writes the standardised model input for (s, a) into `out`.
     #[inline]
     fn encode_input(&self, obs: &[f32], action: &[f32], out: &mut [f32]) {
         let o = self.obs_dim;
-        out[..o].copy_from_slice(obs);
-        self.action.encode_into(action, &mut out[o..]);
-        for ((x, m), s) in out
-            .iter_mut()
-            .zip(&self.norm.in_mean)
-            .zip(&self.norm.in_std)
-        {
-            *x = (*x - m) / s;
+        let (mean, inv) = (&self.norm.in_mean, &self.inv_in_std);
+        for i in 0..o {
+            out[i] = (obs[i] - mean[i]) * inv[i];
+        }
+        match self.action {
+            ActionSpace::Discrete { n } => {
+                // Out-of-range indices are clamped so that the hot path never panics.
+                let j = (action[0].max(0.0) as usize).min(n - 1);
+                out[o..o + n].copy_from_slice(&self.onehot_std[j * n..(j + 1) * n]);
+            }
+            ActionSpace::Box { .. } => {
+                for d in 0..self.action.dim() {
+                    out[o + d] = (action[d] - mean[o + d]) * inv[o + d];
+                }
+            }
         }
     }
 
@@ -484,8 +521,8 @@ impl Ensemble {
         let (n_in, n_out) = (self.n_in(), self.n_out());
         let norm = &self.norm;
         for r in self.train.x.chunks_exact_mut(n_in) {
-            for ((x, m), s) in r.iter_mut().zip(&norm.in_mean).zip(&norm.in_std) {
-                *x = (*x - m) / s;
+            for ((x, m), s) in r.iter_mut().zip(&norm.in_mean).zip(&self.inv_in_std) {
+                *x = (*x - m) * s;
             }
         }
         for r in self.train.y.chunks_exact_mut(n_out) {
@@ -581,6 +618,7 @@ impl Ensemble {
             out_mean,
             out_std,
         };
+        self.rebuild_input_table();
         self.standardise_train_buffers();
         // One shared split (a split stream independent of the members'), members' own orders.
         let mut split_rng = ChaCha8Rng::seed_from_u64(self.config.seed ^ 0x5eed_5911_7000);
