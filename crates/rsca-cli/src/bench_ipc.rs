@@ -7,21 +7,18 @@
 //! real gate and CEM) with zero deadline misses over the run, for the RSCA gate and the
 //! always-slow gate.
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use hdrhistogram::Histogram;
 use rsca_core::gate::GateKind;
-use rsca_daemon::Daemon;
 use rsca_daemon::config::{DaemonConfig, SessionWait};
 use rsca_ipc::bench::{BENCH_OBS, bench_spec, raw_ping_pong};
-use rsca_ipc::{Client, ClientError, ClientOptions, SessionId, WaitStrategy};
+use rsca_ipc::{SessionId, WaitStrategy};
 use serde_json::{Value, json};
 
-use crate::serve::{ClientPlan, run_clients};
+use crate::serve::{ClientPlan, HostedDaemon, connect_with_retry, run_clients};
 
 #[derive(Args)]
 pub struct IpcArgs {
@@ -54,32 +51,6 @@ fn fresh_instance(tag: &str) -> Result<String> {
     Ok(format!("{tag}{}", &id.to_string()[..16]))
 }
 
-struct Hosted {
-    stop: Arc<AtomicBool>,
-    handle: Option<
-        std::thread::JoinHandle<Result<rsca_daemon::DaemonReport, rsca_daemon::DaemonError>>,
-    >,
-}
-
-impl Hosted {
-    fn start(config: DaemonConfig) -> Result<Hosted> {
-        let stop = Arc::new(AtomicBool::new(false));
-        let s = Arc::clone(&stop);
-        let handle = std::thread::Builder::new()
-            .name("rsca-daemon".into())
-            .spawn(move || Daemon::run(&config, s))?;
-        Ok(Hosted {
-            stop,
-            handle: Some(handle),
-        })
-    }
-    fn stop(mut self) -> Result<rsca_daemon::DaemonReport> {
-        self.stop.store(true, Ordering::Release);
-        let h = self.handle.take().context("daemon already stopped")?;
-        Ok(h.join().map_err(|_| anyhow::anyhow!("daemon panicked"))??)
-    }
-}
-
 fn quantiles(h: &Histogram<u64>) -> (f64, f64, f64) {
     let q = |p| h.value_at_quantile(p) as f64 / 1000.0;
     (q(0.5), q(0.99), q(0.999))
@@ -92,7 +63,7 @@ fn daemon_round_trips(
     session_wait: SessionWait,
 ) -> Result<Histogram<u64>> {
     let instance = fresh_instance("bi")?;
-    let daemon = Hosted::start(DaemonConfig {
+    let daemon = HostedDaemon::start(DaemonConfig {
         instance: instance.clone(),
         telemetry: false,
         session_wait,
@@ -101,22 +72,13 @@ fn daemon_round_trips(
     let mut spec = bench_spec();
     spec.gate.kind = GateKind::AlwaysFast;
     spec.warmup_steps = 1_000_000; // never fitted: the decision is the L-layer's alone
-    let opts = ClientOptions {
+    let mut client = connect_with_retry(
+        &instance,
+        &spec,
         wait,
-        timeout: Duration::from_secs(5),
-    };
-    let t0 = Instant::now();
-    let mut client = loop {
-        match Client::connect(&instance, &spec, opts) {
-            Ok(c) => break c,
-            Err(ClientError::DaemonUnavailable { .. })
-                if t0.elapsed() < Duration::from_secs(10) =>
-            {
-                std::thread::sleep(Duration::from_millis(10))
-            }
-            Err(e) => bail!("connect: {e}"),
-        }
-    };
+        Instant::now() + Duration::from_secs(10),
+    )
+    .context("connect")?;
     let obs = vec![0.01f32; BENCH_OBS];
     client.reset(&obs, None)?;
     let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
@@ -172,7 +134,7 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
 /// One capacity trial: `n` clients at 100 Hz for `seconds`; returns (misses, rtt p99 µs, errors).
 fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<(u64, f64, usize)> {
     let instance = fresh_instance("bc")?;
-    let daemon = Hosted::start(DaemonConfig {
+    let daemon = HostedDaemon::start(DaemonConfig {
         instance: instance.clone(),
         telemetry: false,
         ..DaemonConfig::default()

@@ -96,6 +96,34 @@ pub struct DemoArgs {
     instance: Option<String>,
 }
 
+/// A daemon hosted on a thread of this process.
+pub(crate) struct HostedDaemon {
+    stop: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<Result<rsca_daemon::DaemonReport, rsca_daemon::DaemonError>>,
+}
+
+impl HostedDaemon {
+    /// Starts `Daemon::run(config)` on its own thread.
+    pub(crate) fn start(config: DaemonConfig) -> Result<HostedDaemon> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = Arc::clone(&stop);
+        let handle = std::thread::Builder::new()
+            .name("rsca-daemon".into())
+            .spawn(move || Daemon::run(&config, s))?;
+        Ok(HostedDaemon { stop, handle })
+    }
+
+    /// Stops it (every client is told) and returns its report.
+    pub(crate) fn stop(self) -> Result<rsca_daemon::DaemonReport> {
+        self.stop.store(true, Ordering::Release);
+        let r = self
+            .handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
+        Ok(r)
+    }
+}
+
 /// What one built-in CartPole client does.
 #[derive(Debug, Clone)]
 pub struct ClientPlan {
@@ -153,7 +181,8 @@ pub struct ClientResult {
     pub error: Option<String>,
 }
 
-fn connect_with_retry(
+/// Connects, retrying while no daemon answers yet (it may still be starting) until `until`.
+pub(crate) fn connect_with_retry(
     instance: &str,
     spec: &SessionSpec,
     wait: WaitStrategy,
@@ -308,13 +337,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         instance: instance.clone(),
         ..DaemonConfig::default()
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    let daemon = {
-        let (c, s) = (config.clone(), Arc::clone(&stop));
-        std::thread::Builder::new()
-            .name("rsca-daemon".into())
-            .spawn(move || Daemon::run(&c, s))?
-    };
+    let daemon = HostedDaemon::start(config)?;
     println!(
         "rsca demo: daemon on instance {instance:?}; {} CartPole clients at {} Hz for {} s, gravity 9.8 → {} → 9.8, gate {}",
         a.clients, a.rate, a.seconds, a.g_max, a.gate
@@ -332,10 +355,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         wait: WaitStrategy::Hybrid { spin_us: 20 },
     };
     let results = run_clients(&instance, a.clients, &plan);
-    stop.store(true, Ordering::Release);
-    let report = daemon
-        .join()
-        .map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
+    let report = daemon.stop()?;
     println!(
         "\n{:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>9}",
         "client",

@@ -57,6 +57,24 @@ struct Work {
     slot: Arc<WeightsSlot>,
 }
 
+/// Puts the calling (trainer) thread at the lowest CPU priority: a refit must yield the core
+/// to a session's step at once, or every step that meets a 2 ms online update waits for it
+/// (the p99 round trip was ≈ the update's duration before this).
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: gettid has no preconditions; setpriority on our own thread id only changes
+        // this thread's nice value (PRIO_PROCESS with a tid addresses one thread on Linux).
+        let r = unsafe {
+            let tid = libc::gettid();
+            libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19)
+        };
+        if r != 0 {
+            warn!("could not lower the trainer thread's priority");
+        }
+    }
+}
+
 /// Handle to the trainer threads; dropping it stops them after the queued jobs.
 pub struct Trainer {
     tx: Option<Sender<Work>>,
@@ -77,6 +95,7 @@ impl Trainer {
                 std::thread::Builder::new()
                     .name(format!("rsca-trainer-{i}"))
                     .spawn(move || {
+                        lower_priority();
                         for w in rx.iter() {
                             match w.job.run() {
                                 Ok(e) => {
