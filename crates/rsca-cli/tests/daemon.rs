@@ -47,13 +47,18 @@ fn spec(seed: u64) -> SessionSpec {
 }
 
 fn connect(instance: &str, seed: u64, timeout: Duration) -> Client {
+    connect_spec(instance, &spec(seed), timeout)
+}
+
+/// Connects with `spec`, retrying while the spawned daemon is still starting.
+fn connect_spec(instance: &str, spec: &SessionSpec, timeout: Duration) -> Client {
     let t0 = Instant::now();
     loop {
         let opts = ClientOptions {
             wait: WaitStrategy::Hybrid { spin_us: 20 },
             timeout,
         };
-        match Client::connect(instance, &spec(seed), opts) {
+        match Client::connect(instance, spec, opts) {
             Ok(c) => return c,
             Err(ClientError::DaemonUnavailable { .. })
                 if t0.elapsed() < Duration::from_secs(10) =>
@@ -290,22 +295,7 @@ fn decisions_through_the_daemon_equal_the_in_process_agent() {
     sp.inline_training = true;
     // A threshold low enough that the gate really switches between the layers.
     sp.gate.tau = 0.005;
-    let opts = ClientOptions {
-        wait: WaitStrategy::Hybrid { spin_us: 20 },
-        timeout: Duration::from_secs(10),
-    };
-    let t0 = Instant::now();
-    let mut client = loop {
-        match Client::connect(&inst, &sp, opts) {
-            Ok(c) => break c,
-            Err(ClientError::DaemonUnavailable { .. })
-                if t0.elapsed() < Duration::from_secs(10) =>
-            {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => panic!("{e}"),
-        }
-    };
+    let mut client = connect_spec(&inst, &sp, Duration::from_secs(10));
     /// (action, slow, α bits, U bits) of one decision.
     type Row = (u32, bool, u64, u64);
     /// (obs, reward, terminated, truncated, is_reset) → decision.
