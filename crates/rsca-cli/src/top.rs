@@ -1,4 +1,5 @@
-//! `rsca top`: a live table of a daemon's sessions, from its telemetry service.
+//! `rsca top`: a live table of a daemon's sessions, from its telemetry service (rates, modes,
+//! latencies over the last interval) and its counters service (totals since each session began).
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -7,7 +8,9 @@ use anyhow::{Result, bail};
 use clap::Args;
 use hdrhistogram::Histogram;
 use rsca_ipc::protocol::MODE_SLOW;
-use rsca_ipc::{SessionId, TelemetryRecord, TelemetrySubscriber};
+use rsca_ipc::{
+    CountersSubscriber, SessionCounters, SessionId, TelemetryRecord, TelemetrySubscriber,
+};
 
 #[derive(Args)]
 pub struct TopArgs {
@@ -33,9 +36,13 @@ struct Row {
     lat: Option<Histogram<u64>>,
 }
 
-fn table(rows: &BTreeMap<SessionId, Row>, secs: f64) -> String {
+fn table(
+    rows: &BTreeMap<SessionId, Row>,
+    totals: &BTreeMap<SessionId, SessionCounters>,
+    secs: f64,
+) -> String {
     let mut s = format!(
-        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>8} {:>6}\n",
+        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>6} {:>6} {:>6}\n",
         "session",
         "steps/s",
         "slow%",
@@ -45,13 +52,18 @@ fn table(rows: &BTreeMap<SessionId, Row>, secs: f64) -> String {
         "lat p99µs",
         "misses",
         "step",
-        "diff"
+        "diff",
+        "Σ misses",
+        "errors",
+        "swaps",
+        "eps"
     );
     for (id, r) in rows {
         let n = r.steps.max(1) as f64;
         let q = |p| r.lat.as_ref().map_or(0, |h| h.value_at_quantile(p));
+        let t = totals.get(id).copied().unwrap_or_default();
         s += &format!(
-            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9} {:>9} {:>7} {:>8} {:>6.2}\n",
+            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>6} {:>6} {:>6}\n",
             id.to_string(),
             r.steps as f64 / secs,
             100.0 * r.slow as f64 / n,
@@ -61,7 +73,11 @@ fn table(rows: &BTreeMap<SessionId, Row>, secs: f64) -> String {
             q(0.99),
             r.misses,
             r.last_step,
-            r.difficulty
+            r.difficulty,
+            t.deadline_misses,
+            t.errors,
+            t.weight_swaps,
+            t.episodes
         );
     }
     s
@@ -72,7 +88,11 @@ pub fn top(a: &TopArgs) -> Result<()> {
         bail!("--interval-ms must be >= 1");
     }
     let sub = TelemetrySubscriber::new(&a.instance)?;
+    let counters = CountersSubscriber::new(&a.instance)?;
     let mut buf: Vec<TelemetryRecord> = Vec::new();
+    let mut cbuf: Vec<SessionCounters> = Vec::new();
+    // Latest totals of each live session (a closed session's last record removes it).
+    let mut totals: BTreeMap<SessionId, SessionCounters> = BTreeMap::new();
     loop {
         let t0 = Instant::now();
         let interval = Duration::from_millis(a.interval_ms);
@@ -102,6 +122,15 @@ pub fn top(a: &TopArgs) -> Result<()> {
                     let _ = h.record((r.latency_us as u64).max(1));
                 }
             }
+            cbuf.clear();
+            counters.drain_into(&mut cbuf)?;
+            for c in &cbuf {
+                if c.closed != 0 {
+                    totals.remove(&c.session_id());
+                } else {
+                    totals.insert(c.session_id(), *c);
+                }
+            }
             std::thread::sleep(Duration::from_millis(2));
         }
         let secs = t0.elapsed().as_secs_f64();
@@ -111,7 +140,7 @@ pub fn top(a: &TopArgs) -> Result<()> {
                 a.instance
             )
         } else {
-            table(&rows, secs)
+            table(&rows, &totals, secs)
         };
         if a.once {
             print!("{body}");

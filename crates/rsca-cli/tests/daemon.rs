@@ -413,3 +413,98 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
+
+#[test]
+fn rsca_serve_passes_the_bad_input_conformance_suite() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    // A healthy CartPole client steps in another thread the whole time.
+    let mut other = connect(&inst, 33, Duration::from_secs(10));
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let (hellos, messages, steps) = std::thread::scope(|s| {
+        let stepper = s.spawn(|| {
+            let mut env = CartPole::new();
+            env.reset(Some(33), &mut [0.0; 4]);
+            let mut steps = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                steps += run(&mut other, &mut env, 20).expect("the other client").0;
+            }
+            steps
+        });
+        let h = rsca_ipc::conformance::bad_hellos(&inst, Duration::from_secs(10));
+        let m = rsca_ipc::conformance::bad_messages(&inst, Duration::from_secs(10));
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        (h, m, stepper.join().unwrap())
+    });
+    let hellos = hellos.unwrap();
+    let messages = messages.unwrap();
+    assert_eq!((hellos.accepted, hellos.rejected), (1, 9));
+    assert_eq!((messages.accepted, messages.errors), (2, 12));
+    assert!(steps > 0);
+    other.close().unwrap();
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+    assert!(services_of(&inst).is_empty(), "{:?}", services_of(&inst));
+}
+
+#[test]
+fn counters_report_each_session_periodically_and_at_its_end() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let dir = std::env::temp_dir().join(format!("rsca-counters-{inst}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("rsca.toml");
+    std::fs::write(&cfg, "counters_interval_ms = 50\n").unwrap();
+    let mut daemon = Command::new(env!("CARGO_BIN_EXE_rsca"))
+        .args(["serve", "--instance", &inst, "--config"])
+        .arg(&cfg)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn rsca serve");
+    let sub = rsca_ipc::CountersSubscriber::new(&inst).unwrap();
+    let mut client = connect(&inst, 5, Duration::from_secs(5));
+    let id = client.id();
+    let mut env = CartPole::new();
+    env.reset(Some(5), &mut [0.0; 4]);
+    run(&mut client, &mut env, 30).unwrap();
+    // Periodic records arrive while the session idles.
+    let mut seen = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(5) && seen.len() < 3 {
+        while let Some(c) = sub.try_recv().unwrap() {
+            if c.session_id() == id {
+                seen.push(c);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(seen.len() >= 3, "{seen:?}");
+    let last = seen.last().unwrap();
+    // 30 steps + the RESETs (one per episode started).
+    assert_eq!(last.decisions, 30 + last.episodes);
+    assert!(last.episodes >= 1);
+    assert_eq!((last.errors, last.closed), (0, 0));
+    assert!(last.latency_p50_us > 0.0 && last.latency_p50_us <= last.latency_p99_us);
+    assert!(last.latency_p99_us <= last.latency_max_us);
+    let before = last.decisions;
+    client.close().unwrap();
+    // The final record says closed, with the same totals.
+    let t0 = Instant::now();
+    let mut fin = None;
+    while t0.elapsed() < Duration::from_secs(5) && fin.is_none() {
+        while let Some(c) = sub.try_recv().unwrap() {
+            if c.session_id() == id && c.closed == 1 {
+                fin = Some(c);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let fin = fin.expect("a closing counters record");
+    assert_eq!(fin.decisions, before);
+    drop(sub);
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -21,8 +21,6 @@ pub enum SessionWait {
 pub struct DaemonConfig {
     /// Service instance: services live under `rsca/<instance>/…`; `default`.
     pub instance: String,
-    /// Worker threads stepping sessions (0 = one per core).
-    pub workers: usize,
     /// Background trainer threads; 1.
     pub trainer_threads: usize,
     /// Training jobs that may wait; further ones are dropped and counted; 64.
@@ -31,8 +29,10 @@ pub struct DaemonConfig {
     pub max_sessions: usize,
     /// Dead-client detection period, ms (DESIGN: ≤ 100); 100.
     pub cleanup_interval_ms: u64,
-    /// Publish one telemetry record per step; true.
+    /// Publish one telemetry record per step and per-session counters; true.
     pub telemetry: bool,
+    /// Period of each session's `counters` record, ms; 1000.
+    pub counters_interval_ms: u64,
     /// Per-step time budget for sessions that set none, µs (none = unbounded).
     pub default_deadline_us: Option<u32>,
     /// How session threads wait for messages; hybrid.
@@ -43,12 +43,12 @@ impl Default for DaemonConfig {
     fn default() -> Self {
         DaemonConfig {
             instance: "default".into(),
-            workers: 0,
             trainer_threads: 1,
             trainer_queue: 64,
             max_sessions: 128,
             cleanup_interval_ms: 100,
             telemetry: true,
+            counters_interval_ms: 1000,
             default_deadline_us: None,
             session_wait: SessionWait::Hybrid,
         }
@@ -56,15 +56,6 @@ impl Default for DaemonConfig {
 }
 
 impl DaemonConfig {
-    /// Worker threads to start.
-    pub fn worker_count(&self) -> usize {
-        if self.workers > 0 {
-            self.workers
-        } else {
-            std::thread::available_parallelism().map_or(2, |n| n.get())
-        }
-    }
-
     /// Checks ranges.
     pub fn validate(&self) -> Result<(), String> {
         if self.max_sessions == 0 || self.max_sessions > 4096 {
@@ -77,6 +68,12 @@ impl DaemonConfig {
             return Err(format!(
                 "cleanup_interval_ms must be in 1..=100, got {}",
                 self.cleanup_interval_ms
+            ));
+        }
+        if !(10..=3_600_000).contains(&self.counters_interval_ms) {
+            return Err(format!(
+                "counters_interval_ms must be in 10..=3600000, got {}",
+                self.counters_interval_ms
             ));
         }
         if self.trainer_threads == 0 || self.trainer_queue == 0 {

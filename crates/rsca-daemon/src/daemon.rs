@@ -8,6 +8,8 @@
 //! on the shared [`Trainer`] threads.
 
 use std::collections::HashMap;
+
+use hdrhistogram::Histogram;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -18,8 +20,9 @@ use rsca_core::ensemble::EnsembleConfig;
 use rsca_core::policy::{LPolicy, LinearPolicy};
 use rsca_ipc::protocol::{ObsKind, mode_to_u32};
 use rsca_ipc::{
-    ErrorCode, LLayerSpec, Server, ServerOptions, SessionEndpoint, SessionId, SessionSpec,
-    TelemetryPublisher, TelemetryRecord, WaitStrategy, Wake,
+    CountersPublisher, ErrorCode, LLayerSpec, Server, ServerOptions, SessionCounters,
+    SessionEndpoint, SessionId, SessionSpec, TelemetryPublisher, TelemetryRecord, WaitStrategy,
+    Wake,
 };
 use thiserror::Error;
 use tracing::{info, warn};
@@ -64,6 +67,8 @@ struct Shared {
     decisions: AtomicU64,
     deadline_misses: AtomicU64,
     telemetry: Option<Mutex<TelemetryPublisher>>,
+    counters: Option<Mutex<CountersPublisher>>,
+    counters_interval: Duration,
 }
 
 struct SessionThread {
@@ -126,6 +131,71 @@ fn code_of(e: &SessionError) -> ErrorCode {
     }
 }
 
+/// What a session thread tracks for its `counters` records.
+struct Tally {
+    started: Instant,
+    last_publish: Instant,
+    episodes: u64,
+    /// µs; preallocated, so recording never allocates.
+    latency: Option<Histogram<u64>>,
+}
+
+impl Tally {
+    fn new() -> Self {
+        let now = Instant::now();
+        Tally {
+            started: now,
+            last_publish: now,
+            episodes: 0,
+            latency: Histogram::new_with_bounds(1, 60_000_000, 2).ok(),
+        }
+    }
+
+    fn record(&mut self, latency: Duration) {
+        if let Some(h) = self.latency.as_mut() {
+            let _ = h.record((latency.as_micros() as u64).clamp(1, 60_000_000));
+        }
+    }
+
+    fn counters(&self, id: SessionId, session: &Session, closed: bool) -> SessionCounters {
+        let s = session.stats();
+        let q = |p: f64| {
+            self.latency
+                .as_ref()
+                .map_or(0.0, |h| h.value_at_quantile(p) as f32)
+        };
+        SessionCounters {
+            session_hi: id.hi,
+            session_lo: id.lo,
+            decisions: s.decisions,
+            slow: s.slow,
+            deadline_misses: s.deadline_misses,
+            errors: s.errors,
+            weight_swaps: s.swaps,
+            episodes: self.episodes,
+            latency_p50_us: q(0.5),
+            latency_p99_us: q(0.99),
+            latency_max_us: self.latency.as_ref().map_or(0.0, |h| h.max() as f32),
+            age_s: self.started.elapsed().as_secs_f32(),
+            closed: u32::from(closed),
+            reserved: 0,
+        }
+    }
+
+    /// Publishes the session's counters if a period has passed (or it is the last record).
+    fn publish(&mut self, shared: &Shared, id: SessionId, session: &Session, closed: bool) {
+        if !closed && self.last_publish.elapsed() < shared.counters_interval {
+            return;
+        }
+        self.last_publish = Instant::now();
+        if let Some(p) = &shared.counters
+            && let Ok(p) = p.lock()
+        {
+            let _ = p.publish(&self.counters(id, session, closed));
+        }
+    }
+}
+
 /// One session's thread: wait on its listener, answer each message in order.
 fn serve_session(
     mut ep: SessionEndpoint,
@@ -137,7 +207,9 @@ fn serve_session(
 ) {
     let id = ep.id();
     let (mut obs, mut act) = (Vec::new(), Vec::new());
+    let mut tally = Tally::new();
     while !stop.load(Ordering::Acquire) && !shared.stop.load(Ordering::Acquire) {
+        tally.publish(&shared, id, &session, false);
         match ep.wait(strategy, Duration::from_millis(50)) {
             Ok(true) => {}
             Ok(false) => {
@@ -195,8 +267,10 @@ fn serve_session(
                             },
                         },
                     };
+                    let is_reset = matches!(req, Request::Reset { .. });
                     match session.handle(req, &trainer) {
                         Ok(d) => {
+                            tally.episodes += u64::from(is_reset);
                             shared.decisions.fetch_add(1, Ordering::Relaxed);
                             if d.deadline_missed {
                                 shared.deadline_misses.fetch_add(1, Ordering::Relaxed);
@@ -226,11 +300,13 @@ fn serve_session(
                     }
                 }
             };
+            tally.record(t_recv.elapsed());
             if let Err(e) = reply {
                 warn!(session = %id, error = %e, "reply failed");
             }
         }
     }
+    tally.publish(&shared, id, &session, true);
     info!(session = %id, decisions = session.stats().decisions, "session ended");
 }
 
@@ -263,11 +339,24 @@ impl Daemon {
         } else {
             None
         };
+        let counters = if config.telemetry {
+            match server.counters_publisher() {
+                Ok(p) => Some(Mutex::new(p)),
+                Err(e) => {
+                    warn!(error = %e, "session counters disabled");
+                    None
+                }
+            }
+        } else {
+            None
+        };
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
             decisions: AtomicU64::new(0),
             deadline_misses: AtomicU64::new(0),
             telemetry,
+            counters,
+            counters_interval: Duration::from_millis(config.counters_interval_ms),
         });
         let groups = Groups::new();
         let mut threads: HashMap<SessionId, SessionThread> = HashMap::new();

@@ -14,7 +14,8 @@
 //!   `session/<id>/act` (daemon → client, [`ActHeader`] + `[f32]`), each with a companion event
 //!   service; every send is followed by a notify. The first `act` sample answers the hello
 //!   (ACCEPTED or REJECTED); then every reply echoes the client's seq, in order.
-//! - `telemetry`: one [`TelemetryRecord`] per step per session.
+//! - `telemetry`: one [`TelemetryRecord`] per step per session; `counters`: one
+//!   [`SessionCounters`] per session every second and at its end.
 //! - Every error is an [`ErrorCode`] with a stable number; [`validate_obs_message`] and
 //!   [`SessionSpec::decode`]/[`SessionSpec::validate`] never panic on any input.
 //!
@@ -29,6 +30,7 @@ pub mod protocol_doc {}
 
 pub mod bench;
 pub mod client;
+pub mod conformance;
 pub mod protocol;
 pub mod server;
 mod services;
@@ -44,13 +46,17 @@ pub type Ipc = iceoryx2::service::ipc_threadsafe::Service;
 pub use client::{Client, ClientError, ClientOptions, RawHello, Reply};
 pub use protocol::{
     ActHeader, DEFAULT_INSTANCE, ErrorCode, HelloHeader, MAX_SPEC_BYTES, ObsHeader, ObsKind,
-    ObsMessage, PROTOCOL_VERSION, SessionId, Status, TelemetryRecord, validate_obs_message,
+    ObsMessage, PROTOCOL_VERSION, SessionCounters, SessionId, Status, TelemetryRecord,
+    validate_obs_message,
 };
 pub use server::{
     HelloRequest, RejectedHello, Server, ServerError, ServerOptions, SessionEndpoint, Wake,
 };
 pub use spec::{LLayerSpec, Limits, SessionSpec, SpecError};
-pub use telemetry::{TelemetryError, TelemetryPublisher, TelemetrySubscriber};
+pub use telemetry::{
+    CountersPublisher, CountersSubscriber, MonitorRecord, RecordPublisher, RecordSubscriber,
+    TelemetryError, TelemetryPublisher, TelemetrySubscriber,
+};
 pub use wait::WaitStrategy;
 
 /// Limits iceoryx2's own log output to errors: its "no config file was loaded" notice at the

@@ -80,6 +80,12 @@ pub fn telemetry_service_name(instance: &str) -> String {
     format!("rsca/{instance}/telemetry")
 }
 
+/// `rsca/<instance>/counters`: one [`SessionCounters`] per session every counters period and
+/// when the session ends.
+pub fn counters_service_name(instance: &str) -> String {
+    format!("rsca/{instance}/counters")
+}
+
 /// `rsca/<instance>/session/<id>/obs`: client → daemon observations of one session.
 pub fn obs_service_name(instance: &str, id: SessionId) -> String {
     format!("rsca/{instance}/session/{id}/obs")
@@ -552,6 +558,53 @@ impl TelemetryRecord {
     }
 }
 
+/// A session's running totals as the daemon reports them on `counters`: published every
+/// counters period (1 s by default) while the session lives and once more, with `closed = 1`,
+/// when it ends. 88 bytes, align 8.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rsca_counters_v1")]
+#[repr(C)]
+pub struct SessionCounters {
+    /// [`SessionId::hi`].
+    pub session_hi: u64,
+    /// [`SessionId::lo`].
+    pub session_lo: u64,
+    /// Requests answered with a decision.
+    pub decisions: u64,
+    /// Slow-Mode decisions (the planner acted).
+    pub slow: u64,
+    /// Decisions whose plan the deadline cut short.
+    pub deadline_misses: u64,
+    /// Requests answered with an error.
+    pub errors: u64,
+    /// Trained weights swapped into the session (warm-up fit and online updates).
+    pub weight_swaps: u64,
+    /// Episodes started (RESETs answered).
+    pub episodes: u64,
+    /// Median latency (observation received → reply sent) since the session began, µs.
+    pub latency_p50_us: f32,
+    /// 99th percentile of the same, µs.
+    pub latency_p99_us: f32,
+    /// Largest latency so far, µs.
+    pub latency_max_us: f32,
+    /// Seconds since the session was accepted.
+    pub age_s: f32,
+    /// 1 on the session's last record (it was closed, its client died or the daemon stops).
+    pub closed: u32,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+impl SessionCounters {
+    /// The session id it carries.
+    pub fn session_id(&self) -> SessionId {
+        SessionId {
+            hi: self.session_hi,
+            lo: self.session_lo,
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Validation
 // ---------------------------------------------------------------------------------------------
@@ -750,6 +803,10 @@ mod tests {
         assert_eq!(size_of::<TelemetryRecord>(), 56);
         assert_eq!(offset_of!(TelemetryRecord, mode), 40);
         assert_eq!(offset_of!(TelemetryRecord, deadline_missed), 52);
+        assert_eq!(size_of::<SessionCounters>(), 88);
+        assert_eq!(align_of::<SessionCounters>(), 8);
+        assert_eq!(offset_of!(SessionCounters, latency_p50_us), 64);
+        assert_eq!(offset_of!(SessionCounters, closed), 80);
         assert_eq!(HELLO_MAGIC, 0x4f4c_4548_4143_5352);
     }
 

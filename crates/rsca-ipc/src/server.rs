@@ -40,7 +40,7 @@ use crate::services::{
     hello_pubsub_create, ipc_err, service_name, session_event, session_pubsub,
 };
 use crate::spec::{Limits, SessionSpec};
-use crate::telemetry::TelemetryPublisher;
+use crate::telemetry::{CountersPublisher, TelemetryPublisher};
 use crate::wait::{WaitStrategy, pause};
 
 /// Limits of a daemon's endpoints.
@@ -670,6 +670,12 @@ impl Server {
     /// A telemetry publisher on this server's node.
     pub fn telemetry_publisher(&self) -> Result<TelemetryPublisher, ServerError> {
         TelemetryPublisher::on_node(&self.node, &self.instance)
+            .map_err(|e| ServerError::Ipc(e.to_string()))
+    }
+
+    /// A publisher of this instance's `counters` service, on the server's node.
+    pub fn counters_publisher(&self) -> Result<CountersPublisher, ServerError> {
+        CountersPublisher::on_node(&self.node, &self.instance)
             .map_err(|e| ServerError::Ipc(e.to_string()))
     }
 }

@@ -9,7 +9,7 @@ use iceoryx2::service::builder::publish_subscribe::Builder as PubSubBuilder;
 use crate::Ipc;
 use crate::protocol::{
     ActHeader, EVENT_ID_MAX, EVENT_NOTIFIER_DEAD, EVENT_NOTIFIER_DROPPED, HelloHeader, ObsHeader,
-    SESSION_BUFFER, TelemetryRecord,
+    SESSION_BUFFER,
 };
 
 /// Publish-subscribe service of one session direction.
@@ -22,9 +22,9 @@ pub(crate) type ActService = SessionPubSub<ActHeader>;
 /// The `hello` data service.
 pub(crate) type HelloService =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], HelloHeader>;
-/// The `telemetry` service.
-pub(crate) type TelemetryService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, TelemetryRecord, ()>;
+/// A monitoring service (`telemetry`, `counters`) of fixed-size records.
+pub(crate) type RecordService<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
 /// Any event service.
 pub(crate) type EventService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 
@@ -137,12 +137,12 @@ pub(crate) fn hello_event_create(
 }
 
 /// `telemetry`, opened or created by either side.
-pub(crate) fn telemetry_pubsub(
+pub(crate) fn record_pubsub<T: core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
     node: &Node<Ipc>,
     name: &ServiceName,
-) -> PubSubBuilder<TelemetryRecord, (), Ipc> {
+) -> PubSubBuilder<T, (), Ipc> {
     node.service_builder(name)
-        .publish_subscribe::<TelemetryRecord>()
+        .publish_subscribe::<T>()
         .max_publishers(TELEMETRY_MAX_PUBLISHERS)
         .max_subscribers(TELEMETRY_MAX_SUBSCRIBERS)
         .max_nodes(TELEMETRY_MAX_PUBLISHERS + TELEMETRY_MAX_SUBSCRIBERS)
