@@ -44,6 +44,13 @@ pub struct CapacityArgs {
     /// Warm-up transitions before each session's first fit.
     #[arg(long, default_value_t = 300)]
     warmup: u32,
+    /// Run one trial with this many clients per gate instead of searching (for profiling).
+    #[arg(long)]
+    clients: Option<usize>,
+    /// All clients tick at the same instant (the worst case) instead of spread evenly over
+    /// the 10 ms period as independent simulators would.
+    #[arg(long)]
+    aligned: bool,
 }
 
 fn fresh_instance(tag: &str) -> Result<String> {
@@ -131,8 +138,46 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
     Ok(())
 }
 
-/// One capacity trial: `n` clients at 100 Hz for `seconds`; returns (misses, rtt p99 µs, errors).
-fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<(u64, f64, usize)> {
+/// What one capacity trial saw.
+struct Trial {
+    misses: u64,
+    errors: usize,
+    /// round trip, client side, µs
+    rtt: Histogram<u64>,
+    /// the agent's step inside the daemon, µs
+    server: Histogram<u64>,
+    /// CEM of Slow-Mode steps, µs
+    plan: Histogram<u64>,
+}
+
+impl Trial {
+    fn clean(&self) -> bool {
+        self.misses == 0 && self.errors == 0
+    }
+
+    /// One line: the misses and where the time went (p50/p99/max of each stage).
+    fn describe(&self, gate: GateKind, n: usize) -> String {
+        let q = |h: &Histogram<u64>| {
+            format!(
+                "{}/{}/{}",
+                h.value_at_quantile(0.5),
+                h.value_at_quantile(0.99),
+                h.max()
+            )
+        };
+        format!(
+            "capacity {gate:?}: {n} clients → {} misses, {} errors; µs p50/p99/max: rtt {}, daemon step {}, plan {}",
+            self.misses,
+            self.errors,
+            q(&self.rtt),
+            q(&self.server),
+            q(&self.plan)
+        )
+    }
+}
+
+/// One capacity trial: `n` clients at 100 Hz for `seconds`.
+fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
     let instance = fresh_instance("bc")?;
     let daemon = HostedDaemon::start(DaemonConfig {
         instance: instance.clone(),
@@ -148,34 +193,51 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<(u64, f64, usize)
         deadline_us: Some(10_000),
         gate,
         wait: WaitStrategy::Hybrid { spin_us: 20 },
+        stagger: !a.aligned,
     };
     let results = run_clients(&instance, n, &plan);
     daemon.stop()?;
-    let mut all = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
-    let mut misses = 0;
-    let mut errors = 0;
+    let hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000, 3);
+    let mut t = Trial {
+        misses: 0,
+        errors: 0,
+        rtt: hist()?,
+        server: hist()?,
+        plan: hist()?,
+    };
     for r in &results {
-        misses += r.misses;
-        errors += usize::from(r.error.is_some());
+        t.misses += r.misses;
+        t.errors += usize::from(r.error.is_some());
         if let Some(h) = &r.rtt {
-            all.add(h)?;
+            t.rtt.add(h)?;
             // A reply later than the period is a miss too, whatever the daemon thought.
-            misses += h.count_between(10_000, u64::MAX);
+            t.misses += h.count_between(10_000, u64::MAX);
+        }
+        for (all, h) in [(&mut t.server, &r.server), (&mut t.plan, &r.plan)] {
+            if let Some(h) = h {
+                all.add(h)?;
+            }
         }
     }
-    Ok((misses, all.value_at_quantile(0.99) as f64, errors))
+    Ok(t)
 }
 
 /// Largest n in 1..=max with a clean trial (doubling, then bisection).
 fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
+    if let Some(n) = a.clients {
+        let t = trial(n, gate, a)?;
+        eprintln!("{}", t.describe(gate, n));
+        let p99 = t.rtt.value_at_quantile(0.99) as f64;
+        return Ok((if t.clean() { n } else { 0 }, p99));
+    }
     let mut good = (0usize, f64::NAN);
     let mut bad = None;
     let mut n = 1;
     while n <= a.max_clients {
-        let (m, p99, e) = trial(n, gate, a)?;
-        eprintln!("capacity {gate:?}: {n} clients → {m} misses, {e} errors, rtt p99 {p99:.0} µs");
-        if m == 0 && e == 0 {
-            good = (n, p99);
+        let t = trial(n, gate, a)?;
+        eprintln!("{}", t.describe(gate, n));
+        if t.clean() {
+            good = (n, t.rtt.value_at_quantile(0.99) as f64);
             n *= 2;
         } else {
             bad = Some(n);
@@ -186,13 +248,11 @@ fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
         let mut lo = good.0;
         while hi - lo > 1 {
             let mid = (lo + hi) / 2;
-            let (m, p99, e) = trial(mid, gate, a)?;
-            eprintln!(
-                "capacity {gate:?}: {mid} clients → {m} misses, {e} errors, rtt p99 {p99:.0} µs"
-            );
-            if m == 0 && e == 0 {
+            let t = trial(mid, gate, a)?;
+            eprintln!("{}", t.describe(gate, mid));
+            if t.clean() {
                 lo = mid;
-                good = (mid, p99);
+                good = (mid, t.rtt.value_at_quantile(0.99) as f64);
             } else {
                 hi = mid;
             }
@@ -202,7 +262,7 @@ fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
 }
 
 pub fn capacity(a: &CapacityArgs) -> Result<()> {
-    if !(a.seconds > 0.0 && a.seconds.is_finite()) || a.max_clients == 0 {
+    if !(a.seconds > 0.0 && a.seconds.is_finite()) || a.max_clients == 0 || a.clients == Some(0) {
         bail!("--seconds must be > 0 and --max-clients >= 1");
     }
     let (rn, rp) = capacity_of(GateKind::Rsca, a)?;
@@ -211,6 +271,7 @@ pub fn capacity(a: &CapacityArgs) -> Result<()> {
         "rsca_gate": {"max_clients": rn, "p99_us": rp},
         "always_slow": {"max_clients": sn, "p99_us": sp},
         "seconds_per_trial": a.seconds,
+        "ticks": if a.aligned { "aligned" } else { "staggered" },
     });
     if a.json {
         println!("{v}");

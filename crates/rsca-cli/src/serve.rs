@@ -143,6 +143,9 @@ pub struct ClientPlan {
     pub gate: GateKind,
     /// how the client waits for replies
     pub wait: WaitStrategy,
+    /// spread the clients' ticks evenly over the control period (independent simulators),
+    /// instead of all ticking at the same instant (the worst case)
+    pub stagger: bool,
 }
 
 /// A hand-made CartPole controller as the L-layer: push toward where the pole falls.
@@ -177,6 +180,10 @@ pub struct ClientResult {
     pub late_ticks: u64,
     /// round trips, µs
     pub rtt: Option<Histogram<u64>>,
+    /// the daemon's own time per decision (agent step, as the reply reports it), µs
+    pub server: Option<Histogram<u64>>,
+    /// CEM time of Slow-Mode decisions, µs
+    pub plan: Option<Histogram<u64>>,
     /// what stopped the client early
     pub error: Option<String>,
 }
@@ -202,10 +209,19 @@ pub(crate) fn connect_with_retry(
     }
 }
 
-/// Runs one CartPole client against the daemon on `instance`.
-pub fn run_client(i: usize, instance: &str, a: &ClientPlan, stop: &AtomicBool) -> ClientResult {
+/// Runs one CartPole client against the daemon on `instance`, its ticks offset by `phase`.
+pub fn run_client(
+    i: usize,
+    instance: &str,
+    a: &ClientPlan,
+    phase: Duration,
+    stop: &AtomicBool,
+) -> ClientResult {
+    let hist = || Histogram::new_with_bounds(1, 60_000_000, 3).ok();
     let mut r = ClientResult {
-        rtt: Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
+        rtt: hist(),
+        server: hist(),
+        plan: hist(),
         ..ClientResult::default()
     };
     let spec = cartpole_spec(i as u64, a);
@@ -236,7 +252,7 @@ pub fn run_client(i: usize, instance: &str, a: &ClientPlan, stop: &AtomicBool) -
         if let Some(p) = period {
             // Sleep to the tick: with many clients on two cores a spin before each tick
             // would take the daemon's CPU (sleep lateness here: p99 ≈ 0.3–0.5 ms).
-            let due = t0 + p * tick as u32;
+            let due = t0 + phase + p * tick as u32;
             let now = Instant::now();
             if due > now {
                 std::thread::sleep(due - now);
@@ -280,6 +296,15 @@ pub fn run_client(i: usize, instance: &str, a: &ClientPlan, stop: &AtomicBool) -
         }
         r.steps += 1;
         r.slow += u64::from(reply.mode == Mode::Slow);
+        let us = |x: f32| (x.max(0.0) as u64).clamp(1, 60_000_000);
+        if let Some(h) = r.server.as_mut() {
+            let _ = h.record(us(reply.timings.total_us));
+        }
+        if reply.mode == Mode::Slow
+            && let Some(h) = r.plan.as_mut()
+        {
+            let _ = h.record(us(reply.timings.plan_us));
+        }
         r.alpha_sum += reply.alpha;
         r.misses += u64::from(reply.deadline_missed);
         action[0] = reply.action.first().copied().unwrap_or(0.0);
@@ -306,7 +331,11 @@ pub fn run_clients(instance: &str, n: usize, plan: &ClientPlan) -> Vec<ClientRes
         let hs: Vec<_> = (0..n)
             .map(|i| {
                 let cs = &client_stop;
-                s.spawn(move || run_client(i, instance, plan, cs))
+                let phase = match (plan.stagger, plan.rate > 0.0) {
+                    (true, true) => Duration::from_secs_f64(i as f64 / (n as f64 * plan.rate)),
+                    _ => Duration::ZERO,
+                };
+                s.spawn(move || run_client(i, instance, plan, phase, cs))
             })
             .collect();
         hs.into_iter()
@@ -353,6 +382,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
             .or_else(|| (a.rate > 0.0).then(|| (0.5e6 / a.rate) as u32)),
         gate,
         wait: WaitStrategy::Hybrid { spin_us: 20 },
+        stagger: true,
     };
     let results = run_clients(&instance, a.clients, &plan);
     let report = daemon.stop()?;

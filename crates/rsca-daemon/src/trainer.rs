@@ -63,6 +63,18 @@ struct Work {
 fn lower_priority() {
     #[cfg(target_os = "linux")]
     {
+        // SCHED_IDLE, not just nice 19: under EEVDF a nice-19 thread still runs out its slice
+        // (milliseconds) before a woken session thread gets the core, while a SCHED_IDLE thread
+        // yields at once. It needs no privilege.
+        // SAFETY: sched_setscheduler with pid 0 changes only the calling thread's policy; the
+        // param struct is fully initialised (priority 0, as SCHED_IDLE requires).
+        let idle = unsafe {
+            let param = libc::sched_param { sched_priority: 0 };
+            libc::sched_setscheduler(0, libc::SCHED_IDLE, &param)
+        };
+        if idle == 0 {
+            return;
+        }
         // SAFETY: gettid has no preconditions; setpriority on our own thread id only changes
         // this thread's nice value (PRIO_PROCESS with a tid addresses one thread on Linux).
         let r = unsafe {
