@@ -3,7 +3,8 @@
 //! `ipc`: round trip of a Rust client through the daemon with a trivial decision (always-fast
 //! gate, the session kept in its warm-up so only the L-layer runs) for spin, block and hybrid
 //! waits on both sides, beside a raw iceoryx2 ping-pong of the same sizes measured in the same
-//! run. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
+//! run, and beside rsca-ipc's echo server (the protocol stack without an agent), so the
+//! overhead splits into protocol and agent. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
 //! real gate and CEM) with zero deadline misses over the run, for the RSCA gate and the
 //! always-slow gate.
 
@@ -14,8 +15,8 @@ use clap::Args;
 use hdrhistogram::Histogram;
 use rsca_core::gate::GateKind;
 use rsca_daemon::config::{DaemonConfig, SessionWait};
-use rsca_ipc::bench::{BENCH_OBS, bench_spec, raw_ping_pong};
-use rsca_ipc::{SessionId, WaitStrategy};
+use rsca_ipc::bench::{BENCH_OBS, EchoStats, bench_spec, echo_server, raw_ping_pong};
+use rsca_ipc::{Server, ServerError, ServerOptions, SessionId, WaitStrategy};
 use serde_json::{Value, json};
 
 use crate::serve::{ClientPlan, HostedDaemon, connect_with_retry, run_clients};
@@ -63,42 +64,73 @@ fn quantiles(h: &Histogram<u64>) -> (f64, f64, f64) {
     (q(0.5), q(0.99), q(0.999))
 }
 
-/// Client → daemon → client round trips with a trivial decision, in ns.
-fn daemon_round_trips(
-    n: usize,
-    wait: WaitStrategy,
-    session_wait: SessionWait,
-) -> Result<Histogram<u64>> {
+/// What answers the bench client.
+#[derive(Clone, Copy)]
+enum Backend {
+    /// The real daemon (`Daemon::run`) with a trivial decision.
+    Daemon(SessionWait),
+    /// rsca-ipc's echo server: the protocol stack without an agent.
+    Echo,
+}
+
+/// Client → daemon (or echo) → client round trips, in ns.
+fn round_trips(n: usize, wait: WaitStrategy, backend: Backend) -> Result<Histogram<u64>> {
     let instance = fresh_instance("bi")?;
-    let daemon = HostedDaemon::start(DaemonConfig {
-        instance: instance.clone(),
-        telemetry: false,
-        session_wait,
-        ..DaemonConfig::default()
-    })?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    enum Host {
+        Daemon(HostedDaemon),
+        Echo(std::thread::JoinHandle<Result<EchoStats, ServerError>>),
+    }
+    let host = match backend {
+        Backend::Daemon(session_wait) => Host::Daemon(HostedDaemon::start(DaemonConfig {
+            instance: instance.clone(),
+            telemetry: false,
+            session_wait,
+            ..DaemonConfig::default()
+        })?),
+        Backend::Echo => {
+            let mut server = Server::new(&instance, ServerOptions::default())?;
+            let s = std::sync::Arc::clone(&stop);
+            Host::Echo(std::thread::spawn(move || {
+                echo_server(&mut server, wait, &s)
+            }))
+        }
+    };
     let mut spec = bench_spec();
     spec.gate.kind = GateKind::AlwaysFast;
     spec.warmup_steps = 1_000_000; // never fitted: the decision is the L-layer's alone
-    let mut client = connect_with_retry(
-        &instance,
-        &spec,
-        wait,
-        Instant::now() + Duration::from_secs(10),
-    )
-    .context("connect")?;
-    let obs = vec![0.01f32; BENCH_OBS];
-    client.reset(&obs, None)?;
-    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
-    for i in 0..n + 1000 {
-        let t = Instant::now();
-        client.step(&obs, 0.0, false, false, None, None)?;
-        if i >= 1000 {
-            h.record((t.elapsed().as_nanos() as u64).max(1))?;
+    let measured = (|| -> Result<Histogram<u64>> {
+        let mut client = connect_with_retry(
+            &instance,
+            &spec,
+            wait,
+            Instant::now() + Duration::from_secs(10),
+        )
+        .context("connect")?;
+        let obs = vec![0.01f32; BENCH_OBS];
+        client.reset(&obs, None)?;
+        let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+        for i in 0..n + 1000 {
+            let t = Instant::now();
+            client.step(&obs, 0.0, false, false, None, None)?;
+            if i >= 1000 {
+                h.record((t.elapsed().as_nanos() as u64).max(1))?;
+            }
+        }
+        client.close()?;
+        Ok(h)
+    })();
+    match host {
+        Host::Daemon(d) => {
+            d.stop()?;
+        }
+        Host::Echo(t) => {
+            stop.store(true, std::sync::atomic::Ordering::Release);
+            t.join()
+                .map_err(|_| anyhow::anyhow!("echo server panicked"))??;
         }
     }
-    client.close()?;
-    daemon.stop()?;
-    Ok(h)
+    measured
 }
 
 pub fn ipc(a: &IpcArgs) -> Result<()> {
@@ -114,7 +146,8 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
     ] {
         let raw =
             raw_ping_pong(&fresh_instance("br")?, a.n, wait).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let h = daemon_round_trips(a.n, wait, sw)?;
+        let echo = quantiles(&round_trips(a.n, wait, Backend::Echo)?);
+        let h = round_trips(a.n, wait, Backend::Daemon(sw))?;
         let (p50, p99, p999) = quantiles(&h);
         out.insert(
             name.into(),
@@ -122,12 +155,14 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
                 "p50_us": p50, "p99_us": p99, "p999_us": p999,
                 "raw_p50_us": raw.p50_us, "raw_p99_us": raw.p99_us,
                 "ratio_to_raw": p50 / raw.p50_us, "n": h.len(),
+                "echo_p50_us": echo.0, "echo_p99_us": echo.1,
             }),
         );
         if !a.json {
             println!(
-                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  ratio {:>5.2}",
+                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  echo p50 {:>8.2}  ratio {:>5.2}",
                 raw.p50_us,
+                echo.0,
                 p50 / raw.p50_us
             );
         }

@@ -7,7 +7,7 @@
 //! and counts it), and taking a result is one atomic swap.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 use arc_swap::ArcSwapOption;
@@ -20,6 +20,9 @@ use tracing::warn;
 #[derive(Debug, Default)]
 pub struct WeightsSlot {
     ready: ArcSwapOption<Ensemble>,
+    /// Set after `ready` is stored: the step's check is one atomic load, not an arc-swap swap
+    /// (whose debt bookkeeping showed in the per-step profile).
+    fresh: AtomicBool,
     /// Jobs submitted and not finished (0 or 1 in normal operation).
     in_flight: AtomicU64,
 }
@@ -32,6 +35,10 @@ impl WeightsSlot {
 
     /// The newest finished ensemble, if one arrived since the last call.
     pub fn take(&self) -> Option<Arc<Ensemble>> {
+        if !self.fresh.load(Ordering::Acquire) {
+            return None;
+        }
+        self.fresh.store(false, Ordering::Release);
         self.ready.swap(None)
     }
 
@@ -112,6 +119,7 @@ impl Trainer {
                             match w.job.run() {
                                 Ok(e) => {
                                     w.slot.ready.store(Some(Arc::new(e)));
+                                    w.slot.fresh.store(true, Ordering::Release);
                                     stats.done.fetch_add(1, Ordering::Relaxed);
                                 }
                                 Err(e) => {
