@@ -4,6 +4,7 @@
 mod bench;
 mod bench_ipc;
 mod serve;
+mod sessions;
 mod top;
 
 use std::path::PathBuf;
@@ -39,6 +40,8 @@ enum Command {
     Demo(serve::DemoArgs),
     /// A live table of a daemon's sessions from its telemetry.
     Top(top::TopArgs),
+    /// Inspect or delete named-session checkpoints (ls, show NAME, rm NAME).
+    Sessions(sessions::SessionsArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -394,5 +397,6 @@ fn main() -> Result<()> {
         Command::Serve(a) => serve::serve(&a),
         Command::Demo(a) => serve::demo(&a),
         Command::Top(a) => top::top(&a),
+        Command::Sessions(a) => sessions::sessions(&a),
     }
 }

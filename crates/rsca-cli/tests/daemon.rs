@@ -286,86 +286,125 @@ fn sixteen_concurrent_client_processes_get_their_own_replies_in_order() {
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
 
+/// (action, slow, α bits, U bits) of one decision.
+type Row = (u32, bool, u64, u64);
+/// (obs, reward, terminated, truncated, is_reset) → decision.
+type Stepper<'a> = dyn FnMut(&[f32], f32, bool, bool, bool) -> Row + 'a;
+
+/// Drives a CartPole (reset with `seed`) for `n` decisions through `step(obs, reward,
+/// terminated, truncated, is_reset)`, resetting after every episode.
+fn drive(seed: u64, n: usize, step: &mut Stepper<'_>) -> Vec<Row> {
+    let mut env = CartPole::new();
+    let mut obs = [0.0f32; 4];
+    env.reset(Some(seed), &mut obs);
+    let mut rows = vec![];
+    let mut r = step(&obs, 0.0, false, false, true);
+    for _ in 0..n {
+        rows.push(r);
+        let o = env.step(&[r.0 as f32], &mut obs).unwrap();
+        r = step(&obs, o.reward as f32, o.terminated, o.truncated, false);
+        if o.terminated || o.truncated {
+            env.reset(None, &mut obs);
+            r = step(&obs, 0.0, false, false, true);
+        }
+    }
+    rows
+}
+
+/// One decision through the daemon.
+fn remote_step(
+    client: &mut Client,
+    obs: &[f32],
+    reward: f32,
+    term: bool,
+    trunc: bool,
+    reset: bool,
+) -> Row {
+    let r = if reset {
+        client.reset(obs, None).unwrap()
+    } else {
+        client
+            .step(obs, reward, term, trunc, None, Some(9.8))
+            .unwrap()
+    };
+    let a = r.action.first().copied().unwrap_or(0.0) as u32;
+    (
+        a,
+        r.mode == Mode::Slow,
+        r.alpha.to_bits(),
+        r.uncertainty.to_bits(),
+    )
+}
+
+/// One decision of an in-process session.
+fn local_step(
+    s: &mut rsca_daemon::session::Session,
+    trainer: &rsca_daemon::trainer::Trainer,
+    obs: &[f32],
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    reset: bool,
+) -> Row {
+    use rsca_daemon::session::Request;
+    let req = if reset {
+        Request::Reset {
+            obs,
+            client_action: None,
+        }
+    } else {
+        Request::Step {
+            input: rsca_core::agent::StepInput {
+                obs,
+                reward,
+                terminated,
+                truncated,
+                // As the daemon sees the client's f32 tag.
+                difficulty: f64::from(9.8f32),
+                client_action: None,
+            },
+        }
+    };
+    let d = s.handle(req, trainer).unwrap();
+    let a = if d.done { 0 } else { d.action()[0] as u32 };
+    (
+        a,
+        d.mode == Mode::Slow,
+        d.alpha.to_bits(),
+        d.uncertainty.to_bits(),
+    )
+}
+
+fn local_session(sp: &SessionSpec) -> rsca_daemon::session::Session {
+    let settings =
+        rsca_daemon::daemon::settings_from_spec(sp, &rsca_daemon::config::DaemonConfig::default())
+            .unwrap();
+    rsca_daemon::session::Session::new(settings, &rsca_daemon::group::Groups::new()).unwrap()
+}
+
+/// A spec whose decisions are a function of the messages alone (training inside the step),
+/// with a threshold low enough that the gate really switches between the layers.
+fn deterministic_spec(seed: u64) -> SessionSpec {
+    let mut sp = spec(seed);
+    sp.inline_training = true;
+    sp.gate.tau = 0.005;
+    sp
+}
+
 #[test]
 fn decisions_through_the_daemon_equal_the_in_process_agent() {
     rsca_ipc::quiet_iceoryx2_log();
     let inst = instance();
     let mut daemon = serve(&inst);
-    let mut sp = spec(7);
-    sp.inline_training = true;
-    // A threshold low enough that the gate really switches between the layers.
-    sp.gate.tau = 0.005;
+    let sp = deterministic_spec(7);
     let mut client = connect_spec(&inst, &sp, Duration::from_secs(10));
-    /// (action, slow, α bits, U bits) of one decision.
-    type Row = (u32, bool, u64, u64);
-    /// (obs, reward, terminated, truncated, is_reset) → decision.
-    type Stepper<'a> = dyn FnMut(&[f32], f32, bool, bool, bool) -> Row + 'a;
-    let drive = |step: &mut Stepper<'_>| -> Vec<Row> {
-        let mut env = CartPole::new();
-        let mut obs = [0.0f32; 4];
-        env.reset(Some(11), &mut obs);
-        let mut rows = vec![];
-        let mut r = step(&obs, 0.0, false, false, true);
-        for _ in 0..400 {
-            rows.push(r);
-            let o = env.step(&[r.0 as f32], &mut obs).unwrap();
-            r = step(&obs, o.reward as f32, o.terminated, o.truncated, false);
-            if o.terminated || o.truncated {
-                env.reset(None, &mut obs);
-                r = step(&obs, 0.0, false, false, true);
-            }
-        }
-        rows
-    };
-    let remote = drive(&mut |obs, reward, term, trunc, reset| {
-        let r = if reset {
-            client.reset(obs, None).unwrap()
-        } else {
-            client
-                .step(obs, reward, term, trunc, None, Some(9.8))
-                .unwrap()
-        };
-        let a = r.action.first().copied().unwrap_or(0.0) as u32;
-        (
-            a,
-            r.mode == Mode::Slow,
-            r.alpha.to_bits(),
-            r.uncertainty.to_bits(),
-        )
+    let remote = drive(11, 400, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
     });
-    let settings =
-        rsca_daemon::daemon::settings_from_spec(&sp, &rsca_daemon::config::DaemonConfig::default())
-            .unwrap();
-    let groups = rsca_daemon::group::Groups::new();
     let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
-    let mut local = rsca_daemon::session::Session::new(settings, &groups).unwrap();
-    let here = drive(&mut |obs, reward, term, trunc, reset| {
-        use rsca_daemon::session::Request;
-        let req = if reset {
-            Request::Reset {
-                obs,
-                client_action: None,
-            }
-        } else {
-            Request::Step {
-                input: rsca_core::agent::StepInput {
-                    obs,
-                    reward,
-                    terminated: term,
-                    truncated: trunc,
-                    difficulty: 9.8,
-                    client_action: None,
-                },
-            }
-        };
-        let d = local.handle(req, &trainer).unwrap();
-        let a = if d.done { 0 } else { d.action()[0] as u32 };
-        (
-            a,
-            d.mode == Mode::Slow,
-            d.alpha.to_bits(),
-            d.uncertainty.to_bits(),
-        )
+    let mut local = local_session(&sp);
+    let here = drive(11, 400, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
     });
     assert!(
         remote.iter().filter(|r| r.1).count() > 5,
@@ -379,6 +418,140 @@ fn decisions_through_the_daemon_equal_the_in_process_agent() {
     drop(client);
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
+
+#[test]
+fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("rsca.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "state_dir = {:?}\ncheckpoint_every = 100\n",
+            state.path().join("sessions")
+        ),
+    )
+    .unwrap();
+    let start = || {
+        Command::new(env!("CARGO_BIN_EXE_rsca"))
+            .args(["serve", "--instance", &inst, "--config"])
+            .arg(&cfg)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn rsca serve")
+    };
+    let mut daemon = start();
+    let mut sp = deterministic_spec(8);
+    sp.name = Some("pole-1".into());
+    // Phase 1 on the daemon, then CLOSE (the last checkpoint).
+    let mut client = connect_spec(&inst, &sp, Duration::from_secs(10));
+    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
+    });
+    client.close().unwrap();
+    // A second live session may not take the same name, and resume needs a checkpoint.
+    let mut other = sp.clone();
+    other.name = Some("never-saved".into());
+    other.resume = true;
+    match Client::connect(&inst, &other, ClientOptions::default()) {
+        Err(ClientError::Rejected { message, .. }) => {
+            assert!(message.contains("no checkpoint"), "{message}")
+        }
+        r => panic!("resume of an unknown name: {:?}", r.map(|c| c.id())),
+    }
+    // The daemon restarts between the phases: only the checkpoint carries the session.
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+    let mut daemon = start();
+    let mut resumed = sp.clone();
+    resumed.resume = true;
+    let mut client = connect_spec(&inst, &resumed, Duration::from_secs(10));
+    let remote = drive(22, 200, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
+    });
+    client.close().unwrap();
+
+    // The same two phases in one uninterrupted in-process session.
+    let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
+    let mut local = local_session(&sp);
+    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
+    });
+    let store = rsca_daemon::checkpoint::Store::open(state.path().join("sessions")).unwrap();
+    let (saved, _) = store.load("pole-1").unwrap();
+    // The checkpoint after phase 2 holds the whole history; the one of phase 1 was replaced.
+    let here = drive(22, 200, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
+    });
+    assert!(remote.iter().any(|r| r.1) && remote.iter().any(|r| !r.1));
+    assert_eq!(
+        remote, here,
+        "resumed decisions differ from the uninterrupted run"
+    );
+    // Bit-identical weights, buffer, gate and streams.
+    let mine = local.agent().snapshot();
+    let (a, b) = (&saved.state, &mine);
+    assert!(a.ensemble == b.ensemble, "ensemble differs");
+    assert!(a.replay == b.replay, "replay differs");
+    assert!(a.gate == b.gate, "gate differs");
+    assert!(a.planner == b.planner, "planner warm start differs");
+    assert!(a.rngs == b.rngs, "random streams differ");
+    assert!(a.config == b.config, "config differs");
+    assert!(a.policy == b.policy, "policy differs");
+    assert_eq!(
+        (
+            a.prev_obs.clone(),
+            a.prev_action.clone(),
+            a.in_episode,
+            a.planned_last_step
+        ),
+        (
+            b.prev_obs.clone(),
+            b.prev_action.clone(),
+            b.in_episode,
+            b.planned_last_step
+        )
+    );
+    assert_eq!(
+        (a.last_u, a.lar_decays, a.pending, a.counters),
+        (b.last_u, b.lar_decays, b.pending, b.counters)
+    );
+    assert_eq!(
+        saved.state.counters.decisions,
+        local.agent().counters().decisions
+    );
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+
+    // `rsca sessions` lists, shows and removes it.
+    let sessions = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_rsca"))
+            .arg("sessions")
+            .args(args)
+            .arg("--state-dir")
+            .arg(state.path().join("sessions"))
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+        )
+    };
+    let (ok, ls) = sessions(&["ls"]);
+    let steps = saved.state.counters.steps.to_string();
+    assert!(
+        ok && ls.contains("pole-1") && ls.contains(&steps) && ls.contains(" ok"),
+        "{ls}"
+    );
+    let (ok, show) = sessions(&["show", "pole-1"]);
+    assert!(ok && show.contains("fitted true"), "{show}");
+    assert!(sessions(&["rm", "pole-1"]).0);
+    let (ok, ls) = sessions(&["ls"]);
+    assert!(ok && ls.contains("no checkpoints"), "{ls}");
+    assert!(!sessions(&["rm", "pole-1"]).0, "rm of a missing name fails");
 }
 
 #[test]

@@ -21,7 +21,7 @@ use thiserror::Error;
 
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
-use crate::planner::{CemConfig, Planner, PlannerError};
+use crate::planner::{CemConfig, Planner, PlannerError, WarmStart};
 use crate::policy::{LPolicy, PolicyScratch};
 use crate::replay::{Replay, ReplayError};
 use crate::spec::{ActionSpace, Mode, SpaceError, check_finite};
@@ -134,7 +134,7 @@ pub struct TrainingJob {
 }
 
 /// The two kinds of training.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum TrainingKind {
     /// the session's pre-training at the end of warm-up ([`Ensemble::fit`])
     Fit,
@@ -246,6 +246,48 @@ pub struct AgentCounters {
     pub episodes: u64,
     /// decisions whose time budget cut or skipped the plan
     pub deadline_misses: u64,
+}
+
+/// Everything an agent has learned and will act on, for checkpoints (issue: resume exactly
+/// where a session left off): weights and standardisation, the replay buffer with its tags,
+/// the gate's α, the planner's warm start, the random streams and the counters. Scratch
+/// buffers and timing estimates are not part of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentState {
+    /// The configuration the agent was built with.
+    pub config: AgentConfig,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action space.
+    pub action: ActionSpace,
+    /// The ensemble (weights and standardisation).
+    pub ensemble: Ensemble,
+    /// The replay buffer with its difficulty tags.
+    pub replay: Replay,
+    /// The gate (α and hysteresis state).
+    pub gate: Gate,
+    /// The planner's warm start.
+    pub planner: WarmStart,
+    /// The L-layer.
+    pub policy: LPolicy,
+    /// The gate, planner, candidate and noise streams.
+    pub rngs: [ChaCha8Rng; 4],
+    /// s_{t−1}.
+    pub prev_obs: Vec<f32>,
+    /// a_{t−1}.
+    pub prev_action: Vec<f32>,
+    /// An episode is in progress.
+    pub in_episode: bool,
+    /// The planner acted on the previous step.
+    pub planned_last_step: bool,
+    /// U of the last decision's state.
+    pub last_u: f64,
+    /// Lag-Aware Replay decay count.
+    pub lar_decays: f64,
+    /// Training due for the host.
+    pub pending: Option<TrainingKind>,
+    /// Counters.
+    pub counters: AgentCounters,
 }
 
 /// The RSCA agent: ensemble, replay, gate, planner and L-layer of one control loop.
@@ -399,6 +441,93 @@ impl RscaAgent {
     /// The configuration.
     pub fn config(&self) -> &AgentConfig {
         &self.config
+    }
+
+    /// A copy of everything the agent has learned and will act on (see [`AgentState`]).
+    pub fn snapshot(&self) -> AgentState {
+        AgentState {
+            config: self.config.clone(),
+            obs_dim: self.obs_dim,
+            action: self.action.clone(),
+            ensemble: (*self.ensemble).clone(),
+            replay: self.replay.clone(),
+            gate: self.gate.clone(),
+            planner: self.planner.warm_start(),
+            policy: self.policy.clone(),
+            rngs: [
+                self.rng_gate.clone(),
+                self.rng_plan.clone(),
+                self.rng_cand.clone(),
+                self.rng_noise.clone(),
+            ],
+            prev_obs: self.prev_obs.clone(),
+            prev_action: self.prev_action.clone(),
+            in_episode: self.in_episode,
+            planned_last_step: self.planned_last_step,
+            last_u: self.last_u,
+            lar_decays: self.lar_decays,
+            pending: self.pending,
+            counters: self.counters,
+        }
+    }
+
+    /// An agent that continues exactly where `state` was taken: the same decisions follow
+    /// for the same inputs (with `online_training`; a host that trains elsewhere re-issues a
+    /// warm-up fit that was in flight). Every part is validated as in [`RscaAgent::new`].
+    pub fn restore(state: AgentState) -> Result<Self, AgentError> {
+        let AgentState {
+            config,
+            obs_dim,
+            action,
+            ensemble,
+            replay,
+            gate,
+            planner,
+            policy,
+            rngs,
+            prev_obs,
+            prev_action,
+            in_episode,
+            planned_last_step,
+            last_u,
+            lar_decays,
+            pending,
+            counters,
+        } = state;
+        let mut a = RscaAgent::new(config, obs_dim, action, ensemble, policy)?;
+        let ad = a.action.dim();
+        replay.check()?;
+        if replay.obs_dim() != obs_dim
+            || replay.act_dim() != a.replay.act_dim()
+            || replay.capacity() != a.config.replay_capacity
+        {
+            return Err(AgentError::Config("replay buffer shape differs".into()));
+        }
+        if gate.config() != &a.config.gate {
+            return Err(AgentError::Config("gate state of another config".into()));
+        }
+        if prev_obs.len() != obs_dim || prev_action.len() != ad {
+            return Err(AgentError::Config(
+                "previous transition shape differs".into(),
+            ));
+        }
+        a.planner.set_warm_start(planner)?;
+        let [g, p, c, n] = rngs;
+        a.replay = replay;
+        a.gate = gate;
+        a.rng_gate = g;
+        a.rng_plan = p;
+        a.rng_cand = c;
+        a.rng_noise = n;
+        a.prev_obs = prev_obs;
+        a.prev_action = prev_action;
+        a.in_episode = in_episode;
+        a.planned_last_step = planned_last_step;
+        a.last_u = last_u;
+        a.lar_decays = lar_decays;
+        a.pending = pending;
+        a.counters = counters;
+        Ok(a)
     }
     /// The ensemble.
     pub fn ensemble(&self) -> &Ensemble {

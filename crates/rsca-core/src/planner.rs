@@ -88,6 +88,18 @@ pub enum PlannerError {
     Param(&'static str),
 }
 
+/// A planner's warm-start state: the sampling distribution of the last plan (Box: μ and
+/// diagonal Σ, H × dim each; Discrete: p, H × n, and an unused Σ) and whether it is valid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WarmStart {
+    /// Box μ or Discrete p.
+    pub mean: Vec<f32>,
+    /// Box Σ diagonal.
+    pub var: Vec<f32>,
+    /// Whether the next plan warm-starts from it.
+    pub warm: bool,
+}
+
 impl CemConfig {
     /// Checks the parameters.
     pub fn validate(&self) -> Result<(), PlannerError> {
@@ -227,6 +239,28 @@ impl Planner {
     /// Forgets the warm start (next call initialises from π_L, as Alg. 2's first step).
     pub fn reset(&mut self) {
         self.warm = false;
+    }
+
+    /// What the planner carries from one step to the next (Alg. 2's warm start), for a
+    /// checkpoint.
+    pub fn warm_start(&self) -> WarmStart {
+        WarmStart {
+            mean: self.mean.clone(),
+            var: self.var.clone(),
+            warm: self.warm,
+        }
+    }
+
+    /// Restores a [`Planner::warm_start`] of a planner with the same configuration and spaces.
+    pub fn set_warm_start(&mut self, w: WarmStart) -> Result<(), PlannerError> {
+        let finite = w.mean.iter().chain(&w.var).all(|x| x.is_finite());
+        if w.mean.len() != self.mean.len() || w.var.len() != self.var.len() || !finite {
+            return Err(PlannerError::Param("warm start (shape or values)"));
+        }
+        self.mean = w.mean;
+        self.var = w.var;
+        self.warm = w.warm;
+        Ok(())
     }
 
     /// Whether the next call will warm-start.

@@ -383,9 +383,9 @@ impl LinearPolicy {
     }
 }
 
-/// The L-layer an agent uses.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+/// The L-layer an agent uses. Internally tagged (`kind`) in human-readable formats,
+/// externally tagged in binary ones (as [`ActionSpace`](crate::ActionSpace)).
+#[derive(Debug, Clone, PartialEq)]
 pub enum LPolicy {
     /// Distilled MLP.
     Mlp(MlpPolicy),
@@ -393,6 +393,53 @@ pub enum LPolicy {
     Linear(LinearPolicy),
     /// The caller supplies the action with every step.
     Client,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum TaggedPolicy {
+    Mlp(MlpPolicy),
+    Linear(LinearPolicy),
+    Client,
+}
+
+#[derive(Serialize, Deserialize)]
+enum BinaryPolicy {
+    Mlp(MlpPolicy),
+    Linear(LinearPolicy),
+    Client,
+}
+
+impl Serialize for LPolicy {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let hr = s.is_human_readable();
+        match (self.clone(), hr) {
+            (LPolicy::Mlp(p), true) => TaggedPolicy::Mlp(p).serialize(s),
+            (LPolicy::Linear(p), true) => TaggedPolicy::Linear(p).serialize(s),
+            (LPolicy::Client, true) => TaggedPolicy::Client.serialize(s),
+            (LPolicy::Mlp(p), false) => BinaryPolicy::Mlp(p).serialize(s),
+            (LPolicy::Linear(p), false) => BinaryPolicy::Linear(p).serialize(s),
+            (LPolicy::Client, false) => BinaryPolicy::Client.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for LPolicy {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Ok(if d.is_human_readable() {
+            match TaggedPolicy::deserialize(d)? {
+                TaggedPolicy::Mlp(p) => LPolicy::Mlp(p),
+                TaggedPolicy::Linear(p) => LPolicy::Linear(p),
+                TaggedPolicy::Client => LPolicy::Client,
+            }
+        } else {
+            match BinaryPolicy::deserialize(d)? {
+                BinaryPolicy::Mlp(p) => LPolicy::Mlp(p),
+                BinaryPolicy::Linear(p) => LPolicy::Linear(p),
+                BinaryPolicy::Client => LPolicy::Client,
+            }
+        })
+    }
 }
 
 #[cfg(test)]

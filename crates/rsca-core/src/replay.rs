@@ -135,6 +135,41 @@ impl Replay {
         self.len == 0
     }
 
+    /// Checks the invariants a decoded buffer must hold (every array sized for `capacity`,
+    /// `head` and `len` in range), so a buffer read from a file can never index out of bounds.
+    pub fn check(&self) -> Result<(), ReplayError> {
+        let c = self.capacity;
+        let sizes = [
+            ("obs", self.obs.len(), c * self.obs_dim),
+            ("next", self.next.len(), c * self.obs_dim),
+            ("act", self.act.len(), c * self.act_dim),
+            ("reward", self.reward.len(), c),
+            ("terminated", self.terminated.len(), c),
+            ("difficulty", self.difficulty.len(), c),
+            ("log_weight", self.log_weight.len(), c),
+        ];
+        if c == 0 {
+            return Err(ReplayError::ZeroCapacity);
+        }
+        for (what, got, expected) in sizes {
+            if got != expected {
+                return Err(ReplayError::Length {
+                    what,
+                    got,
+                    expected,
+                });
+            }
+        }
+        if self.head >= c || self.len > c || (self.pushed as u128) < self.len as u128 {
+            return Err(ReplayError::Length {
+                what: "head/len",
+                got: self.head.max(self.len),
+                expected: c,
+            });
+        }
+        Ok(())
+    }
+
     /// Maximum number of stored transitions.
     pub fn capacity(&self) -> usize {
         self.capacity

@@ -62,8 +62,11 @@ pub enum SpaceError {
 }
 
 /// The action space, in gymnasium's words.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+///
+/// Human-readable formats (TOML, JSON) write it internally tagged, `{"kind": "box", "low": …}`;
+/// binary formats (postcard: the wire protocol, checkpoints), which cannot decode internal
+/// tags, write it externally tagged: variant index (0 Discrete, 1 Box), then the fields.
+#[derive(Debug, Clone, PartialEq)]
 pub enum ActionSpace {
     /// `Discrete(n)`: actions `0..n`.
     Discrete {
@@ -77,6 +80,55 @@ pub enum ActionSpace {
         /// upper bounds
         high: Vec<f32>,
     },
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum TaggedSpace {
+    Discrete { n: usize },
+    Box { low: Vec<f32>, high: Vec<f32> },
+}
+
+#[derive(Serialize, Deserialize)]
+enum BinarySpace {
+    Discrete { n: usize },
+    Box { low: Vec<f32>, high: Vec<f32> },
+}
+
+impl Serialize for ActionSpace {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let (low, high) = match self {
+            ActionSpace::Discrete { n } => {
+                return if s.is_human_readable() {
+                    TaggedSpace::Discrete { n: *n }.serialize(s)
+                } else {
+                    BinarySpace::Discrete { n: *n }.serialize(s)
+                };
+            }
+            ActionSpace::Box { low, high } => (low.clone(), high.clone()),
+        };
+        if s.is_human_readable() {
+            TaggedSpace::Box { low, high }.serialize(s)
+        } else {
+            BinarySpace::Box { low, high }.serialize(s)
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for ActionSpace {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Ok(if d.is_human_readable() {
+            match TaggedSpace::deserialize(d)? {
+                TaggedSpace::Discrete { n } => ActionSpace::Discrete { n },
+                TaggedSpace::Box { low, high } => ActionSpace::Box { low, high },
+            }
+        } else {
+            match BinarySpace::deserialize(d)? {
+                BinarySpace::Discrete { n } => ActionSpace::Discrete { n },
+                BinarySpace::Box { low, high } => ActionSpace::Box { low, high },
+            }
+        })
+    }
 }
 
 impl ActionSpace {

@@ -1,6 +1,8 @@
 //! `rsca.toml`: the daemon's configuration. Every field has a default; CLI flags override the
 //! file; a client's session spec sets per-session values within the limits set here.
 
+use std::path::PathBuf;
+
 use serde::{Deserialize, Serialize};
 
 /// How a session's thread waits for its client's next message.
@@ -37,6 +39,10 @@ pub struct DaemonConfig {
     pub default_deadline_us: Option<u32>,
     /// How session threads wait for messages; hybrid.
     pub session_wait: SessionWait,
+    /// Where named sessions keep their checkpoints (none = named sessions are not saved).
+    pub state_dir: Option<PathBuf>,
+    /// A named session checkpoints every this many decisions (0 = only when it ends); 1000.
+    pub checkpoint_every: u64,
 }
 
 impl Default for DaemonConfig {
@@ -51,6 +57,8 @@ impl Default for DaemonConfig {
             counters_interval_ms: 1000,
             default_deadline_us: None,
             session_wait: SessionWait::Hybrid,
+            state_dir: None,
+            checkpoint_every: 1000,
         }
     }
 }

@@ -28,6 +28,7 @@ use thiserror::Error;
 use tracing::{info, warn};
 
 use crate::SessionError;
+use crate::checkpoint::{Checkpoint, CheckpointError, Source, Store};
 use crate::config::{DaemonConfig, SessionWait};
 use crate::group::Groups;
 use crate::session::{Request, Session, SessionSettings};
@@ -60,6 +61,11 @@ pub struct DaemonReport {
     pub decisions: u64,
     /// deadline misses
     pub deadline_misses: u64,
+    /// checkpoints written
+    pub checkpoints: u64,
+    /// checkpoints that could not be written (logged) or were skipped because the writer
+    /// was behind
+    pub checkpoint_failures: u64,
 }
 
 struct Shared {
@@ -69,6 +75,104 @@ struct Shared {
     telemetry: Option<Mutex<TelemetryPublisher>>,
     counters: Option<Mutex<CountersPublisher>>,
     counters_interval: Duration,
+    checkpoints: AtomicU64,
+    checkpoint_failures: AtomicU64,
+}
+
+/// A named session's checkpointing: where its snapshots go and how often.
+struct Saving {
+    name: String,
+    spec: SessionSpec,
+    every: u64,
+    writer: crossbeam_channel::Sender<Checkpoint>,
+    last_saved_at: u64,
+}
+
+impl Saving {
+    /// Hands a snapshot to the writer thread. A periodic one is skipped if the writer is
+    /// behind; the last one (`last`) waits up to 5 s for room, so it is not lost.
+    fn save(&mut self, session: &Session, shared: &Shared, last: bool) {
+        let decisions = session.stats().decisions;
+        if !last && (self.every == 0 || decisions < self.last_saved_at + self.every) {
+            return;
+        }
+        if last && decisions == self.last_saved_at && self.last_saved_at > 0 {
+            return;
+        }
+        self.last_saved_at = decisions;
+        let c = Checkpoint::now(&self.name, &self.spec, session.agent().snapshot());
+        let sent = if last {
+            self.writer
+                .send_timeout(c, Duration::from_secs(5))
+                .map_err(|_| ())
+        } else {
+            self.writer.try_send(c).map_err(|_| ())
+        };
+        if sent.is_err() {
+            shared.checkpoint_failures.fetch_add(1, Ordering::Relaxed);
+            warn!(name = %self.name, last, "checkpoint writer behind: snapshot skipped");
+        }
+    }
+}
+
+/// The checkpoint writer: one thread, so saves of one name stay in order and never run on a
+/// session's thread.
+fn write_checkpoints(store: Store, rx: crossbeam_channel::Receiver<Checkpoint>, shared: &Shared) {
+    for c in rx {
+        match store.save(&c) {
+            Ok(bytes) => {
+                shared.checkpoints.fetch_add(1, Ordering::Relaxed);
+                info!(name = %c.name, bytes, steps = c.state.counters.steps, "checkpoint saved");
+            }
+            Err(e) => {
+                shared.checkpoint_failures.fetch_add(1, Ordering::Relaxed);
+                warn!(name = %c.name, error = %e, "checkpoint failed");
+            }
+        }
+    }
+}
+
+/// Opens the session a hello asks for: fresh, or resumed from its checkpoint.
+fn open_session(
+    spec: &SessionSpec,
+    config: &DaemonConfig,
+    groups: &Groups,
+    store: Option<&Store>,
+) -> Result<Session, SessionError> {
+    let settings = settings_from_spec(spec, config)?;
+    if !spec.resume {
+        return Session::new(settings, groups);
+    }
+    let (Some(store), Some(name)) = (store, spec.name.as_deref()) else {
+        return Err(SessionError::Spec(
+            "resume needs a session name and a daemon with a state_dir".into(),
+        ));
+    };
+    let (c, source) = store.load(name).map_err(|e| match e {
+        CheckpointError::NotFound(_) => {
+            SessionError::Spec(format!("resume: no checkpoint named {name:?}"))
+        }
+        e => SessionError::Spec(format!("resume: {e}")),
+    })?;
+    let mut theirs = c.spec.clone();
+    theirs.resume = true;
+    if &theirs != spec {
+        return Err(SessionError::Spec(format!(
+            "resume: the spec differs from the one checkpoint {name:?} was made with"
+        )));
+    }
+    if source == Source::Previous {
+        warn!(
+            name,
+            "resuming from the previous checkpoint (the newest was refused)"
+        );
+    }
+    info!(
+        name,
+        steps = c.state.counters.steps,
+        "session resumed from its checkpoint"
+    );
+    Session::resume(settings, groups, c.state)
 }
 
 struct SessionThread {
@@ -204,6 +308,7 @@ fn serve_session(
     shared: Arc<Shared>,
     stop: Arc<AtomicBool>,
     strategy: WaitStrategy,
+    mut saving: Option<Saving>,
 ) {
     let id = ep.id();
     let (mut obs, mut act) = (Vec::new(), Vec::new());
@@ -246,6 +351,9 @@ fn serve_session(
             let reply = match parsed {
                 Err(code) => ep.reply_error(code, code.describe()),
                 Ok((ObsKind::Close, ..)) => {
+                    if let Some(sv) = saving.as_mut() {
+                        sv.save(&session, &shared, true);
+                    }
                     session.close();
                     ep.reply_closed()
                 }
@@ -276,6 +384,9 @@ fn serve_session(
                                 shared.deadline_misses.fetch_add(1, Ordering::Relaxed);
                             }
                             let r = ep.reply_decision(&d, d.deadline_missed);
+                            if let Some(sv) = saving.as_mut() {
+                                sv.save(&session, &shared, false);
+                            }
                             if let Some(t) = &shared.telemetry
                                 && let Ok(p) = t.lock()
                             {
@@ -305,6 +416,12 @@ fn serve_session(
                 warn!(session = %id, error = %e, "reply failed");
             }
         }
+    }
+    // Closed, client gone or daemon stopping: a named session keeps what it learned.
+    if let Some(sv) = saving.as_mut()
+        && !session.is_closed()
+    {
+        sv.save(&session, &shared, true);
     }
     tally.publish(&shared, id, &session, true);
     info!(session = %id, decisions = session.stats().decisions, "session ended");
@@ -357,7 +474,27 @@ impl Daemon {
             telemetry,
             counters,
             counters_interval: Duration::from_millis(config.counters_interval_ms),
+            checkpoints: AtomicU64::new(0),
+            checkpoint_failures: AtomicU64::new(0),
         });
+        let store = match &config.state_dir {
+            Some(d) => Some(Store::open(d).map_err(|e| DaemonError::Config(e.to_string()))?),
+            None => None,
+        };
+        let (ckpt_tx, writer) = match &store {
+            Some(st) => {
+                let (tx, rx) = crossbeam_channel::bounded::<Checkpoint>(64);
+                let (st, sh) = (st.clone(), Arc::clone(&shared));
+                let h = std::thread::Builder::new()
+                    .name("rsca-checkpoints".into())
+                    .spawn(move || write_checkpoints(st, rx, &sh))
+                    .map_err(|e| DaemonError::Thread(e.to_string()))?;
+                (Some(tx), Some(h))
+            }
+            None => (None, None),
+        };
+        // Named sessions alive now (a name has one writer at a time).
+        let mut names: HashMap<String, SessionId> = HashMap::new();
         let groups = Groups::new();
         let mut threads: HashMap<SessionId, SessionThread> = HashMap::new();
         let mut report = DaemonReport::default();
@@ -382,8 +519,13 @@ impl Daemon {
                         continue;
                     }
                 };
-                let built =
-                    settings_from_spec(&req.spec, config).and_then(|s| Session::new(s, &groups));
+                let name = req.spec.name.clone();
+                let built = match &name {
+                    Some(n) if names.contains_key(n) => Err(SessionError::Spec(format!(
+                        "a session named {n:?} is already live"
+                    ))),
+                    _ => open_session(&req.spec, config, &groups, store.as_ref()),
+                };
                 let session = match built {
                     Ok(s) => s,
                     Err(e) => {
@@ -407,9 +549,22 @@ impl Daemon {
                     SessionWait::Spin => WaitStrategy::Spin,
                     SessionWait::Hybrid => WaitStrategy::Hybrid { spin_us: 20 },
                 };
+                let saving = match (&name, &ckpt_tx) {
+                    (Some(n), Some(tx)) => {
+                        names.insert(n.clone(), req.id);
+                        Some(Saving {
+                            name: n.clone(),
+                            spec: req.spec.clone(),
+                            every: config.checkpoint_every,
+                            writer: tx.clone(),
+                            last_saved_at: 0,
+                        })
+                    }
+                    _ => None,
+                };
                 let handle = std::thread::Builder::new()
                     .name(format!("rsca-session-{}", &req.id.to_string()[..8]))
-                    .spawn(move || serve_session(ep, session, tr, sh, st2, wait))
+                    .spawn(move || serve_session(ep, session, tr, sh, st2, wait, saving))
                     .map_err(|e| DaemonError::Thread(e.to_string()))?;
                 threads.insert(req.id, SessionThread { stop: st, handle });
                 report.accepted += 1;
@@ -433,6 +588,7 @@ impl Daemon {
                     if let Some(t) = threads.remove(&id) {
                         let _ = t.handle.join();
                     }
+                    names.retain(|_, v| *v != id);
                 }
             }
         }
@@ -443,6 +599,13 @@ impl Daemon {
         for (_, t) in threads.drain() {
             let _ = t.handle.join();
         }
+        // Every session thread has handed over its last snapshot: let the writer finish.
+        drop(ckpt_tx);
+        if let Some(w) = writer {
+            let _ = w.join();
+        }
+        report.checkpoints = shared.checkpoints.load(Ordering::Relaxed);
+        report.checkpoint_failures = shared.checkpoint_failures.load(Ordering::Relaxed);
         report.decisions = shared.decisions.load(Ordering::Relaxed);
         report.deadline_misses = shared.deadline_misses.load(Ordering::Relaxed);
         Ok(report)

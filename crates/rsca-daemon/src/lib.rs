@@ -6,6 +6,7 @@
 //! transport (iceoryx2, `rsca-ipc`) turns client messages into [`session::Request`]s.
 #![deny(missing_docs)]
 
+pub mod checkpoint;
 pub mod config;
 pub mod daemon;
 pub mod group;

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use rsca_core::ActionSpace;
-use rsca_core::agent::{AgentConfig, Decision, RscaAgent, StepInput};
+use rsca_core::agent::{AgentConfig, AgentState, Decision, RscaAgent, StepInput};
 use rsca_core::ensemble::Ensemble;
 use rsca_core::policy::LPolicy;
 
@@ -130,6 +130,24 @@ impl Session {
             closed: false,
             stats: SessionStats::default(),
         })
+    }
+
+    /// A session that continues a checkpointed agent (its weights, buffer, gate, planner warm
+    /// start, random streams and counters); `settings` must describe the same spaces.
+    pub fn resume(
+        settings: SessionSettings,
+        groups: &Groups,
+        state: AgentState,
+    ) -> Result<Session, SessionError> {
+        if state.obs_dim != settings.obs_dim || state.action != settings.action {
+            return Err(SessionError::Spec(
+                "the checkpoint was made for other observation/action spaces".into(),
+            ));
+        }
+        let mut s = Session::new(settings, groups)?;
+        s.agent = RscaAgent::restore(state)
+            .map_err(|e| SessionError::Spec(format!("checkpoint: {e}")))?;
+        Ok(s)
     }
 
     /// Counters.

@@ -14,7 +14,7 @@ use rsca_core::task::Task;
 use crate::client::{Client, ClientError, ClientOptions, RawHello};
 use crate::protocol::{
     ErrorCode, FLAG_HAS_CLIENT_ACTION, HelloHeader, KIND_CLOSE, KIND_STEP, MAX_SPEC_BYTES,
-    SessionId, Status,
+    PROTOCOL_VERSION, SessionId, Status,
 };
 use crate::spec::{LLayerSpec, SessionSpec, SpecError};
 use crate::wait::WaitStrategy;
@@ -143,13 +143,14 @@ pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport
     };
 
     let mut h = fresh()?;
-    h.protocol_version = 2;
+    h.protocol_version = PROTOCOL_VERSION + 1;
+    let wrong = format!("protocol version {}", PROTOCOL_VERSION + 1);
     reject(
-        "protocol version 2",
+        "a future protocol version",
         h,
         bytes.clone(),
         ErrorCode::WrongProtocolVersion,
-        "protocol version 2",
+        &wrong,
     )?;
     healthy(&mut good, 1, "a wrong protocol version")?;
 

@@ -17,7 +17,7 @@ use crate::spec::{LLayerSpec, SessionSpec};
 
 /// Version of this protocol; a hello with another version is rejected with
 /// [`ErrorCode::WrongProtocolVersion`].
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");

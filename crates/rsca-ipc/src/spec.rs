@@ -1,10 +1,9 @@
 //! [`SessionSpec`]: what a client asks of the daemon for one session, its limits and its codec.
 //!
 //! On the wire the spec is [postcard](https://docs.rs/postcard) (serde), at most
-//! [`MAX_SPEC_BYTES`] long; `docs/protocol.md` gives the byte layout. postcard cannot carry
-//! rsca-core's internally tagged `ActionSpace` (`{"kind": "box", …}`), so in binary formats the
-//! action space travels as an externally tagged enum (variant index, then fields); human-readable
-//! formats (JSON, TOML) keep rsca-core's own shape.
+//! [`MAX_SPEC_BYTES`] long; `docs/protocol.md` gives the byte layout. rsca-core's `ActionSpace`
+//! travels as an externally tagged enum (variant index, then fields) in binary formats and keeps
+//! its `{"kind": "box", …}` shape in human-readable ones (JSON, TOML).
 
 use rsca_core::ActionSpace;
 use rsca_core::gate::{GateConfig, GateError, GateKind};
@@ -38,7 +37,6 @@ pub struct SessionSpec {
     /// Observation dimension (floats per observation).
     pub obs_dim: u32,
     /// The action space.
-    #[serde(with = "action_wire")]
     pub action: ActionSpace,
     /// The planner's reward and termination.
     pub task: Task,
@@ -68,6 +66,9 @@ pub struct SessionSpec {
     /// daemon's trainer threads: slower steps, but the decisions are then a function of the
     /// messages alone, equal to an in-process `RscaAgent`'s; false.
     pub inline_training: bool,
+    /// Continue the named session from the daemon's last checkpoint of `name` (the daemon
+    /// refuses the hello if it keeps no checkpoint of that name); false.
+    pub resume: bool,
 }
 
 impl Default for SessionSpec {
@@ -95,6 +96,7 @@ impl SessionSpec {
             replay_capacity: 10_000,
             obs_noise: 0.0,
             inline_training: false,
+            resume: false,
         }
     }
 
@@ -154,6 +156,12 @@ impl SessionSpec {
             if let Some(s) = s {
                 check_label(field, s, limits.max_string_bytes)?;
             }
+        }
+        if self.resume && self.name.is_none() {
+            return Err(SpecError::OutOfRange {
+                field: "resume",
+                why: "needs a session name",
+            });
         }
         if let Some(d) = self.deadline_us {
             if d == 0 {
@@ -361,43 +369,6 @@ fn check_label(field: &'static str, s: &str, max: u32) -> Result<(), SpecError> 
 
 /// The action space as it travels in binary formats: externally tagged (postcard cannot
 /// decode rsca-core's internally tagged enum).
-mod action_wire {
-    use rsca_core::ActionSpace;
-    use serde::{Deserialize, Deserializer, Serialize, Serializer};
-
-    #[derive(Serialize, Deserialize)]
-    enum Wire {
-        Discrete { n: u32 },
-        Box { low: Vec<f32>, high: Vec<f32> },
-    }
-
-    pub fn serialize<S: Serializer>(a: &ActionSpace, s: S) -> Result<S::Ok, S::Error> {
-        if s.is_human_readable() {
-            return a.serialize(s);
-        }
-        let w = match a {
-            ActionSpace::Discrete { n } => Wire::Discrete {
-                n: u32::try_from(*n).map_err(serde::ser::Error::custom)?,
-            },
-            ActionSpace::Box { low, high } => Wire::Box {
-                low: low.clone(),
-                high: high.clone(),
-            },
-        };
-        w.serialize(s)
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<ActionSpace, D::Error> {
-        if d.is_human_readable() {
-            return ActionSpace::deserialize(d);
-        }
-        Ok(match Wire::deserialize(d)? {
-            Wire::Discrete { n } => ActionSpace::Discrete { n: n as usize },
-            Wire::Box { low, high } => ActionSpace::Box { low, high },
-        })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -498,7 +469,7 @@ mod golden {
     const DEFAULT_SPEC: &str = "04 00 02 00 00 cd cc cc cc cc cc ec 3f 00 00 00 00 00 00 e0 3f \
         00 00 00 00 00 00 24 40 00 00 00 00 00 00 00 f0 7f 00 00 00 00 00 00 14 40 33 33 33 \
         33 33 33 e3 3f 9a 99 99 99 99 99 d9 3f 00 00 00 00 00 00 00 e0 3f 32 0a 03 0a 00 00 \
-        80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 0a 90 4e 00 00 00 00 00";
+        80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 0a 90 4e 00 00 00 00 00 00";
 
     #[test]
     fn default_spec_encoding_is_the_documented_one() {
@@ -507,6 +478,6 @@ mod golden {
             .map(|h| u8::from_str_radix(h, 16).unwrap())
             .collect();
         assert_eq!(SessionSpec::default().encode().unwrap(), want);
-        assert_eq!(want.len(), 102);
+        assert_eq!(want.len(), 103);
     }
 }

@@ -1,0 +1,157 @@
+//! `rsca sessions ls|show|rm --state-dir DIR`: the named-session checkpoints a daemon keeps.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use clap::{Args, Subcommand};
+use rsca_daemon::checkpoint::{Checkpoint, Source, Store};
+
+#[derive(Args)]
+pub struct SessionsArgs {
+    /// The daemon's state directory (`state_dir` in rsca.toml).
+    #[arg(long, global = true)]
+    state_dir: Option<PathBuf>,
+    #[command(subcommand)]
+    command: SessionsCommand,
+}
+
+#[derive(Subcommand)]
+enum SessionsCommand {
+    /// One line per checkpoint: name, steps, episodes, fitted, buffer, saved, size, status.
+    Ls,
+    /// Everything about one checkpoint.
+    Show {
+        /// Session name.
+        name: String,
+    },
+    /// Delete one checkpoint (its current and previous files).
+    Rm {
+        /// Session name.
+        name: String,
+    },
+}
+
+fn age(saved_unix_ms: u64) -> String {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64);
+    let s = now.saturating_sub(saved_unix_ms) / 1000;
+    match s {
+        0..60 => format!("{s} s ago"),
+        60..3600 => format!("{} min ago", s / 60),
+        3600..86400 => format!("{:.1} h ago", s as f64 / 3600.0),
+        _ => format!("{:.1} d ago", s as f64 / 86400.0),
+    }
+}
+
+fn show(c: &Checkpoint, src: Source, bytes: u64) -> String {
+    let st = &c.state;
+    let spec = &c.spec;
+    let mut s = format!("name            {}\n", c.name);
+    s += &format!(
+        "file            {} bytes{}\n",
+        bytes,
+        if src == Source::Previous {
+            " (the newest file was refused; this is the previous one)"
+        } else {
+            ""
+        }
+    );
+    s += &format!("saved           {}\n", age(c.saved_unix_ms));
+    s += &format!(
+        "spaces          obs {} · {:?} · task {:?}\n",
+        st.obs_dim, st.action, st.config.task
+    );
+    s += &format!(
+        "gate            {:?} β={} τ={} k={} · α now {:.4}\n",
+        spec.gate.kind,
+        spec.gate.beta,
+        spec.gate.tau,
+        spec.gate.k,
+        st.gate.alpha()
+    );
+    let c8 = &st.counters;
+    s += &format!(
+        "counters        {} steps · {} decisions · {} Slow-Mode · {} episodes · {} online updates · {} deadline misses\n",
+        c8.steps, c8.decisions, c8.h_calls, c8.episodes, c8.online_updates, c8.deadline_misses
+    );
+    s += &format!(
+        "ensemble        K={} · fitted {}\n",
+        st.ensemble.members(),
+        st.ensemble.is_fitted()
+    );
+    s += &format!(
+        "replay          {} / {} transitions ({} ever)\n",
+        st.replay.len(),
+        st.replay.capacity(),
+        st.replay.total_pushed()
+    );
+    s += &format!(
+        "episode         {}\n",
+        if st.in_episode {
+            "in progress (resume continues it)"
+        } else {
+            "none (resume starts with RESET)"
+        }
+    );
+    s
+}
+
+pub fn sessions(a: &SessionsArgs) -> Result<()> {
+    let Some(dir) = &a.state_dir else {
+        bail!("--state-dir DIR is required (the daemon's state_dir)");
+    };
+    if !dir.is_dir() {
+        bail!("{} is not a directory", dir.display());
+    }
+    let store = Store::open(dir)?;
+    match &a.command {
+        SessionsCommand::Ls => {
+            let list = store.list()?;
+            if list.is_empty() {
+                println!("no checkpoints in {}", dir.display());
+                return Ok(());
+            }
+            println!(
+                "{:<24} {:>9} {:>8} {:>7} {:>15} {:>14} {:>10}  status",
+                "name", "steps", "episodes", "fitted", "buffer", "saved", "bytes"
+            );
+            for e in list {
+                match &e.status {
+                    Ok((c, src)) => println!(
+                        "{:<24} {:>9} {:>8} {:>7} {:>15} {:>14} {:>10}  {}",
+                        e.name,
+                        c.state.counters.steps,
+                        c.state.counters.episodes,
+                        c.state.ensemble.is_fitted(),
+                        format!("{}/{}", c.state.replay.len(), c.state.replay.capacity()),
+                        age(c.saved_unix_ms),
+                        e.bytes,
+                        if *src == Source::Previous {
+                            "ok (previous file; newest refused)"
+                        } else {
+                            "ok"
+                        }
+                    ),
+                    Err(err) => println!(
+                        "{:<24} {:>9} {:>8} {:>7} {:>15} {:>14} {:>10}  unusable: {err}",
+                        e.name, "-", "-", "-", "-", "-", e.bytes
+                    ),
+                }
+            }
+        }
+        SessionsCommand::Show { name } => {
+            let (c, src) = store.load(name)?;
+            let bytes = std::fs::metadata(store.path(name)).map_or(0, |m| m.len());
+            print!("{}", show(&c, src, bytes));
+        }
+        SessionsCommand::Rm { name } => {
+            if store.remove(name)? {
+                println!("removed {name}");
+            } else {
+                bail!("no checkpoint named {name:?} in {}", dir.display());
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,173 @@
+//! Checkpoint files: round trip, atomic replacement with a kept previous file, and every kind of
+//! bad file refused with its typed error while the previous good one is used.
+
+use proptest::prelude::*;
+use rsca_core::ActionSpace;
+use rsca_core::agent::{AgentConfig, RscaAgent, StepInput};
+use rsca_core::ensemble::{Ensemble, EnsembleConfig};
+use rsca_core::policy::{LPolicy, LinearPolicy};
+use rsca_daemon::checkpoint::{
+    Checkpoint, CheckpointError, FORMAT_VERSION, HEADER_LEN, Source, Store, decode, encode,
+};
+use rsca_ipc::SessionSpec;
+
+/// An agent with `steps` transitions in its buffer (inline training on, so the ensemble is
+/// fitted after 30).
+fn agent(steps: usize) -> RscaAgent {
+    let space = ActionSpace::Discrete { n: 2 };
+    let w = vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5];
+    let config = AgentConfig {
+        warmup_steps: 30,
+        online_training: true,
+        replay_capacity: 500,
+        ..AgentConfig::default()
+    };
+    let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
+    let pol = LPolicy::Linear(LinearPolicy::new(w, vec![0.0; 2], 4, space.clone()).unwrap());
+    let mut a = RscaAgent::new(config, 4, space, ens, pol).unwrap();
+    let mut obs = [0.01f32, 0.0, 0.02, 0.0];
+    a.reset(&obs, None).unwrap();
+    for t in 0..steps {
+        obs[0] += 0.001;
+        obs[2] = (t as f32 * 0.1).sin() * 0.05;
+        let input = StepInput {
+            obs: &obs,
+            reward: 1.0,
+            terminated: false,
+            truncated: false,
+            difficulty: 9.8 + t as f64 * 0.01,
+            client_action: None,
+        };
+        a.step(&input).unwrap();
+    }
+    a
+}
+
+fn checkpoint(name: &str, steps: usize) -> Checkpoint {
+    Checkpoint::now(name, &SessionSpec::default(), agent(steps).snapshot())
+}
+
+#[test]
+fn a_checkpoint_round_trips_bit_for_bit_and_restores_an_equal_agent() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    let c = checkpoint("s1", 60);
+    assert!(c.state.ensemble.is_fitted());
+    assert_eq!(c.state.replay.len(), 60);
+    store.save(&c).unwrap();
+    let (back, src) = store.load("s1").unwrap();
+    assert_eq!(src, Source::Current);
+    assert!(back == c);
+    let restored = RscaAgent::restore(back.state).unwrap();
+    assert!(restored.snapshot() == c.state);
+}
+
+#[test]
+fn torn_truncated_corrupted_and_foreign_files_are_refused_and_the_previous_one_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    let first = checkpoint("s", 40);
+    let second = checkpoint("s", 70);
+    store.save(&first).unwrap();
+    store.save(&second).unwrap();
+    let path = store.path("s");
+    let good = std::fs::read(&path).unwrap();
+    assert!(decode(&good, &path).unwrap() == second);
+
+    // Truncated (a torn write).
+    std::fs::write(&path, &good[..good.len() / 2]).unwrap();
+    assert!(matches!(
+        decode(&std::fs::read(&path).unwrap(), &path),
+        Err(CheckpointError::Truncated { .. })
+    ));
+    let (c, src) = store.load("s").unwrap();
+    assert_eq!(src, Source::Previous);
+    assert!(c == first);
+
+    // One flipped bit in the payload.
+    let mut bad = good.clone();
+    let i = HEADER_LEN + (bad.len() - HEADER_LEN) / 3;
+    bad[i] ^= 0x10;
+    std::fs::write(&path, &bad).unwrap();
+    assert!(matches!(
+        decode(&bad, &path),
+        Err(CheckpointError::Checksum(_))
+    ));
+    assert_eq!(store.load("s").unwrap().1, Source::Previous);
+
+    // Another program's file; a future format.
+    std::fs::write(
+        &path,
+        b"PK\x03\x04 not a checkpoint at all, but long enough",
+    )
+    .unwrap();
+    assert!(matches!(store.load("s").map(|x| x.1), Ok(Source::Previous)));
+    assert!(matches!(
+        decode(&std::fs::read(&path).unwrap(), &path),
+        Err(CheckpointError::Foreign(_))
+    ));
+    let mut future = good.clone();
+    future[8..12].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
+    assert!(matches!(
+        decode(&future, &path),
+        Err(CheckpointError::Version { found, .. }) if found == FORMAT_VERSION + 1
+    ));
+
+    // A save over a corrupted current file keeps the good previous one, not the corrupt one.
+    std::fs::write(&path, &bad).unwrap();
+    let third = checkpoint("s", 90);
+    store.save(&third).unwrap();
+    assert!(store.load("s").unwrap().0 == third);
+    std::fs::write(&path, b"").unwrap();
+    assert!(store.load("s").unwrap().0 == first);
+
+    // Both gone: a typed NotFound; rm; an unsafe name.
+    assert!(store.remove("s").unwrap());
+    assert!(matches!(store.load("s"), Err(CheckpointError::NotFound(_))));
+    assert!(!store.remove("s").unwrap());
+    assert!(matches!(
+        store.load("../etc/passwd"),
+        Err(CheckpointError::Name(_))
+    ));
+}
+
+#[test]
+fn list_shows_every_name_with_its_status() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    store.save(&checkpoint("a", 35)).unwrap();
+    store.save(&checkpoint("b", 35)).unwrap();
+    std::fs::write(store.path("b"), b"junk").unwrap();
+    std::fs::write(dir.path().join("unrelated.txt"), b"x").unwrap();
+    std::fs::write(dir.path().join("c.ckpt.tmp"), b"left by a crash").unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    assert!(
+        !dir.path().join("c.ckpt.tmp").exists(),
+        "stale temp files are removed"
+    );
+    let l = store.list().unwrap();
+    let names: Vec<_> = l.iter().map(|e| e.name.as_str()).collect();
+    assert_eq!(names, ["a", "b"]);
+    assert!(l[0].status.is_ok());
+    assert!(l[1].status.is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// Any bytes: a typed error or a checkpoint, never a panic.
+    #[test]
+    fn decoding_any_bytes_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..2048)) {
+        let _ = decode(&bytes, std::path::Path::new("fuzz"));
+    }
+
+    /// A valid file with any one byte changed is refused.
+    #[test]
+    fn any_single_byte_change_is_refused(at in any::<prop::sample::Index>(), x in 1u8..=255) {
+        let good = encode(&checkpoint("p", 31)).unwrap();
+        let mut b = good.clone();
+        let i = at.index(b.len());
+        b[i] ^= x;
+        prop_assert!(decode(&b, std::path::Path::new("p")).is_err());
+    }
+}
