@@ -1,129 +1,14 @@
 //! The daemon across real processes: `rsca serve` spawned here, clients in this process and in
 //! child processes, signals sent with `kill`.
 
+mod common;
+
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use iceoryx2::config::Config;
-use iceoryx2::prelude::{CallbackProgression, Service};
-use rsca_core::task::Task;
-use rsca_core::{ActionSpace, Mode};
+use common::*;
 use rsca_envs::{CartPole, Env};
-use rsca_ipc::{
-    Client, ClientError, ClientOptions, Ipc, LLayerSpec, SessionId, SessionSpec, WaitStrategy,
-};
-
-fn instance() -> String {
-    format!("t{}", &SessionId::random().unwrap().to_string()[..24])
-}
-
-fn serve(instance: &str) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_rsca"))
-        .args(["serve", "--instance", instance])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn rsca serve")
-}
-
-fn signal(child: &Child, sig: &str) {
-    let ok = Command::new("kill")
-        .args([sig, &child.id().to_string()])
-        .status()
-        .expect("kill")
-        .success();
-    assert!(ok, "kill {sig} failed");
-}
-
-fn spec(seed: u64) -> SessionSpec {
-    let mut s = SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole);
-    s.l_layer = LLayerSpec::Linear {
-        weights: vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5],
-        bias: vec![0.0; 2],
-    };
-    s.seed = seed;
-    s.warmup_steps = 100;
-    s
-}
-
-fn connect(instance: &str, seed: u64, timeout: Duration) -> Client {
-    connect_spec(instance, &spec(seed), timeout)
-}
-
-/// Connects with `spec`, retrying while the spawned daemon is still starting.
-fn connect_spec(instance: &str, spec: &SessionSpec, timeout: Duration) -> Client {
-    let t0 = Instant::now();
-    loop {
-        let opts = ClientOptions {
-            wait: WaitStrategy::Hybrid { spin_us: 20 },
-            timeout,
-        };
-        match Client::connect(instance, spec, opts) {
-            Ok(c) => return c,
-            Err(ClientError::DaemonUnavailable { .. })
-                if t0.elapsed() < Duration::from_secs(10) =>
-            {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => panic!("connect: {e}"),
-        }
-    }
-}
-
-/// Steps a CartPole through `client` for `n` steps; returns the first error.
-fn run(client: &mut Client, env: &mut CartPole, n: usize) -> Result<(usize, usize), ClientError> {
-    let mut obs = [0.0f32; 4];
-    env.reset(None, &mut obs);
-    let mut a = client.reset(&obs, None)?.action[0];
-    let mut last_seq = 0;
-    let mut slow = 0;
-    for _ in 0..n {
-        let o = env.step(&[a], &mut obs).unwrap();
-        let r = client.step(
-            &obs,
-            o.reward as f32,
-            o.terminated,
-            o.truncated,
-            None,
-            Some(9.8),
-        )?;
-        assert!(r.seq > last_seq, "replies out of order");
-        last_seq = r.seq;
-        slow += usize::from(r.mode == Mode::Slow);
-        if r.is_done() {
-            env.reset(None, &mut obs);
-            a = client.reset(&obs, None)?.action[0];
-        } else {
-            assert!(r.action[0] == 0.0 || r.action[0] == 1.0);
-            a = r.action[0];
-        }
-    }
-    Ok((n, slow))
-}
-
-fn services_of(instance: &str) -> Vec<String> {
-    let prefix = format!("rsca/{instance}/");
-    let mut v = Vec::new();
-    let _ = Ipc::list(Config::global_config(), |s| {
-        let name = s.static_details.name().as_str().to_string();
-        if name.starts_with(&prefix) {
-            v.push(name);
-        }
-        CallbackProgression::Continue
-    });
-    v
-}
-
-fn wait_exit(child: &mut Child, bound: Duration) -> Option<std::process::ExitStatus> {
-    let t0 = Instant::now();
-    while t0.elapsed() < bound {
-        if let Ok(Some(s)) = child.try_wait() {
-            return Some(s);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    None
-}
+use rsca_ipc::{Client, ClientError, ClientOptions};
 
 #[test]
 fn serve_round_trip_then_sigterm_tells_clients_and_exits_clean() {
@@ -223,13 +108,15 @@ fn a_killed_client_does_not_harm_the_others() {
     let mut env = CartPole::new();
     env.reset(Some(5), &mut [0.0; 4]);
     run(&mut ours, &mut env, 100).unwrap();
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_client_loop", "--nocapture"])
-        .env("RSCA_TEST_CHILD_INSTANCE", &inst)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = Reaped(
+        Command::new(std::env::current_exe().unwrap())
+            .args(["--exact", "child_client_loop", "--nocapture"])
+            .env("RSCA_TEST_CHILD_INSTANCE", &inst)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     // Let the child step a while alongside us, then kill it mid-session.
     run(&mut ours, &mut env, 500).unwrap();
     signal(&child, "-KILL");
@@ -286,111 +173,6 @@ fn sixteen_concurrent_client_processes_get_their_own_replies_in_order() {
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
 
-/// (action, slow, α bits, U bits) of one decision.
-type Row = (u32, bool, u64, u64);
-/// (obs, reward, terminated, truncated, is_reset) → decision.
-type Stepper<'a> = dyn FnMut(&[f32], f32, bool, bool, bool) -> Row + 'a;
-
-/// Drives a CartPole (reset with `seed`) for `n` decisions through `step(obs, reward,
-/// terminated, truncated, is_reset)`, resetting after every episode.
-fn drive(seed: u64, n: usize, step: &mut Stepper<'_>) -> Vec<Row> {
-    let mut env = CartPole::new();
-    let mut obs = [0.0f32; 4];
-    env.reset(Some(seed), &mut obs);
-    let mut rows = vec![];
-    let mut r = step(&obs, 0.0, false, false, true);
-    for _ in 0..n {
-        rows.push(r);
-        let o = env.step(&[r.0 as f32], &mut obs).unwrap();
-        r = step(&obs, o.reward as f32, o.terminated, o.truncated, false);
-        if o.terminated || o.truncated {
-            env.reset(None, &mut obs);
-            r = step(&obs, 0.0, false, false, true);
-        }
-    }
-    rows
-}
-
-/// One decision through the daemon.
-fn remote_step(
-    client: &mut Client,
-    obs: &[f32],
-    reward: f32,
-    term: bool,
-    trunc: bool,
-    reset: bool,
-) -> Row {
-    let r = if reset {
-        client.reset(obs, None).unwrap()
-    } else {
-        client
-            .step(obs, reward, term, trunc, None, Some(9.8))
-            .unwrap()
-    };
-    let a = r.action.first().copied().unwrap_or(0.0) as u32;
-    (
-        a,
-        r.mode == Mode::Slow,
-        r.alpha.to_bits(),
-        r.uncertainty.to_bits(),
-    )
-}
-
-/// One decision of an in-process session.
-fn local_step(
-    s: &mut rsca_daemon::session::Session,
-    trainer: &rsca_daemon::trainer::Trainer,
-    obs: &[f32],
-    reward: f32,
-    terminated: bool,
-    truncated: bool,
-    reset: bool,
-) -> Row {
-    use rsca_daemon::session::Request;
-    let req = if reset {
-        Request::Reset {
-            obs,
-            client_action: None,
-        }
-    } else {
-        Request::Step {
-            input: rsca_core::agent::StepInput {
-                obs,
-                reward,
-                terminated,
-                truncated,
-                // As the daemon sees the client's f32 tag.
-                difficulty: f64::from(9.8f32),
-                client_action: None,
-            },
-        }
-    };
-    let d = s.handle(req, trainer).unwrap();
-    let a = if d.done { 0 } else { d.action()[0] as u32 };
-    (
-        a,
-        d.mode == Mode::Slow,
-        d.alpha.to_bits(),
-        d.uncertainty.to_bits(),
-    )
-}
-
-fn local_session(sp: &SessionSpec) -> rsca_daemon::session::Session {
-    let settings =
-        rsca_daemon::daemon::settings_from_spec(sp, &rsca_daemon::config::DaemonConfig::default())
-            .unwrap();
-    rsca_daemon::session::Session::new(settings, &rsca_daemon::group::Groups::new()).unwrap()
-}
-
-/// A spec whose decisions are a function of the messages alone (training inside the step),
-/// with a threshold low enough that the gate really switches between the layers.
-fn deterministic_spec(seed: u64) -> SessionSpec {
-    let mut sp = spec(seed);
-    sp.inline_training = true;
-    sp.gate.tau = 0.005;
-    sp
-}
-
 #[test]
 fn decisions_through_the_daemon_equal_the_in_process_agent() {
     rsca_ipc::quiet_iceoryx2_log();
@@ -425,24 +207,11 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
     rsca_ipc::quiet_iceoryx2_log();
     let inst = instance();
     let state = tempfile::tempdir().unwrap();
-    let cfg = state.path().join("rsca.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "state_dir = {:?}\ncheckpoint_every = 100\n",
-            state.path().join("sessions")
-        ),
-    )
-    .unwrap();
-    let start = || {
-        Command::new(env!("CARGO_BIN_EXE_rsca"))
-            .args(["serve", "--instance", &inst, "--config"])
-            .arg(&cfg)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("spawn rsca serve")
-    };
+    let toml = format!(
+        "state_dir = {:?}\ncheckpoint_every = 100\n",
+        state.path().join("sessions")
+    );
+    let start = || serve_config(&inst, state.path(), &toml);
     let mut daemon = start();
     let mut sp = deterministic_spec(8);
     sp.name = Some("pole-1".into());
@@ -481,11 +250,11 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
         local_step(&mut local, &trainer, o, r, te, tr, re)
     });
     let store = rsca_daemon::checkpoint::Store::open(state.path().join("sessions")).unwrap();
-    let (saved, _) = store.load("pole-1").unwrap();
-    // The checkpoint after phase 2 holds the whole history; the one of phase 1 was replaced.
     let here = drive(22, 200, &mut |o, r, te, tr, re| {
         local_step(&mut local, &trainer, o, r, te, tr, re)
     });
+    // The checkpoint written at the second CLOSE holds the whole history.
+    let saved = checkpoint_at(&store, "pole-1", local.agent().counters().decisions);
     assert!(remote.iter().any(|r| r.1) && remote.iter().any(|r| !r.1));
     assert_eq!(
         remote, here,
@@ -625,17 +394,8 @@ fn rsca_serve_passes_the_bad_input_conformance_suite() {
 fn counters_report_each_session_periodically_and_at_its_end() {
     rsca_ipc::quiet_iceoryx2_log();
     let inst = instance();
-    let dir = std::env::temp_dir().join(format!("rsca-counters-{inst}"));
-    std::fs::create_dir_all(&dir).unwrap();
-    let cfg = dir.join("rsca.toml");
-    std::fs::write(&cfg, "counters_interval_ms = 50\n").unwrap();
-    let mut daemon = Command::new(env!("CARGO_BIN_EXE_rsca"))
-        .args(["serve", "--instance", &inst, "--config"])
-        .arg(&cfg)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn rsca serve");
+    let dir = tempfile::tempdir().unwrap();
+    let mut daemon = serve_config(&inst, dir.path(), "counters_interval_ms = 50\n");
     let sub = rsca_ipc::CountersSubscriber::new(&inst).unwrap();
     let mut client = connect(&inst, 5, Duration::from_secs(5));
     let id = client.id();
@@ -679,5 +439,4 @@ fn counters_report_each_session_periodically_and_at_its_end() {
     drop(sub);
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
-    let _ = std::fs::remove_dir_all(&dir);
 }

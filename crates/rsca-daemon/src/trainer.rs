@@ -57,6 +57,8 @@ pub struct TrainerStats {
     pub dropped: AtomicU64,
     /// jobs that failed
     pub failed: AtomicU64,
+    /// queued jobs not run: their session was gone, or the trainer was stopping
+    pub abandoned: AtomicU64,
 }
 
 struct Work {
@@ -94,11 +96,13 @@ fn lower_priority() {
     }
 }
 
-/// Handle to the trainer threads; dropping it stops them after the queued jobs.
+/// Handle to the trainer threads; dropping it lets a running job finish, abandons the queued
+/// ones (their results would have no session to go to) and joins the threads.
 pub struct Trainer {
     tx: Option<Sender<Work>>,
     threads: Vec<JoinHandle<()>>,
     stats: Arc<TrainerStats>,
+    stopping: Arc<AtomicBool>,
 }
 
 impl Trainer {
@@ -106,16 +110,24 @@ impl Trainer {
     pub fn start(threads: usize, queue: usize) -> std::io::Result<Trainer> {
         let (tx, rx): (Sender<Work>, Receiver<Work>) = bounded(queue.max(1));
         let stats = Arc::new(TrainerStats::default());
+        let stopping = Arc::new(AtomicBool::new(false));
         let mut handles = Vec::new();
         for i in 0..threads.max(1) {
             let rx = rx.clone();
             let stats = Arc::clone(&stats);
+            let stopping = Arc::clone(&stopping);
             handles.push(
                 std::thread::Builder::new()
                     .name(format!("rsca-trainer-{i}"))
                     .spawn(move || {
                         lower_priority();
                         for w in rx.iter() {
+                            // Only the job holds the slot: its session is gone.
+                            if stopping.load(Ordering::Acquire) || Arc::strong_count(&w.slot) == 1 {
+                                w.slot.in_flight.fetch_sub(1, Ordering::AcqRel);
+                                stats.abandoned.fetch_add(1, Ordering::Relaxed);
+                                continue;
+                            }
                             match w.job.run() {
                                 Ok(e) => {
                                     w.slot.ready.store(Some(Arc::new(e)));
@@ -136,6 +148,7 @@ impl Trainer {
             tx: Some(tx),
             threads: handles,
             stats,
+            stopping,
         })
     }
 
@@ -164,6 +177,7 @@ impl Trainer {
 
 impl Drop for Trainer {
     fn drop(&mut self) {
+        self.stopping.store(true, Ordering::Release);
         self.tx.take();
         for t in self.threads.drain(..) {
             let _ = t.join();
