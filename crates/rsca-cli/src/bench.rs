@@ -23,6 +23,8 @@ pub enum BenchCommand {
     Ipc(crate::bench_ipc::IpcArgs),
     /// Largest number of 100 Hz CartPole clients with zero deadline misses.
     Capacity(crate::bench_ipc::CapacityArgs),
+    /// Many minutes of paced clients with session churn: misses, latency over time, RSS.
+    Soak(crate::soak::SoakArgs),
 }
 
 #[derive(Args)]
@@ -147,6 +149,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     match &a.which {
         Some(BenchCommand::Ipc(x)) => return crate::bench_ipc::ipc(x),
         Some(BenchCommand::Capacity(x)) => return crate::bench_ipc::capacity(x),
+        Some(BenchCommand::Soak(x)) => return crate::soak::soak(x),
         None => {}
     }
     let n = a.n.max(1);

@@ -5,6 +5,7 @@ mod bench;
 mod bench_ipc;
 mod serve;
 mod sessions;
+mod soak;
 mod top;
 
 use std::path::PathBuf;
