@@ -99,7 +99,7 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
         for i in 0..a.clients {
             let (intervals, stop, instance) = (&intervals, &stop, &instance);
             s.spawn(move || {
-                for k in 0..n_int {
+                for slot in intervals {
                     let left = total.saturating_sub(t0.elapsed()).as_secs_f64();
                     if left <= 0.0 {
                         break;
@@ -117,7 +117,7 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
                     };
                     let phase = Duration::from_secs_f64(i as f64 / (a.clients as f64 * a.rate));
                     let r = run_client(i, instance, &plan, phase, stop);
-                    if let Ok(mut iv) = intervals[k].lock() {
+                    if let Ok(mut iv) = slot.lock() {
                         iv.steps += r.steps;
                         iv.misses += r.misses;
                         iv.late += r
