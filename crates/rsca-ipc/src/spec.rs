@@ -198,6 +198,16 @@ impl SessionSpec {
             u64::from(self.warmup_steps),
             u64::from(limits.max_warmup_steps),
         )?;
+        let ad = self.action.dim() as u64;
+        let replay = u64::from(self.replay_capacity) * (2 * obs_dim as u64 + ad + 4);
+        let planner = (self.planner.samples as u64)
+            .saturating_mul(self.planner.horizon as u64)
+            .saturating_mul(obs_dim as u64 + ad);
+        limit(
+            "session memory (floats)",
+            replay.saturating_add(planner),
+            limits.max_session_floats,
+        )?;
         if !(self.obs_noise.is_finite() && self.obs_noise >= 0.0) {
             return Err(SpecError::OutOfRange {
                 field: "obs_noise",
@@ -256,6 +266,10 @@ pub struct Limits {
     pub max_cem_iterations: u64,
     /// Largest CEM horizon H; 256.
     pub max_cem_horizon: u64,
+    /// Largest memory of one session's replay buffer plus planner buffers, in floats
+    /// (replay: capacity × (2·obs_dim + action_dim + 4); planner: N × H × (obs_dim + action
+    /// dimension)); 2^26 (256 MiB). The per-field maxima alone would allow gigabytes.
+    pub max_session_floats: u64,
 }
 
 impl Default for Limits {
@@ -270,6 +284,7 @@ impl Default for Limits {
             max_cem_samples: 4096,
             max_cem_iterations: 64,
             max_cem_horizon: 256,
+            max_session_floats: 1 << 26,
         }
     }
 }
@@ -422,6 +437,15 @@ mod tests {
         let mut s = pendulum();
         s.planner.samples = 1_000_000;
         assert!(matches!(s.validate(&l), Err(SpecError::Limit { .. })));
+        // Each size within its own maximum, together 8 GiB of replay: refused.
+        let mut s = SessionSpec::new(1024, ActionSpace::Discrete { n: 2 }, Task::Learned);
+        s.replay_capacity = 1_000_000;
+        assert!(matches!(
+            s.validate(&l),
+            Err(SpecError::Limit { field: "session memory (floats)", got, max }) if got == 1_000_000 * (2048 + 1 + 4) + 50 * 10 * (1024 + 1) && max == 1 << 26
+        ));
+        s.replay_capacity = 30_000;
+        assert!(s.validate(&l).is_ok());
         let mut s = pendulum();
         s.l_layer = LLayerSpec::Linear {
             weights: vec![0.0; 2],
