@@ -22,7 +22,7 @@ for t in spec_decode obs_message checkpoint; do
         result=CRASH
         status=1
     fi
-    execs=$(awk -F: '/stat::number_of_executed_units/ { gsub(/ /, "", $2); print $2 }' "$log")
+    execs=$(awk '/stat::number_of_executed_units/ { print $NF }' "$log")
     echo "$t: ${execs:-?} executions in ${secs} s, $result"
     if [ "$result" != ok ]; then tail -30 "$log"; fi
     rm -f "$log"

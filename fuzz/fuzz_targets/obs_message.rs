@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use rsca_ipc::{ObsHeader, SessionSpec, validate_obs_message};
+use rsca_ipc::{ObsHeader, ObsKind, SessionSpec, validate_obs_message};
 
 fn u32_at(d: &[u8], i: usize) -> u32 {
     let mut w = [0u8; 4];
@@ -31,7 +31,11 @@ fuzz_target!(|data: &[u8]| {
         .collect();
     let spec = SessionSpec::default();
     if let Ok(m) = validate_obs_message(&header, &payload, &spec) {
-        assert_eq!(m.obs.len(), spec.obs_dim as usize);
+        // RESET and STEP carry exactly obs_dim finite floats; CLOSE carries none.
+        if m.kind != ObsKind::Close {
+            assert_eq!(m.obs.len(), spec.obs_dim as usize);
+        }
         assert!(m.obs.iter().all(|x| x.is_finite()));
+        assert!(m.reward.is_finite());
     }
 });

@@ -7,9 +7,11 @@ use rsca_ipc::{Limits, SessionSpec};
 fuzz_target!(|data: &[u8]| {
     if let Ok(spec) = SessionSpec::decode(data) {
         let _ = spec.validate(&Limits::default());
-        // A decoded spec re-encodes and decodes to itself.
+        // A decoded spec re-encodes to bytes that decode and re-encode to the same bytes
+        // (compared as bytes: a NaN field makes the specs themselves unequal).
         if let Ok(b) = spec.encode() {
-            assert_eq!(SessionSpec::decode(&b).ok().as_ref(), Some(&spec));
+            let again = SessionSpec::decode(&b).expect("re-encoded spec decodes");
+            assert_eq!(again.encode().ok(), Some(b));
         }
     }
 });
