@@ -167,3 +167,39 @@ fn demo_runs_clients_through_the_daemon_and_reports_the_gate() {
     }
     assert!(out.contains("daemon: 3 sessions"), "{out}");
 }
+
+#[test]
+fn bench_soak_json_reports_every_interval_and_the_rss() {
+    let o = rsca()
+        .args([
+            "bench",
+            "soak",
+            "--json",
+            "--clients",
+            "2",
+            "--minutes",
+            "0.1",
+            "--churn-s",
+            "2",
+            "--warmup",
+            "50",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let iv = v["intervals"].as_array().unwrap();
+    assert_eq!(iv.len(), 3);
+    // Every interval: both clients opened a session and stepped at ~100 Hz.
+    for r in iv {
+        assert_eq!(r["sessions"], 2);
+        assert!(r["steps"].as_u64().unwrap() > 200, "{r}");
+        assert!(r["rtt_p50_us"].as_u64().unwrap() > 0);
+    }
+    assert_eq!(v["sessions_accepted"], 6);
+    assert_eq!(v["sessions_opened"], 6);
+    assert_eq!(v["errors"], 0);
+    assert_eq!(v["clients_lost"], 0);
+    assert!(v["rss_end_kb"].as_u64().unwrap() > 0);
+    assert!(v["rss_growth_pct"].as_f64().unwrap().is_finite());
+}
