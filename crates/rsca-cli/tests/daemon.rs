@@ -221,6 +221,19 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
         remote_step(&mut client, o, r, te, tr, re)
     });
     client.close().unwrap();
+    // Right after CLOSED the name is free and its checkpoint on disk: resume at once, no retry.
+    let mut again = sp.clone();
+    again.resume = true;
+    let c =
+        Client::connect(&inst, &again, ClientOptions::default()).expect("resume right after close");
+    // ...and while it lives, a second session may not take the name.
+    match Client::connect(&inst, &sp, ClientOptions::default()) {
+        Err(ClientError::Rejected { message, .. }) => {
+            assert!(message.contains("already live"), "{message}")
+        }
+        r => panic!("a duplicate name was accepted: {:?}", r.map(|c| c.id())),
+    }
+    c.close().unwrap();
     // A second live session may not take the same name, and resume needs a checkpoint.
     let mut other = sp.clone();
     other.name = Some("never-saved".into());

@@ -84,42 +84,98 @@ struct Saving {
     name: String,
     spec: SessionSpec,
     every: u64,
-    writer: crossbeam_channel::Sender<Checkpoint>,
+    writer: crossbeam_channel::Sender<Save>,
     last_saved_at: u64,
+    /// Set once the name may be taken by a new session (after CLOSE's checkpoint is on disk).
+    released: Arc<AtomicBool>,
+}
+
+/// One snapshot for the writer, and who waits for it to be on disk.
+struct Save {
+    checkpoint: Checkpoint,
+    done: Option<crossbeam_channel::Sender<()>>,
 }
 
 impl Saving {
     /// Hands a snapshot to the writer thread. A periodic one is skipped if the writer is
     /// behind; the last one (`last`) waits up to 5 s for room, so it is not lost.
     fn save(&mut self, session: &Session, shared: &Shared, last: bool) {
+        self.save_with(session, shared, last, None);
+    }
+
+    /// CLOSE: the last snapshot, written before the reply (a client may resume right after
+    /// CLOSED), then the name is free for a new session.
+    fn save_and_release(&mut self, session: &Session, shared: &Shared) {
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        if self.save_with(session, shared, true, Some(tx))
+            && rx.recv_timeout(Duration::from_secs(5)).is_err()
+        {
+            warn!(name = %self.name, "checkpoint at CLOSE not written within 5 s");
+        }
+        self.released.store(true, Ordering::Release);
+    }
+
+    fn save_with(
+        &mut self,
+        session: &Session,
+        shared: &Shared,
+        last: bool,
+        done: Option<crossbeam_channel::Sender<()>>,
+    ) -> bool {
         let decisions = session.stats().decisions;
         if !last && (self.every == 0 || decisions < self.last_saved_at + self.every) {
-            return;
+            return false;
         }
         if last && decisions == self.last_saved_at && self.last_saved_at > 0 {
-            return;
+            // Nothing new since the last save; still wait for it to be on disk.
+            if let Some(d) = done {
+                let c = Checkpoint::now(&self.name, &self.spec, session.agent().snapshot());
+                return self
+                    .writer
+                    .send_timeout(
+                        Save {
+                            checkpoint: c,
+                            done: Some(d),
+                        },
+                        Duration::from_secs(5),
+                    )
+                    .is_ok();
+            }
+            return false;
         }
         self.last_saved_at = decisions;
-        let c = Checkpoint::now(&self.name, &self.spec, session.agent().snapshot());
+        let save = Save {
+            checkpoint: Checkpoint::now(&self.name, &self.spec, session.agent().snapshot()),
+            done,
+        };
         let sent = if last {
             self.writer
-                .send_timeout(c, Duration::from_secs(5))
+                .send_timeout(save, Duration::from_secs(5))
                 .map_err(|_| ())
         } else {
-            self.writer.try_send(c).map_err(|_| ())
+            self.writer.try_send(save).map_err(|_| ())
         };
         if sent.is_err() {
             shared.checkpoint_failures.fetch_add(1, Ordering::Relaxed);
             warn!(name = %self.name, last, "checkpoint writer behind: snapshot skipped");
         }
+        sent.is_ok()
     }
 }
 
 /// The checkpoint writer: one thread, so saves of one name stay in order and never run on a
 /// session's thread.
-fn write_checkpoints(store: Store, rx: crossbeam_channel::Receiver<Checkpoint>, shared: &Shared) {
-    for c in rx {
-        match store.save(&c) {
+fn write_checkpoints(store: Store, rx: crossbeam_channel::Receiver<Save>, shared: &Shared) {
+    for Save {
+        checkpoint: c,
+        done,
+    } in rx
+    {
+        let r = store.save(&c);
+        if let Some(d) = done {
+            let _ = d.send(());
+        }
+        match r {
             Ok(bytes) => {
                 shared.checkpoints.fetch_add(1, Ordering::Relaxed);
                 info!(name = %c.name, bytes, steps = c.state.counters.steps, "checkpoint saved");
@@ -178,6 +234,8 @@ fn open_session(
 struct SessionThread {
     stop: Arc<AtomicBool>,
     handle: JoinHandle<()>,
+    /// The session's name is free again (CLOSE answered); `None` for unnamed sessions.
+    released: Option<Arc<AtomicBool>>,
 }
 
 /// Converts a validated spec into what a session is built from.
@@ -352,7 +410,7 @@ fn serve_session(
                 Err(code) => ep.reply_error(code, code.describe()),
                 Ok((ObsKind::Close, ..)) => {
                     if let Some(sv) = saving.as_mut() {
-                        sv.save(&session, &shared, true);
+                        sv.save_and_release(&session, &shared);
                     }
                     session.close();
                     ep.reply_closed()
@@ -483,7 +541,7 @@ impl Daemon {
         };
         let (ckpt_tx, writer) = match &store {
             Some(st) => {
-                let (tx, rx) = crossbeam_channel::bounded::<Checkpoint>(64);
+                let (tx, rx) = crossbeam_channel::bounded::<Save>(64);
                 let (st, sh) = (st.clone(), Arc::clone(&shared));
                 let h = std::thread::Builder::new()
                     .name("rsca-checkpoints".into())
@@ -520,6 +578,13 @@ impl Daemon {
                     }
                 };
                 let name = req.spec.name.clone();
+                // A name whose session answered CLOSE is free even before its thread ends.
+                names.retain(|_, id| {
+                    threads
+                        .get(id)
+                        .and_then(|t| t.released.as_ref())
+                        .is_none_or(|r| !r.load(Ordering::Acquire))
+                });
                 let built = match &name {
                     Some(n) if names.contains_key(n) => Err(SessionError::Spec(format!(
                         "a session named {n:?} is already live"
@@ -549,6 +614,7 @@ impl Daemon {
                     SessionWait::Spin => WaitStrategy::Spin,
                     SessionWait::Hybrid => WaitStrategy::Hybrid { spin_us: 20 },
                 };
+                let released = Arc::new(AtomicBool::new(false));
                 let saving = match (&name, &ckpt_tx) {
                     (Some(n), Some(tx)) => {
                         names.insert(n.clone(), req.id);
@@ -558,15 +624,24 @@ impl Daemon {
                             every: config.checkpoint_every,
                             writer: tx.clone(),
                             last_saved_at: 0,
+                            released: Arc::clone(&released),
                         })
                     }
                     _ => None,
                 };
+                let released = saving.is_some().then_some(released);
                 let handle = std::thread::Builder::new()
                     .name(format!("rsca-session-{}", &req.id.to_string()[..8]))
                     .spawn(move || serve_session(ep, session, tr, sh, st2, wait, saving))
                     .map_err(|e| DaemonError::Thread(e.to_string()))?;
-                threads.insert(req.id, SessionThread { stop: st, handle });
+                threads.insert(
+                    req.id,
+                    SessionThread {
+                        stop: st,
+                        handle,
+                        released,
+                    },
+                );
                 report.accepted += 1;
             }
             if last_cleanup.elapsed() >= interval {
