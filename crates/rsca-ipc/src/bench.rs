@@ -3,7 +3,8 @@
 //! - [`raw_ping_pong`]: bare iceoryx2 publish-subscribe + events between two threads with the
 //!   protocol's payload sizes (17 `f32` up, 6 `f32` down): the floor that the rsca client's
 //!   round trip is compared with (`ratio_to_raw`). [`raw_pong`] and [`raw_ping`] are its two
-//!   halves, to run in two processes (`examples/raw_ping_pong.rs`).
+//!   halves, to run in two processes (`examples/raw_ping_pong.rs`); [`RawPinger`] is the ping
+//!   half one round trip per call.
 //! - [`echo_server`]: a daemon stand-in over [`Server`] that answers every RESET/STEP with a
 //!   DECISION whose action echoes the first observation floats; used by the tests, the
 //!   examples and [`echo_round_trips`].
@@ -255,6 +256,49 @@ pub fn raw_pong(instance: &str, wait: WaitStrategy) -> Result<u64, BenchError> {
     }
 }
 
+/// The ping half as an object, one round trip per call, for hosts that drive the loop
+/// themselves (the Python benchmark measures its own call overhead on top of this floor).
+/// Dropping it tells the pong side to stop.
+pub struct RawPinger {
+    side: Side,
+    seq: u64,
+}
+
+impl core::fmt::Debug for RawPinger {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("RawPinger")
+            .field("seq", &self.seq)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RawPinger {
+    /// Opens the ping side of `instance` and waits (≤ 10 s) for the pong side's ports.
+    pub fn open(instance: &str) -> Result<RawPinger, BenchError> {
+        let side = Side::open(instance, "ping", "pong", BENCH_OBS)?;
+        side.await_peer()?;
+        Ok(RawPinger { side, seq: 0 })
+    }
+
+    /// One round trip: a 17-float ping, then waits (≤ 10 s) for the 6-float pong.
+    pub fn round_trip(&mut self, wait: WaitStrategy) -> Result<(), BenchError> {
+        let seq = self.seq;
+        self.side.send(seq, BENCH_OBS, 1.0)?;
+        let got = self.side.recv(wait)?;
+        if got != seq {
+            return Err(BenchError::Peer(format!("pong {got} for ping {seq}")));
+        }
+        self.seq += 1;
+        Ok(())
+    }
+}
+
+impl Drop for RawPinger {
+    fn drop(&mut self) {
+        let _ = self.side.send(STOP, BENCH_OBS, 0.0);
+    }
+}
+
 /// The ping half: `iterations` measured round trips (after [`WARMUP`]), then tells the pong
 /// side to stop.
 pub fn raw_ping(
@@ -262,22 +306,16 @@ pub fn raw_ping(
     iterations: usize,
     wait: WaitStrategy,
 ) -> Result<LatencyStats, BenchError> {
-    let side = Side::open(instance, "ping", "pong", BENCH_OBS)?;
-    side.await_peer()?;
+    let mut pinger = RawPinger::open(instance)?;
     let mut nanos = Vec::with_capacity(iterations);
-    for i in 0..(WARMUP + iterations) as u64 {
+    for i in 0..WARMUP + iterations {
         let t = Instant::now();
-        side.send(i, BENCH_OBS, 1.0)?;
-        let got = side.recv(wait)?;
+        pinger.round_trip(wait)?;
         let dt = t.elapsed().as_nanos() as u64;
-        if got != i {
-            return Err(BenchError::Peer(format!("pong {got} for ping {i}")));
-        }
-        if i as usize >= WARMUP {
+        if i >= WARMUP {
             nanos.push(dt);
         }
     }
-    side.send(STOP, BENCH_OBS, 0.0)?;
     Ok(LatencyStats::from_nanos(&mut nanos))
 }
 
@@ -457,4 +495,26 @@ pub fn echo_round_trips(
     let stats = result?;
     served?;
     Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn raw_pinger_round_trips_then_stops_the_pong_side() {
+        crate::quiet_iceoryx2_log();
+        let id = crate::SessionId::random().unwrap().to_string();
+        let instance = format!("rp{}", &id[..16]);
+        let inst = instance.clone();
+        let pong = std::thread::spawn(move || raw_pong(&inst, WaitStrategy::Block));
+        let mut pinger = RawPinger::open(&instance).unwrap();
+        for _ in 0..100 {
+            pinger
+                .round_trip(WaitStrategy::Hybrid { spin_us: 20 })
+                .unwrap();
+        }
+        drop(pinger);
+        assert_eq!(pong.join().unwrap().unwrap(), 100);
+    }
 }

@@ -1,0 +1,42 @@
+"""rsca — uncertainty-gated control decisions for simulators.
+
+The Python client of the rsca daemon: a simulator sends its observation over iceoryx2 shared
+memory and gets back an action from either its cheap reactive policy (the L-layer) or a
+model-predictive planner (the H-layer), chosen by a gate on the disagreement of a dynamics
+ensemble that the daemon keeps learning online.
+
+- :class:`Client` — one session: ``reset(obs)``, ``step(obs, reward, terminated, truncated)``,
+  ``last``, ``close()``; ``Client.for_env(env)`` for a gymnasium env.
+- :class:`Daemon` — host the daemon on a background thread of this process, or
+  ``Daemon.attach()`` to a running ``rsca serve``.
+- :mod:`rsca.shift` — difficulty setters that are right for each simulator.
+- :mod:`rsca.gymnasium` — run an episode, or the forward–backward sweep, on any gymnasium env.
+- :mod:`rsca.monitor` — the daemon's per-step telemetry.
+- :mod:`rsca.envs` — the daemon's built-in simulators (gymnasium-exact), e.g. for parity checks.
+- ``python -m rsca.bench`` — round-trip latency beside the raw shared-memory floor;
+  ``python -m rsca serve`` — a daemon in a Python process.
+"""
+
+from __future__ import annotations
+
+from ._errors import DaemonUnavailable, ProtocolError, RscaError, SpecError, Timeout
+from ._rsca import PROTOCOL_VERSION, Reply
+from ._client import Client, default_instance
+from ._daemon import Daemon, serving, services
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PROTOCOL_VERSION",
+    "Client",
+    "Daemon",
+    "DaemonUnavailable",
+    "ProtocolError",
+    "Reply",
+    "RscaError",
+    "SpecError",
+    "Timeout",
+    "default_instance",
+    "serving",
+    "services",
+]

@@ -1,0 +1,228 @@
+"""``rsca.Client``: one session of one simulator with the rsca daemon."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any, Callable
+
+from . import _rsca
+from ._errors import SpecError
+from ._spaces import TASKS, action_of, l_layer_of, obs_dim_of, task_for_env
+
+__all__ = ["Client", "default_instance"]
+
+_WAITS = ("spin", "block", "hybrid")
+
+
+def default_instance() -> str:
+    """The instance clients and daemons use when none is given: ``$RSCA_INSTANCE`` or
+    ``"default"``."""
+    return os.environ.get("RSCA_INSTANCE") or _rsca.DEFAULT_INSTANCE
+
+
+def _gate_of(gate: Any) -> dict[str, Any] | None:
+    if gate is None:
+        return None
+    if isinstance(gate, str):
+        return {"kind": gate}
+    if not isinstance(gate, dict):
+        raise SpecError("gate must be a gate kind name or a dict of GateConfig fields")
+    gate = dict(gate)
+    # JSON has no infinity; the default θ_shock is +inf (A-RSCA off).
+    if "theta_shock" in gate and math.isinf(gate["theta_shock"]) and gate["theta_shock"] > 0:
+        del gate["theta_shock"]
+    return gate
+
+
+def build_spec(
+    obs_space: Any,
+    action_space: Any,
+    *,
+    task: str | None = None,
+    gate: Any = None,
+    planner: dict[str, Any] | None = None,
+    l_layer: Any = "client",
+    seed: int = 0,
+    name: str | None = None,
+    model_group: str | None = None,
+    deadline_us: int | None = None,
+    warmup_steps: int = 1000,
+    train_every: int = 10,
+    replay_capacity: int = 10_000,
+    obs_noise: float = 0.0,
+    inline_training: bool = False,
+) -> dict[str, Any]:
+    """The session spec (``rsca_ipc::SessionSpec`` as JSON) for these arguments; see
+    :class:`Client` for their meaning."""
+    obs_dim = obs_dim_of(obs_space)
+    action = action_of(action_space)
+    if task is None:
+        task = "learned"
+    if task not in TASKS:
+        raise SpecError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
+    spec: dict[str, Any] = {
+        "obs_dim": obs_dim,
+        "action": action,
+        "task": task,
+        "l_layer": l_layer_of(l_layer, obs_dim, action),
+        "seed": int(seed),
+        "name": name,
+        "model_group": model_group,
+        "deadline_us": None if deadline_us is None else int(deadline_us),
+        "warmup_steps": int(warmup_steps),
+        "train_every": int(train_every),
+        "replay_capacity": int(replay_capacity),
+        "obs_noise": float(obs_noise),
+        "inline_training": bool(inline_training),
+    }
+    g = _gate_of(gate)
+    if g is not None:
+        spec["gate"] = g
+    if planner is not None:
+        spec["planner"] = dict(planner)
+    return spec
+
+
+class Client(_rsca._Client):
+    """One session with the rsca daemon: observations in, gated actions out.
+
+    ``Client(obs_space, action_space, task=…, gate=…, l_layer=…, …)`` announces the session to
+    the daemon serving ``instance`` and waits for its answer (``DaemonUnavailable`` if none
+    serves it, within ``timeout``). Then, per episode::
+
+        a = client.reset(obs)                 # first action
+        obs, r, term, trunc, _ = env.step(a)
+        a = client.step(obs, r, term, trunc)  # next action, None when the episode ended
+
+    Actions are ``int`` for ``Discrete`` spaces and float32 arrays for ``Box``. Observations
+    are 1-D float32 (read in place) or float64 (cast once) arrays, or sequences of numbers;
+    a wrong shape, dtype or a non-finite value raises :class:`rsca.SpecError` before anything
+    is sent. ``client.last`` holds the last reply: ``mode`` (``"fast"``/``"slow"``), ``alpha``,
+    ``uncertainty``, timings, ``round_trip_us``. The GIL is released while a reply is awaited.
+
+    Args:
+        obs_space: a gymnasium ``Box`` (1-D), a shape tuple or the observation length.
+        action_space: a gymnasium ``Discrete``/``Box``, an int n, or ``(low, high)``.
+        task: the planner's reward: ``cartpole``, ``acrobot``, ``mountaincar``, ``pendulum``,
+            ``hopper``, ``ant`` or ``learned`` (default).
+        gate: a gate kind (``"rsca"``, ``"schmitt"``, ``"always_fast"``, ``"always_slow"``,
+            ``"random"``, ``"frozen"``) or a dict of gate fields (``beta``, ``tau``, ``k``,
+            ``selection``, …); defaults are SPEC.md's (β 0.9, τ 0.5, k 10).
+        planner: CEM fields (``samples``, ``elites``, ``iterations``, ``horizon``, …).
+        l_layer: ``"client"`` (you pass ``action=`` with every reset/step: your policy's
+            action for that observation), a callable ``policy(obs) -> action`` (called for
+            you), or a linear policy ``(weights, bias)`` that the daemon evaluates.
+        seed: the session's random streams.
+        name: a label for monitors and checkpoints.
+        model_group: sessions with the same group share one ensemble.
+        deadline_us: per-step time budget inside the daemon.
+        warmup_steps: transitions the L-layer acts alone before the ensemble's first fit.
+        train_every: online ensemble update every this many steps.
+        replay_capacity: the session's replay buffer.
+        obs_noise: std of noise on the ensemble's inputs.
+        inline_training: train inside the step (deterministic decisions, slower steps).
+        instance: the daemon instance (default ``$RSCA_INSTANCE`` or ``"default"``).
+        wait: how to wait for replies: ``"spin"``, ``"block"`` or ``"hybrid"`` (default:
+            spin ``spin_us`` µs, then block).
+        spin_us: the hybrid wait's spin phase.
+        timeout: the longest wait for any reply, seconds.
+    """
+
+    _policy: Callable[[Any], Any] | None
+
+    def __new__(
+        cls,
+        obs_space: Any,
+        action_space: Any,
+        *,
+        task: str | None = None,
+        gate: Any = None,
+        planner: dict[str, Any] | None = None,
+        l_layer: Any = "client",
+        seed: int = 0,
+        name: str | None = None,
+        model_group: str | None = None,
+        deadline_us: int | None = None,
+        warmup_steps: int = 1000,
+        train_every: int = 10,
+        replay_capacity: int = 10_000,
+        obs_noise: float = 0.0,
+        inline_training: bool = False,
+        instance: str | None = None,
+        wait: str = "hybrid",
+        spin_us: int = 20,
+        timeout: float = 5.0,
+    ) -> Client:
+        spec = build_spec(
+            obs_space,
+            action_space,
+            task=task,
+            gate=gate,
+            planner=planner,
+            l_layer=l_layer,
+            seed=seed,
+            name=name,
+            model_group=model_group,
+            deadline_us=deadline_us,
+            warmup_steps=warmup_steps,
+            train_every=train_every,
+            replay_capacity=replay_capacity,
+            obs_noise=obs_noise,
+            inline_training=inline_training,
+        )
+        if wait not in _WAITS:
+            raise SpecError(f"wait must be one of {_WAITS}, got {wait!r}")
+        if callable(l_layer) and cls is Client:
+            cls = _PolicyClient
+        self = super().__new__(
+            cls,
+            json.dumps(spec),
+            instance or default_instance(),
+            wait,
+            int(spin_us),
+            float(timeout),
+        )
+        self._policy = l_layer if callable(l_layer) else None
+        return self
+
+    @classmethod
+    def for_env(cls, env: Any, **kw: Any) -> Client:
+        """A client for a gymnasium env: its observation and action spaces, and the planning
+        task guessed from its id (``CartPole-v1`` → ``cartpole``, ``Hopper-v5`` → ``hopper``,
+        anything unknown → ``learned``). Keyword arguments are :class:`Client`'s."""
+        kw.setdefault("task", task_for_env(env))
+        return cls(env.observation_space, env.action_space, **kw)
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self.closed else "open"
+        return f"<rsca.Client {state} instance={self.instance!r} session={self.session_id[:8]}>"
+
+
+class _PolicyClient(Client):
+    """A client whose L-layer is a Python callable: its action is computed and sent for you."""
+
+    def reset(self, obs: Any, action: Any = None) -> Any:  # type: ignore[override]
+        if action is None:
+            action = self._policy(obs)  # type: ignore[misc]
+        return super().reset(obs, action)
+
+    def step(  # type: ignore[override]
+        self,
+        obs: Any,
+        reward: float,
+        terminated: bool = False,
+        truncated: bool = False,
+        action: Any = None,
+        difficulty: float | None = None,
+    ) -> Any:
+        if action is None and not (terminated or truncated):
+            action = self._policy(obs)  # type: ignore[misc]
+        return super().step(obs, reward, terminated, truncated, action, difficulty)

@@ -1,0 +1,73 @@
+//! `_Monitor`: the daemon's telemetry records (one per step per session) for `rsca.monitor`.
+
+use std::time::{Duration, Instant};
+
+use pyo3::prelude::*;
+use rsca_ipc::{TelemetryRecord, TelemetrySubscriber};
+
+use crate::errors::{RscaError, spec_error};
+
+/// One record as a tuple: (session, step, alpha, uncertainty, slow, latency_us, difficulty,
+/// deadline_missed).
+pub type RecordTuple = (String, u64, f64, f64, bool, f32, f32, bool);
+
+fn tuple(r: &TelemetryRecord) -> RecordTuple {
+    (
+        r.session_id().to_string(),
+        r.step,
+        r.alpha,
+        r.uncertainty,
+        r.mode == 1,
+        r.latency_us,
+        r.difficulty,
+        r.deadline_missed != 0,
+    )
+}
+
+/// A subscription to an instance's telemetry (the Rust half of `rsca.monitor.Monitor`).
+#[pyclass(module = "rsca._rsca", name = "_Monitor")]
+pub struct PyMonitor {
+    sub: TelemetrySubscriber,
+}
+
+#[pymethods]
+impl PyMonitor {
+    /// Subscribes to `instance`'s telemetry (works before the daemon starts).
+    #[new]
+    fn new(instance: &str) -> PyResult<Self> {
+        let sub = TelemetrySubscriber::new(instance).map_err(|e| match e {
+            rsca_ipc::TelemetryError::Instance(e) => spec_error(e.to_string()),
+            e => RscaError::new_err(e.to_string()),
+        })?;
+        Ok(PyMonitor { sub })
+    }
+
+    /// Returns up to `max` pending records; waits up to `timeout` seconds (GIL released) for
+    /// the first one. An empty list means none arrived in time.
+    #[pyo3(signature = (max = 1024, timeout = 0.0))]
+    fn poll(&self, py: Python<'_>, max: usize, timeout: f64) -> PyResult<Vec<RecordTuple>> {
+        if !(timeout.is_finite() && (0.0..=3600.0).contains(&timeout)) {
+            return Err(spec_error(format!(
+                "timeout must be in [0, 3600] s, got {timeout}"
+            )));
+        }
+        let sub = &self.sub;
+        py.detach(|| {
+            let until = Instant::now() + Duration::from_secs_f64(timeout);
+            let mut out = Vec::new();
+            loop {
+                while out.len() < max {
+                    match sub.try_recv() {
+                        Ok(Some(r)) => out.push(tuple(&r)),
+                        Ok(None) => break,
+                        Err(e) => return Err(RscaError::new_err(e.to_string())),
+                    }
+                }
+                if !out.is_empty() || Instant::now() >= until {
+                    return Ok(out);
+                }
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        })
+    }
+}
