@@ -19,10 +19,10 @@ ensemble that the daemon keeps learning online.
 
 from __future__ import annotations
 
+from ._client import Client, default_instance
+from ._daemon import Daemon, services, serving
 from ._errors import DaemonUnavailable, ProtocolError, RscaError, SpecError, Timeout
 from ._rsca import PROTOCOL_VERSION, Reply
-from ._client import Client, default_instance
-from ._daemon import Daemon, serving, services
 
 __version__ = "0.1.0"
 
@@ -37,6 +37,6 @@ __all__ = [
     "SpecError",
     "Timeout",
     "default_instance",
-    "serving",
     "services",
+    "serving",
 ]

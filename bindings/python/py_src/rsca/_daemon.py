@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import atexit
+import contextlib
 import json
 import time
 import weakref
@@ -12,7 +13,7 @@ from . import _rsca
 from ._client import default_instance
 from ._errors import DaemonUnavailable, SpecError
 
-__all__ = ["Daemon", "serving", "services"]
+__all__ = ["Daemon", "services", "serving"]
 
 _hosted: weakref.WeakSet[Daemon] = weakref.WeakSet()
 
@@ -123,7 +124,5 @@ def services(instance: str) -> list[str]:
 @atexit.register
 def _stop_hosted() -> None:
     for d in list(_hosted):
-        try:
+        with contextlib.suppress(Exception):  # best effort at exit
             d.stop()
-        except Exception:  # noqa: BLE001 - best effort at exit
-            pass

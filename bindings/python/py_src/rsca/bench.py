@@ -1,0 +1,133 @@
+"""``python -m rsca.bench``: the Python client's round trip through the daemon beside the raw
+shared-memory floor, measured in the same run.
+
+For each wait strategy (spin, block, hybrid) a daemon is hosted in this process with the same
+session wait, one client (17 float32 up, Box(6) down, always-fast gate, a linear L-layer kept
+in its warm-up so only the L-layer runs) times ``Client.step`` with ``time.perf_counter_ns``;
+beside it, the same sizes over bare iceoryx2 publish-subscribe + events: Python → Rust (one
+Rust call per round trip from this Python loop, a pong thread in Rust) and Rust ↔ Rust (both
+loops in Rust). ``--json`` prints one object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from . import _rsca
+from ._client import Client
+from ._daemon import Daemon
+
+OBS, ACT = 17, 6
+WARMUP = 2000
+
+
+def _quantiles(ns: list[int]) -> dict[str, float]:
+    us = np.asarray(ns, dtype=np.float64) / 1e3
+    return {
+        "n": int(us.size),
+        "p50_us": float(np.percentile(us, 50)),
+        "p99_us": float(np.percentile(us, 99)),
+        "p999_us": float(np.percentile(us, 99.9)),
+        "max_us": float(us.max()),
+    }
+
+
+def client_round_trips(n: int, wait: str) -> dict[str, float]:
+    """``Client.step`` round trips through a hosted daemon (session wait = ``wait``)."""
+    inst = _rsca.random_instance("pb")
+    with Daemon(inst, telemetry=False, session_wait=wait):
+        weights = np.zeros((ACT, OBS), np.float32)
+        with Client(
+            OBS,
+            ([-1.0] * ACT, [1.0] * ACT),
+            gate="always_fast",
+            l_layer=(weights, np.zeros(ACT)),
+            warmup_steps=1_000_000,
+            instance=inst,
+            wait=wait,
+        ) as c:
+            obs = np.full(OBS, 0.25, np.float32)
+            c.reset(obs)
+            step = c.step
+            clock = time.perf_counter_ns
+            ns = []
+            for i in range(WARMUP + n):
+                obs[0] = i
+                t = clock()
+                step(obs, 1.0)
+                dt = clock() - t
+                if i >= WARMUP:
+                    ns.append(dt)
+    return _quantiles(ns)
+
+
+def raw_python(n: int, wait: str) -> dict[str, float]:
+    """Bare iceoryx2 round trips driven one per call from this Python loop."""
+    p = _rsca._RawPing(_rsca.random_instance("pr"), wait)
+    try:
+        rt = p.round_trip
+        clock = time.perf_counter_ns
+        ns = []
+        for i in range(WARMUP + n):
+            t = clock()
+            rt()
+            dt = clock() - t
+            if i >= WARMUP:
+                ns.append(dt)
+    finally:
+        p.close()
+    return _quantiles(ns)
+
+
+def raw_rust(n: int, wait: str) -> dict[str, Any]:
+    """Bare iceoryx2 round trips, both loops in Rust."""
+    return dict(_rsca.raw_ping_pong(_rsca.random_instance("rr"), n, wait))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m rsca.bench", description=__doc__.split("\n")[0])
+    ap.add_argument("-n", type=int, default=20_000, help="round trips per measurement")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--waits", default="spin,block,hybrid", help="comma-separated strategies")
+    a = ap.parse_args(argv)
+    result: dict[str, Any] = {}
+    for wait in a.waits.split(","):
+        client = client_round_trips(a.n, wait)
+        raw_py = raw_python(a.n, wait)
+        raw_rs = raw_rust(a.n, wait)
+        result[wait] = {
+            **client,
+            "raw_python_p50_us": raw_py["p50_us"],
+            "raw_python_p99_us": raw_py["p99_us"],
+            "raw_rust_p50_us": raw_rs["p50_us"],
+            "raw_rust_p99_us": raw_rs["p99_us"],
+            "ratio_to_raw_python": client["p50_us"] / raw_py["p50_us"],
+        }
+    if a.json:
+        print(json.dumps(result))
+        return 0
+    print(
+        f"{'wait':7} {'p50 µs':>8} {'p99 µs':>8} {'p99.9 µs':>9} {'raw py p50':>11} "
+        f"{'raw py p99':>11} {'raw rs p50':>11} {'ratio':>6}"
+    )
+    for wait, r in result.items():
+        print(
+            f"{wait:7} {r['p50_us']:8.2f} {r['p99_us']:8.2f} {r['p999_us']:9.2f} "
+            f"{r['raw_python_p50_us']:11.2f} {r['raw_python_p99_us']:11.2f} "
+            f"{r['raw_rust_p50_us']:11.2f} {r['ratio_to_raw_python']:6.2f}"
+        )
+    print(
+        "(Client.step through a hosted daemon, always-fast gate; raw: bare iceoryx2, same "
+        "sizes, 17 floats up, 6 down; ratio: client p50 / raw Python→Rust p50)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

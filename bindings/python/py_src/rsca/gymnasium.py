@@ -1,0 +1,338 @@
+"""``rsca.gymnasium``: run an episode, or the paper's forward–backward sweep, on any gymnasium
+env through the rsca daemon.
+
+:func:`run_episode` plays one episode with a :class:`rsca.Client` and records every decision
+(mode, α, U, latency). :func:`sweep` runs the sweep protocol of ``rsca sweep`` (difficulty
+rising level by level from nominal to max, then falling back; E episodes per level and phase)
+for one or more seeds, each seed one session; the session's own warm-up at the nominal level
+plays the part of pre-training. Its records go to rsca-lab's aggregation and result files —
+``config.toml``, ``levels.csv``, ``summary.json``, ``timing.json`` and the PNG plots (the
+hysteresis loop among them) — the same metrics code as ``rsca sweep``.
+
+Differences from ``rsca sweep``, by construction: the L-layer is the client's (or a linear
+one), not one distilled from CEM; there is no pre-training report; the activation is the share
+of decisions the planner executed (the daemon reports the executed mode).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import _rsca
+from ._client import Client
+from ._errors import SpecError
+
+__all__ = ["Episode", "SweepResult", "run_episode", "sweep"]
+
+
+@dataclass
+class Episode:
+    """One episode's outcome and its per-decision records (``modes[i]`` is 1 for Slow Mode)."""
+
+    ret: float = 0.0
+    steps: int = 0
+    terminated: bool = False
+    truncated: bool = False
+    modes: list[int] = field(default_factory=list)
+    alphas: list[float] = field(default_factory=list)
+    alpha_raws: list[float] = field(default_factory=list)
+    uncertainties: list[float] = field(default_factory=list)
+    round_trip_us: list[float] = field(default_factory=list)
+    total_us: list[float] = field(default_factory=list)
+    plan_us: list[float] = field(default_factory=list)
+    deadline_misses: int = 0
+
+    @property
+    def slow_share(self) -> float:
+        """Fraction of decisions in Slow Mode."""
+        return sum(self.modes) / max(len(self.modes), 1)
+
+    @property
+    def switches(self) -> int:
+        """Mode changes within the episode (chatter)."""
+        return sum(1 for a, b in zip(self.modes, self.modes[1:]) if a != b)
+
+
+def _record(ep: Episode, client: Client) -> None:
+    last = client.last
+    if last is None or last.done:
+        return
+    ep.modes.append(1 if last.mode == "slow" else 0)
+    ep.alphas.append(last.alpha)
+    ep.alpha_raws.append(last.alpha_raw)
+    ep.uncertainties.append(last.uncertainty)
+    ep.round_trip_us.append(last.round_trip_us)
+    ep.total_us.append(last.total_us)
+    if last.mode == "slow":
+        ep.plan_us.append(last.plan_us)
+    ep.deadline_misses += int(last.deadline_missed)
+
+
+def run_episode(
+    env: Any,
+    client: Client,
+    *,
+    seed: int | None = None,
+    max_steps: int | None = None,
+    difficulty: float | None = None,
+    policy: Callable[[Any], Any] | None = None,
+    on_step: Callable[[int, Episode], None] | None = None,
+) -> Episode:
+    """Plays one episode of ``env`` with the actions ``client`` returns.
+
+    ``seed`` goes to ``env.reset``; ``max_steps`` truncates the episode (sent to the daemon as
+    a truncation); ``difficulty`` tags every transition; ``policy(obs)`` is your L-layer's
+    action, sent with every observation (needed when the client's L-layer is ``"client"``
+    and not a callable given to the client); ``on_step(t, episode)`` runs after each step
+    (e.g. to shift the difficulty mid-episode).
+    """
+    obs, _ = env.reset(seed=seed)
+    ep = Episode()
+    action = client.reset(obs, None if policy is None else policy(obs))
+    _record(ep, client)
+    while True:
+        obs, reward, terminated, truncated, _ = env.step(action)
+        ep.ret += float(reward)
+        ep.steps += 1
+        if max_steps is not None and ep.steps >= max_steps:
+            truncated = True
+        final = bool(terminated or truncated)
+        own = None if (policy is None or final) else policy(obs)
+        action = client.step(obs, float(reward), bool(terminated), bool(truncated), own, difficulty)
+        if final:
+            ep.terminated, ep.truncated = bool(terminated), bool(truncated)
+            return ep
+        _record(ep, client)
+        if on_step is not None:
+            on_step(ep.steps, ep)
+
+
+@dataclass
+class SweepResult:
+    """A finished sweep: the parsed ``summary.json``, the files written, the raw records."""
+
+    summary: dict[str, Any]
+    files: list[str]
+    records: dict[str, Any]
+
+
+def _warm_up(
+    env: Any,
+    client: Client,
+    level: float,
+    steps: int,
+    seed: int,
+    max_steps: int | None,
+    policy: Callable[[Any], Any] | None,
+    patience: float,
+) -> int:
+    """Episodes at the nominal level until the session's ensemble is fitted (U > 0 appears
+    once the warm-up fit is in), bounded by ``patience`` seconds after ``steps`` transitions."""
+    done = 0
+    i = 0
+    started = None
+    while True:
+        ep = run_episode(
+            env,
+            client,
+            seed=seed + 1_000_000 + i,
+            max_steps=max_steps,
+            difficulty=level,
+            policy=policy,
+        )
+        i += 1
+        done += ep.steps
+        if done >= steps:
+            if ep.uncertainties and ep.uncertainties[-1] > 0:
+                return done
+            started = started or time.monotonic()
+            if time.monotonic() - started > patience:
+                raise SpecError(
+                    f"the session's ensemble was not fitted {patience} s after its warm-up"
+                )
+
+
+def sweep(
+    env: Any,
+    levels: Sequence[float],
+    *,
+    setter: Callable[[float], None] | None = None,
+    seeds: Sequence[int] = (0,),
+    episodes_per_level: int = 3,
+    max_episode_steps: int | None = None,
+    failure_threshold: float | None = None,
+    policy: Callable[[Any], Any] | None = None,
+    out: str | Path | None = None,
+    env_id: str | None = None,
+    compare_full_ensemble: bool = False,
+    keep_trace: bool = True,
+    warmup_patience: float = 60.0,
+    progress: Callable[[str], None] | None = None,
+    **client_kw: Any,
+) -> SweepResult:
+    """The forward–backward sweep on ``env`` through the daemon; writes ``out`` like
+    ``rsca sweep`` and returns its summary.
+
+    Args:
+        env: a gymnasium env (one instance, reused by every seed).
+        levels: ascending difficulty levels, the first one nominal.
+        setter: ``setter(level)`` shifts ``env`` (default: :func:`rsca.shift.for_env`).
+        seeds: one session per seed (the client's ``seed``; episodes reset with
+            ``seed * 100_000 + i``).
+        episodes_per_level: E, per level and phase.
+        max_episode_steps: cap per episode (default: the env's own limit).
+        failure_threshold: an episode with a lower return failed (default: none).
+        policy: your L-layer ``policy(obs)`` when the client's L-layer is ``"client"``.
+        out: the run directory (default: ``results/<env id>-python``).
+        env_id: the name in the files (default ``env.spec.id``).
+        compare_full_ensemble: also run each seed with the always-slow gate (compute savings,
+            return ratio), at the cost of a planner call per step.
+        keep_trace: keep the first seed's α trace (``alpha_trace.png``).
+        warmup_patience: seconds to wait for the warm-up fit.
+        progress: called with a line of text after each level.
+        **client_kw: :class:`rsca.Client` arguments (``gate``, ``l_layer``, ``task``,
+            ``warmup_steps``, ``instance``, …).
+    """
+    from . import shift
+
+    levels = [float(x) for x in levels]
+    if not levels or any(not b > a for a, b in zip(levels, levels[1:])):
+        raise SpecError("levels must be non-empty and strictly ascending")
+    if episodes_per_level < 1:
+        raise SpecError("episodes_per_level must be >= 1")
+    setter = setter or shift.for_env(env)
+    env_id = env_id or getattr(getattr(env, "spec", None), "id", None) or type(env).__name__
+    out = Path(out) if out is not None else Path("results") / f"{env_id}-python"
+    warmup = int(client_kw.get("warmup_steps", 1000))
+    schedule = [("load", lv) for lv in levels] + [("unload", lv) for lv in reversed(levels)]
+    t_start = time.monotonic()
+
+    def one_run(seed: int, gate: Any, trace: bool) -> dict[str, Any]:
+        kw = dict(client_kw)
+        if gate is not None:
+            kw["gate"] = gate
+        kw.setdefault("timeout", 30.0)
+        run: dict[str, Any] = {
+            "levels": [],
+            "h_calls": 0,
+            "decisions": 0,
+            "trace": None,
+            "plan_us": [],
+            "step_us": [],
+        }
+        tr = {"alpha": [], "alpha_raw": [], "uncertainty": [], "slow": [], "level_index": []}
+        tags: collections.deque[float] = collections.deque(
+            maxlen=int(kw.get("replay_capacity", 10_000))
+        )
+        with Client.for_env(env, seed=seed, **kw) as client:
+            setter(levels[0])
+            _warm_up(
+                env, client, levels[0], warmup, seed, max_episode_steps, policy, warmup_patience
+            )
+            episode_index = 0
+            for li, (phase, level) in enumerate(schedule):
+                setter(level)
+                rec = {
+                    "phase": phase,
+                    "level": level,
+                    "episodes": [],
+                    "u_sum": 0.0,
+                    "alpha_sum": 0.0,
+                    "decisions": 0,
+                    "buffer_mean_difficulty": None,
+                }
+                for _ in range(episodes_per_level):
+                    ep = run_episode(
+                        env,
+                        client,
+                        seed=seed * 100_000 + episode_index,
+                        max_steps=max_episode_steps,
+                        difficulty=level,
+                        policy=policy,
+                    )
+                    episode_index += 1
+                    slow = sum(ep.modes)
+                    rec["episodes"].append(
+                        {
+                            "ret": ep.ret,
+                            "steps": ep.steps,
+                            "switches": ep.switches,
+                            "slow_proposed": slow,
+                            "slow_executed": slow,
+                        }
+                    )
+                    rec["u_sum"] += float(sum(ep.uncertainties))
+                    rec["alpha_sum"] += float(sum(ep.alphas))
+                    rec["decisions"] += len(ep.modes)
+                    run["h_calls"] += slow
+                    run["decisions"] += len(ep.modes)
+                    run["plan_us"] += ep.plan_us
+                    run["step_us"] += ep.total_us
+                    tags.extend([level] * ep.steps)
+                    if trace:
+                        tr["alpha"] += ep.alphas
+                        tr["alpha_raw"] += ep.alpha_raws
+                        tr["uncertainty"] += ep.uncertainties
+                        tr["slow"] += ep.modes
+                        tr["level_index"] += [li] * len(ep.modes)
+                rec["buffer_mean_difficulty"] = float(np.mean(tags)) if tags else None
+                run["levels"].append(rec)
+                if progress is not None:
+                    act = sum(e["slow_executed"] for e in rec["episodes"]) / max(
+                        rec["decisions"], 1
+                    )
+                    ret = np.mean([e["ret"] for e in rec["episodes"]])
+                    progress(
+                        f"seed {seed} {phase:6} level {level:g}: activation {act:.3f}, "
+                        f"return {ret:.1f}"
+                    )
+        if trace:
+            run["trace"] = tr
+        return run
+
+    gate_kind = client_kw.get("gate")
+    main = [one_run(s, None, keep_trace and i == 0) for i, s in enumerate(seeds)]
+    full = None
+    if compare_full_ensemble:
+        full = [one_run(s, "always_slow", False) for s in seeds]
+    gate_cfg: dict[str, Any] = {}
+    if isinstance(gate_kind, str):
+        gate_cfg = {"kind": gate_kind}
+    elif isinstance(gate_kind, dict):
+        gate_cfg = {
+            k: v for k, v in gate_kind.items() if not (k == "theta_shock" and math.isinf(v))
+        }
+    agent: dict[str, Any] = {"gate": gate_cfg}
+    for k in ("replay_capacity", "obs_noise", "train_every", "warmup_steps", "seed"):
+        if k in client_kw:
+            agent[k] = client_kw[k]
+    config: dict[str, Any] = {
+        "env": env_id,
+        "seeds": len(seeds),
+        "first_seed": int(seeds[0]) if seeds else 0,
+        "levels": levels,
+        "episodes_per_level": episodes_per_level,
+        "max_episode_steps": max_episode_steps,
+        "failure_threshold": failure_threshold,
+        "compare_full_ensemble": compare_full_ensemble,
+        "pretrain": {"transitions": 0},
+        "agent": agent,
+    }
+    payload = {
+        "config": config,
+        "levels": levels,
+        "main": main,
+        "full": full,
+        "wall_seconds": time.monotonic() - t_start,
+    }
+    text, files = _rsca.write_sweep(json.dumps(payload), str(out))
+    return SweepResult(summary=json.loads(text), files=list(files), records=payload)
