@@ -186,7 +186,7 @@ def test_killed_daemon_mid_episode_is_an_error_not_a_hang(instance: str) -> None
         obs, _ = env.reset(seed=0)
         a = c.reset(obs)
         for _ in range(20):
-            obs, r, term, trunc, _ = env.step(a)
+            obs, r, _, _, _ = env.step(a)
             a = c.step(obs, r, False, False)
         proc.kill()
         proc.wait(timeout=10)
@@ -239,9 +239,19 @@ def test_python_keeps_its_signal_handlers(daemon: rsca.Daemon) -> None:
 def test_the_gil_is_released_while_waiting(daemon: rsca.Daemon) -> None:
     """A slow decision (always-slow gate, a large CEM) leaves other Python threads running."""
     planner = {"samples": 2000, "elites": 50, "iterations": 4, "horizon": 60}
-    with rsca.Client(4, 2, task="cartpole", l_layer=(W, B), gate="always_slow",
-                     planner=planner, warmup_steps=30, inline_training=True,
-                     instance=daemon.instance, wait="block", timeout=60.0) as c:
+    with rsca.Client(
+        4,
+        2,
+        task="cartpole",
+        l_layer=(W, B),
+        gate="always_slow",
+        planner=planner,
+        warmup_steps=30,
+        inline_training=True,
+        instance=daemon.instance,
+        wait="block",
+        timeout=60.0,
+    ) as c:
         env = gym.make("CartPole-v1")
         obs, _ = env.reset(seed=0)
         a = c.reset(obs)

@@ -86,7 +86,7 @@ def test_matches_gymnasium_for_500_steps_with_a_difficulty_change(env_id: str) -
 @pytest.mark.parametrize("env_id", sorted(CASES))
 def test_the_difficulty_change_is_felt(env_id: str) -> None:
     """The knob changes gymnasium's trajectory: a change on one side only breaks the parity."""
-    level, gym_set = CASES[env_id]
+    level = CASES[env_id][0]
     genv = gym.make(env_id)
     renv = rsca.envs.make(env_id)
     genv.reset(seed=3)

@@ -1,0 +1,139 @@
+"""MuJoCo Hopper-v5 and pybullet's cart-pole through the daemon: after a gravity shift the
+gate leaves Fast Mode; and a whole Python sweep written by rsca-lab's results code.
+
+The runs are deterministic: MuJoCo and pybullet are, the L-layers' noise is seeded, and the
+sessions train inline (``inline_training``: the ensemble's warm-up fit and online updates run
+inside the steps, so decisions depend on the messages alone). The gate (β 0.5, threshold
+selection) and τ sit well above the nominal U (Hopper: max 0.39 vs τ 1.0; cart-pole: max 0.11
+vs τ 0.3), and the shifted regimes make the controllers fail (the hopper buckles under 5 g,
+the pole falls at 2.5 g), which takes the states where the ensemble has never been.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import rsca
+import rsca.gymnasium as rg
+from rsca import shift
+from rsca.bullet import CartPoleBullet
+
+
+def warm_up(env, client, steps, max_steps):
+    done, i = 0, 0
+    while done < steps:
+        done += rg.run_episode(env, client, seed=i, max_steps=max_steps).steps
+        i += 1
+
+
+def modes(env, client, episodes, max_steps):
+    out = []
+    for k in range(episodes):
+        out += rg.run_episode(env, client, seed=1000 + k, max_steps=max_steps).modes
+    return out
+
+
+def test_hopper_gate_leaves_fast_mode_after_a_gravity_shift(daemon: rsca.Daemon) -> None:
+    env = gym.make("Hopper-v5", terminate_when_unhealthy=False)
+    rng = np.random.default_rng(0)
+
+    def stand(obs):  # PD on the three joints toward straight legs, plus exploration noise
+        a = -1.0 * obs[2:5] - 0.1 * obs[8:11] + rng.normal(0, 0.1, 3)
+        return np.clip(a, -1, 1).astype(np.float32)
+
+    with rsca.Client.for_env(
+        env,
+        instance=daemon.instance,
+        l_layer=stand,
+        seed=1,
+        warmup_steps=600,
+        inline_training=True,
+        timeout=60.0,
+        gate={"beta": 0.5, "tau": 1.0, "selection": "threshold"},
+    ) as c:
+        assert json.loads(c.spec_json)["task"] == "hopper"
+        warm_up(env, c, 600, 120)
+        nominal = modes(env, c, 3, 120)
+        shift.set_mujoco_gravity(env, 50.0)
+        shifted = modes(env, c, 3, 120)
+    assert len(nominal) == 360 and sum(nominal) == 0
+    assert sum(shifted) >= 20, f"{sum(shifted)} Slow-Mode decisions of {len(shifted)}"
+
+
+def test_pybullet_cartpole_gate_leaves_fast_mode_after_a_gravity_shift(
+    daemon: rsca.Daemon,
+) -> None:
+    env = CartPoleBullet()
+    rng = np.random.default_rng(0)
+    k = np.array([0.5, 1.0, 15.0, 2.0])
+
+    def balance(obs):
+        return np.array([k @ obs + rng.normal(0, 0.5)], np.float32)
+
+    try:
+        with rsca.Client(
+            env.observation_space,
+            env.action_space,
+            task="cartpole",
+            l_layer=balance,
+            seed=1,
+            warmup_steps=1000,
+            inline_training=True,
+            gate={"beta": 0.5, "tau": 0.3, "selection": "threshold"},
+            instance=daemon.instance,
+            timeout=60.0,
+        ) as c:
+            warm_up(env, c, 1000, 300)
+            nominal = modes(env, c, 4, 300)
+            shift.set_pybullet_gravity(25.0, physics_client=env.physics_client)
+            shifted = modes(env, c, 4, 300)
+    finally:
+        env.close()
+    assert len(nominal) > 1000 and sum(nominal) == 0
+    assert sum(shifted) >= 10, f"{sum(shifted)} Slow-Mode decisions of {len(shifted)}"
+
+
+def test_python_sweep_writes_rsca_sweep_files(daemon: rsca.Daemon, tmp_path: Path) -> None:
+    env = gym.make("CartPole-v1")
+    w = np.array([[0.0, -0.1, -1.0, -0.5], [0.0, 0.1, 1.0, 0.5]], np.float32)
+    levels = [9.8, 12.0, 15.0]
+    res = rg.sweep(
+        env,
+        levels,
+        seeds=[0],
+        episodes_per_level=1,
+        max_episode_steps=60,
+        failure_threshold=50.0,
+        out=tmp_path / "run",
+        instance=daemon.instance,
+        gate={"beta": 0.9},
+        l_layer=(w, np.zeros(2)),
+        warmup_steps=200,
+        inline_training=True,
+    )
+    names = {Path(f).name for f in res.files}
+    assert {
+        "config.toml",
+        "levels.csv",
+        "summary.json",
+        "timing.json",
+        "hysteresis_loop.png",
+        "alpha_trace.png",
+    } <= names
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s == res.summary
+    assert s["env"] == "CartPole-v1" and s["levels"] == levels and s["beta"] == 0.9
+    run = res.records["main"][0]
+    assert [lv["level"] for lv in run["levels"]] == levels + levels[::-1]
+    decisions = sum(lv["decisions"] for lv in run["levels"])
+    assert s["decisions"]["per_seed"] == [decisions] and decisions == 6 * 60
+    slow = sum(e["slow_executed"] for lv in run["levels"] for e in lv["episodes"])
+    assert s["activation_rate"]["per_seed"][0] == slow / decisions
+    rows = (tmp_path / "run" / "levels.csv").read_text().splitlines()
+    assert rows[0].startswith("variant,phase,level,activation_mean") and len(rows) == 7
+    png = (tmp_path / "run" / "hysteresis_loop.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
