@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The project's test command (README "Run the tests"; .ci/run calls exactly this).
-# Formatting and lints first (cheap, and they fail fast), then every test of the workspace.
+# Formatting and lints first (cheap, and they fail fast), then every test of the workspace,
+# then the Python package: a .venv with the pinned test dependencies, the extension built by
+# maturin and installed into it, ruff, and pytest against real gymnasium, MuJoCo and pybullet.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -16,8 +18,59 @@ echo "== cargo clippy (all targets, warnings are errors)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "== cargo test"
 log=$(mktemp)
-trap 'rm -f "$log"' EXIT
+pylog=$(mktemp)
+wheels=$(mktemp -d)
+trap 'rm -rf "$log" "$pylog" "$wheels"' EXIT
+set +e
 cargo test --workspace --locked 2>&1 | tee "$log"
-# One closing line for the whole run (cargo prints one per test binary, the last of which is
-# often an empty doc-test run).
+rust_status=${PIPESTATUS[0]}
+set -e
+
+# The Python package (bindings/python). pybullet has a binary wheel for CPython 3.11 only.
+python_status=0
+echo "== python: .venv, pinned test dependencies, the extension (maturin), ruff, pytest"
+if [ ! -x .venv/bin/python ]; then
+    if ! command -v python3.11 >/dev/null 2>&1; then
+        echo "python3.11 not found: the Python tests need CPython 3.11 with pip and venv" >&2
+        exit 1
+    fi
+    python3.11 -m venv .venv
+fi
+py=.venv/bin/python
+"$py" -m pip install --quiet --disable-pip-version-check -r bindings/python/requirements-test.txt
+# Build the wheel exactly as `pip install ./bindings/python` would (maturin, the workspace's
+# Cargo.lock), then install that wheel; the dev profile (opt-level 2) shares the test build.
+"$py" -m maturin build --locked --strip --quiet -m bindings/python/Cargo.toml -o "$wheels" \
+    --interpreter "$py"
+"$py" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps \
+    "$wheels"/rsca-*.whl
+echo "== ruff"
+if ! .venv/bin/ruff check bindings/python examples/python; then
+    python_status=1
+fi
+if ! .venv/bin/ruff format --check bindings/python examples/python; then
+    python_status=1
+fi
+echo "== pytest"
+set +e
+(cd bindings/python && "../../$py" -m pytest -p no:cacheprovider tests) 2>&1 | tee "$pylog"
+pytest_status=${PIPESTATUS[0]}
+set -e
+if [ "$pytest_status" -ne 0 ]; then
+    python_status=1
+fi
+
+# One closing line per language (cargo prints one per test binary, the last of which is often
+# an empty doc-test run; pytest's own summary line counts errors apart from failures).
 awk '/^test result:/ { p += $4; f += $6 } END { printf "rust: %d passed, %d failed\n", p, f }' "$log"
+summary=$(grep -E '^=+ .*(passed|failed|error).* in [0-9.]+s' "$pylog" | tail -n 1 || true)
+count() { echo "$summary" | grep -oE "[0-9]+ $1" | grep -oE '[0-9]+' || echo 0; }
+py_passed=$(count passed)
+py_failed=$(($(count failed) + $(count 'errors?')))
+if [ -z "$summary" ]; then
+    py_failed=$((py_failed + 1))  # pytest did not get to its summary
+fi
+echo "python: ${py_passed} passed, ${py_failed} failed"
+if [ "$rust_status" -ne 0 ] || [ "$python_status" -ne 0 ] || [ "$py_failed" -ne 0 ]; then
+    exit 1
+fi

@@ -103,7 +103,11 @@ pub fn write_sweep(
 ) -> PyResult<(String, Vec<String>)> {
     let s: PySweep = serde_json::from_str(records_json)
         .map_err(|e| spec_error(format!("sweep records: {e}")))?;
-    if s.levels.is_empty() || s.levels.windows(2).any(|w| !(w[0] < w[1])) {
+    if s.levels.is_empty()
+        || s.levels
+            .windows(2)
+            .any(|w| w[0].partial_cmp(&w[1]) != Some(std::cmp::Ordering::Less))
+    {
         return Err(spec_error(
             "levels must be non-empty and strictly ascending",
         ));

@@ -23,13 +23,6 @@ from rsca import shift
 from rsca.bullet import CartPoleBullet
 
 
-def warm_up(env, client, steps, max_steps):
-    done, i = 0, 0
-    while done < steps:
-        done += rg.run_episode(env, client, seed=i, max_steps=max_steps).steps
-        i += 1
-
-
 def modes(env, client, episodes, max_steps):
     out = []
     for k in range(episodes):
@@ -56,7 +49,7 @@ def test_hopper_gate_leaves_fast_mode_after_a_gravity_shift(daemon: rsca.Daemon)
         gate={"beta": 0.5, "tau": 1.0, "selection": "threshold"},
     ) as c:
         assert json.loads(c.spec_json)["task"] == "hopper"
-        warm_up(env, c, 600, 120)
+        assert rg.warm_up(env, c, 600, max_steps=120) >= 600
         nominal = modes(env, c, 3, 120)
         shift.set_mujoco_gravity(env, 50.0)
         shifted = modes(env, c, 3, 120)
@@ -87,7 +80,7 @@ def test_pybullet_cartpole_gate_leaves_fast_mode_after_a_gravity_shift(
             instance=daemon.instance,
             timeout=60.0,
         ) as c:
-            warm_up(env, c, 1000, 300)
+            assert rg.warm_up(env, c, 1000, max_steps=300) >= 1000
             nominal = modes(env, c, 4, 300)
             shift.set_pybullet_gravity(25.0, physics_client=env.physics_client)
             shifted = modes(env, c, 4, 300)

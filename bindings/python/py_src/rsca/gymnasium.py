@@ -29,9 +29,9 @@ import numpy as np
 
 from . import _rsca
 from ._client import Client
-from ._errors import SpecError
+from ._errors import SpecError, Timeout
 
-__all__ = ["Episode", "SweepResult", "run_episode", "sweep"]
+__all__ = ["Episode", "SweepResult", "run_episode", "sweep", "warm_up"]
 
 
 @dataclass
@@ -125,40 +125,38 @@ class SweepResult:
     records: dict[str, Any]
 
 
-def _warm_up(
+def warm_up(
     env: Any,
     client: Client,
-    level: float,
     steps: int,
-    seed: int,
-    max_steps: int | None,
-    policy: Callable[[Any], Any] | None,
-    patience: float,
+    *,
+    seed: int = 0,
+    max_steps: int | None = None,
+    difficulty: float | None = None,
+    policy: Callable[[Any], Any] | None = None,
+    patience: float = 60.0,
 ) -> int:
-    """Episodes at the nominal level until the session's ensemble is fitted (U > 0 appears
-    once the warm-up fit is in), bounded by ``patience`` seconds after ``steps`` transitions."""
+    """Plays episodes until the session has ``steps`` transitions (its ``warmup_steps``) and
+    its ensemble's first fit is in, i.e. the daemon reports U > 0 (U is 0 while a session
+    warms up; the fit runs on the daemon's trainer thread unless ``inline_training``). Gives up
+    with :class:`rsca.Timeout` ``patience`` seconds after the transitions were collected.
+    Returns the transitions played. Episode ``i`` resets with ``seed + i``."""
     done = 0
     i = 0
-    started = None
+    collected_at = None
     while True:
         ep = run_episode(
-            env,
-            client,
-            seed=seed + 1_000_000 + i,
-            max_steps=max_steps,
-            difficulty=level,
-            policy=policy,
+            env, client, seed=seed + i, max_steps=max_steps, difficulty=difficulty, policy=policy
         )
         i += 1
         done += ep.steps
-        if done >= steps:
-            if ep.uncertainties and ep.uncertainties[-1] > 0:
-                return done
-            started = started or time.monotonic()
-            if time.monotonic() - started > patience:
-                raise SpecError(
-                    f"the session's ensemble was not fitted {patience} s after its warm-up"
-                )
+        if done < steps:
+            continue
+        if ep.uncertainties and ep.uncertainties[-1] > 0:
+            return done
+        collected_at = collected_at or time.monotonic()
+        if time.monotonic() - collected_at > patience:
+            raise Timeout(f"the session's ensemble was not fitted {patience} s after its warm-up")
 
 
 def sweep(
@@ -235,8 +233,15 @@ def sweep(
         )
         with Client.for_env(env, seed=seed, **kw) as client:
             setter(levels[0])
-            _warm_up(
-                env, client, levels[0], warmup, seed, max_episode_steps, policy, warmup_patience
+            warm_up(
+                env,
+                client,
+                warmup,
+                seed=seed * 100_000 + 50_000,
+                max_steps=max_episode_steps,
+                difficulty=levels[0],
+                policy=policy,
+                patience=warmup_patience,
             )
             episode_index = 0
             for li, (phase, level) in enumerate(schedule):
