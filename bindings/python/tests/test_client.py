@@ -298,3 +298,13 @@ def test_telemetry_monitor_sees_every_step(daemon: rsca.Daemon) -> None:
     assert [r.mode for r in mine] == ["fast"] * 101
     assert [r.difficulty for r in mine[1:]] == pytest.approx([9.8 + i for i in range(100)])
     del mon
+
+
+def test_a_step_after_the_episode_ended_is_a_protocol_error(daemon: rsca.Daemon) -> None:
+    with cartpole_client(daemon.instance) as c:
+        c.reset(np.zeros(4))
+        assert c.step(np.zeros(4), 1.0, terminated=True) is None
+        with pytest.raises(rsca.ProtocolError) as e:
+            c.step(np.zeros(4), 1.0)
+        assert e.value.code == "StepBeforeReset"
+        assert c.reset(np.zeros(4)) == expected(np.zeros(4))  # the session goes on
