@@ -18,9 +18,10 @@
 //! Errors become the Python exceptions of `rsca._errors` ([`errors`]).
 //!
 //! iceoryx2 installs its own handlers for SIGINT, SIGTERM, SIGTSTP and other signals the first
-//! time it zeroes a shared-memory segment (process-wide, once). In a Python process that would
-//! turn Ctrl-C into nothing; [`signals::init`] lets iceoryx2 install them at import time and
-//! then restores whatever the process had, so Python keeps its own signal handling.
+//! time its process-wide signal singleton is touched (the hosted daemon's WaitSet does, checking
+//! for termination requests); in a Python process that would turn Ctrl-C into nothing.
+//! [`signals::init`] lets iceoryx2 create the singleton at import time and then restores
+//! whatever the process had, so Python keeps its own signal handling.
 #![deny(missing_docs)]
 
 use pyo3::prelude::*;

@@ -1,14 +1,17 @@
 //! Keeps the Python process's signal handling when iceoryx2 is loaded into it.
 //!
 //! `iceoryx2_bb_posix::signal::SignalHandler` is a lazily created process-wide singleton; the
-//! first time anything touches it (iceoryx2 does, when it zeroes a new shared-memory segment,
-//! i.e. at the first publisher or hello of this process), it installs its own `sigaction`
-//! handlers for SIGINT, SIGTERM, SIGTSTP, SIGUSR1 and others, which only record the signal.
-//! In a Python process that would silence Ctrl-C (no `KeyboardInterrupt`), Jupyter's
-//! interrupt, and any `signal.signal` handler installed earlier. It never installs them again,
-//! so [`init`] creates the singleton at import time and then restores every disposition the
-//! process had. rsca's nodes disable iceoryx2's signal handling, and the hosted daemon's
-//! WaitSet only reads the singleton's flag, so nothing of rsca depends on those handlers.
+//! first time anything touches it, it installs its own `sigaction` handlers for SIGINT,
+//! SIGTERM, SIGTSTP, SIGUSR1 and other signals, which only record the signal. A WaitSet with
+//! termination handling touches it on every wait (the daemon's `Server::wait`, so a daemon
+//! hosted in this process), and iceoryx2 also does when it zeroes a shared-memory segment on
+//! platforms with its advanced signal handling. In a Python process that would silence
+//! Ctrl-C (no `KeyboardInterrupt`), Jupyter's interrupt, and any `signal.signal` handler
+//! installed earlier; checked here: after a hosted `Daemon::run`, SIGINT's handler was
+//! iceoryx2's. The singleton never installs them again, so [`init`] creates it at import time
+//! and then restores every disposition the process had. rsca's nodes disable iceoryx2's
+//! signal handling, and the hosted daemon's WaitSet only reads the singleton's flag (so it
+//! does not react to SIGINT/SIGTERM: Python does, and stops it).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
