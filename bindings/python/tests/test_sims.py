@@ -16,6 +16,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import rsca
 import rsca.gymnasium as rg
@@ -107,6 +108,7 @@ def test_python_sweep_writes_rsca_sweep_files(daemon: rsca.Daemon, tmp_path: Pat
         l_layer=(w, np.zeros(2)),
         warmup_steps=200,
         inline_training=True,
+        compare_full_ensemble=True,
     )
     names = {Path(f).name for f in res.files}
     assert {
@@ -126,7 +128,14 @@ def test_python_sweep_writes_rsca_sweep_files(daemon: rsca.Daemon, tmp_path: Pat
     assert s["decisions"]["per_seed"] == [decisions] and decisions == 6 * 60
     slow = sum(e["slow_executed"] for lv in run["levels"] for e in lv["episodes"])
     assert s["activation_rate"]["per_seed"][0] == slow / decisions
+    # The Full-Ensemble baseline (always-slow gate) plans every decision.
+    full = res.records["full"][0]
+    full_decisions = sum(lv["decisions"] for lv in full["levels"])
+    assert full["h_calls"] == full_decisions > 0
+    assert s["full_ensemble"]["h_layer_calls"]["per_seed"] == [full_decisions]
+    assert s["compute_savings"]["per_seed"][0] == pytest.approx(1 - slow / full_decisions)
     rows = (tmp_path / "run" / "levels.csv").read_text().splitlines()
-    assert rows[0].startswith("variant,phase,level,activation_mean") and len(rows) == 7
+    assert rows[0].startswith("variant,phase,level,activation_mean") and len(rows) == 13
+    assert sum(r.startswith("full_ensemble,") for r in rows) == 6
     png = (tmp_path / "run" / "hysteresis_loop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
