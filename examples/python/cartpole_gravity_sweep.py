@@ -16,6 +16,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca
@@ -25,9 +26,7 @@ W = np.array([[0.0, -0.1, -1.0, -0.5], [0.0, 0.1, 1.0, 0.5]], np.float32)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument(
-        "--quick", action="store_true", help="3 levels, 1 episode per level"
-    )
+    ap.add_argument("--quick", action="store_true", help="3 levels, 1 episode per level")
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--out", default="results/python-cartpole-sweep")
     a = ap.parse_args()

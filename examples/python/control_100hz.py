@@ -18,6 +18,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
@@ -34,9 +35,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--g", type=float, default=15.0)
-    ap.add_argument(
-        "--instance", default=None, help="attach to this rsca serve instead"
-    )
+    ap.add_argument("--instance", default=None, help="attach to this rsca serve instead")
     a = ap.parse_args()
     period = 1.0 / a.rate
     env = gym.make("CartPole-v1")
@@ -81,9 +80,7 @@ def main() -> None:
             last = client.last
             slow += last.mode == "slow"
             misses += last.deadline_missed
-    print(
-        f"{n} ticks at {a.rate:g} Hz over {a.seconds:g} s, g = {a.g}, {episodes} episodes ended"
-    )
+    print(f"{n} ticks at {a.rate:g} Hz over {a.seconds:g} s, g = {a.g}, {episodes} episodes ended")
     print(
         f"tick lateness ms: p50 {pct(late_ms, 50):.3f}  p99 {pct(late_ms, 99):.3f}  "
         f"max {max(late_ms):.3f}  late > 2 ms: {sum(x > 2.0 for x in late_ms)}"

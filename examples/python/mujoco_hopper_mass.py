@@ -6,8 +6,14 @@ penalty); prints, per phase, the Slow-Mode share, mean α and U, and the mean re
     python examples/python/mujoco_hopper_mass.py --quick    # 2 episodes per phase
 
 The L-layer is a PD controller on the three joints (toward straight legs) plus seeded
-exploration noise; the session warms up on 1000 of its transitions at the nominal mass.
-(Hopper starts in the air: a mass change shows once it lands.)
+exploration noise; the session warms up on 1000 of its transitions at the nominal mass. Gate:
+β 0.5, τ 1.0, threshold selection (``--beta``, ``--tau``). (Hopper starts in the air: a mass
+change shows once it lands.)
+
+What it shows, measured here: this controller holds the hopper upright at ×3 too, in states
+the ensemble knows, so U stays low and the gate stays in Fast Mode; ``--gravity 50`` shifts
+gravity instead (9.81 → 50 m/s²), under which the legs buckle, U jumps and the planner acts
+(bindings/python/tests/test_sims.py asserts that case).
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import json
 
 import gymnasium as gym
 import numpy as np
+
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
@@ -26,13 +33,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--episodes", type=int, default=10)
-    ap.add_argument(
-        "--scale", type=float, default=3.0, help="torso mass factor of phase 2"
-    )
+    ap.add_argument("--scale", type=float, default=3.0, help="torso mass factor of phase 2")
+    ap.add_argument("--beta", type=float, default=0.5, help="gate memory β")
+    ap.add_argument("--tau", type=float, default=1.0, help="gate threshold τ on U")
+    ap.add_argument("--gravity", type=float, default=None, help="shift gravity instead")
     a = ap.parse_args()
     episodes = 2 if a.quick else a.episodes
     warmup = 400 if a.quick else 1000
-    env = gym.make("Hopper-v5")
+    env = gym.make("Hopper-v5", terminate_when_unhealthy=a.gravity is None)
     rng = np.random.default_rng(0)
 
     def pd(obs: np.ndarray) -> np.ndarray:
@@ -48,7 +56,7 @@ def main() -> None:
             l_layer=pd,
             warmup_steps=warmup,
             timeout=60.0,
-            gate={"beta": 0.9, "tau": 0.5},
+            gate={"beta": a.beta, "tau": a.tau, "selection": "threshold"},
         ) as client,
     ):
         print(
@@ -61,8 +69,17 @@ def main() -> None:
             f"{'phase':>10} {'episodes':>9} {'steps':>6} {'slow %':>7} {'mean α':>7} "
             f"{'mean U':>7} {'return':>8} {'rtt p50 µs':>11}"
         )
-        for name, scale in (("×1", 1.0), (f"×{a.scale:g}", a.scale), ("×1 again", 1.0)):
+        if a.gravity is None:
+            phases = [("×1", 1.0, 9.81), (f"×{a.scale:g}", a.scale, 9.81), ("×1 again", 1.0, 9.81)]
+        else:
+            phases = [
+                ("g 9.81", 1.0, 9.81),
+                (f"g {a.gravity:g}", 1.0, a.gravity),
+                ("g 9.81", 1.0, 9.81),
+            ]
+        for name, scale, g in phases:
             shift.set_mujoco_body_mass(env, "torso", scale=scale)
+            shift.set_mujoco_gravity(env, g)
             eps = [
                 rg.run_episode(env, client, seed=10_000 + k, max_steps=1000)
                 for k in range(episodes)

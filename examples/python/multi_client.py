@@ -20,6 +20,7 @@ W = np.array([[0.0, -0.1, -1.0, -0.5], [0.0, 0.1, 1.0, 0.5]], np.float32)
 def client(i: int, instance: str, seconds: float, g_max: float, q: mp.Queue) -> None:
     """One process: its own simulator and session; gravity 9.8 → g_max at half time."""
     import gymnasium as gym
+
     import rsca
     from rsca import shift
 
@@ -70,9 +71,7 @@ def main() -> None:
         ]
         for p in procs:
             p.start()
-        results = sorted(
-            (q.get(timeout=a.seconds + 60) for _ in procs), key=lambda r: r["client"]
-        )
+        results = sorted((q.get(timeout=a.seconds + 60) for _ in procs), key=lambda r: r["client"])
         for p in procs:
             p.join(timeout=30)
         report = daemon.stop()

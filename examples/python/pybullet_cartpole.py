@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
@@ -24,9 +25,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--episodes", type=int, default=10)
-    ap.add_argument(
-        "--g", type=float, default=25.0, help="gravity of the shifted phase"
-    )
+    ap.add_argument("--g", type=float, default=25.0, help="gravity of the shifted phase")
     a = ap.parse_args()
     episodes = 2 if a.quick else a.episodes
     env = CartPoleBullet()
@@ -60,9 +59,7 @@ def main() -> None:
             for g in (9.8, a.g, 9.8):
                 shift.set_pybullet_gravity(g, physics_client=env.physics_client)
                 eps = [
-                    rg.run_episode(
-                        env, client, seed=10_000 + j, max_steps=300, difficulty=g
-                    )
+                    rg.run_episode(env, client, seed=10_000 + j, max_steps=300, difficulty=g)
                     for j in range(episodes)
                 ]
                 modes = [m for e in eps for m in e.modes]

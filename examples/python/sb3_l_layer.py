@@ -14,6 +14,7 @@ import sys
 
 import gymnasium as gym
 import numpy as np
+
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
@@ -41,17 +42,12 @@ def main() -> int:
     instance = _rsca.random_instance("sb3")
     with (
         rsca.Daemon(instance),
-        rsca.Client.for_env(
-            env, instance=instance, l_layer=policy, warmup_steps=1000
-        ) as c,
+        rsca.Client.for_env(env, instance=instance, l_layer=policy, warmup_steps=1000) as c,
     ):
         rg.warm_up(env, c, 1000, difficulty=9.8)
         for g in (9.8, 15.0):
             shift.set_cartpole_gravity(env, g)
-            eps = [
-                rg.run_episode(env, c, seed=100 + k, difficulty=g)
-                for k in range(a.episodes)
-            ]
+            eps = [rg.run_episode(env, c, seed=100 + k, difficulty=g) for k in range(a.episodes)]
             print(
                 f"g = {g:4.1f}: slow {100 * np.mean([m for e in eps for m in e.modes]):.1f} %,"
                 f" return {np.mean([e.ret for e in eps]):.1f}"
