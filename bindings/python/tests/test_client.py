@@ -308,3 +308,29 @@ def test_a_step_after_the_episode_ended_is_a_protocol_error(daemon: rsca.Daemon)
             c.step(np.zeros(4), 1.0)
         assert e.value.code == "StepBeforeReset"
         assert c.reset(np.zeros(4)) == expected(np.zeros(4))  # the session goes on
+
+
+def test_a_named_session_resumes_from_its_checkpoint(instance: str, tmp_path) -> None:
+    with rsca.Daemon(instance, state_dir=str(tmp_path)) as d:
+        with cartpole_client(instance, name="cart-1") as c:
+            c.reset(np.zeros(4))
+            for i in range(20):
+                c.step(np.full(4, 0.01 * i), 1.0)
+        # The daemon lets a closed session go once it sees the client's ports gone (its
+        # cleanup runs every ≤ 100 ms): until then the name is still live.
+        t0 = time.monotonic()
+        refused = 0
+        while True:
+            try:
+                c = cartpole_client(instance, name="cart-1", resume=True)
+                break
+            except rsca.SpecError as e:
+                assert "already live" in str(e) and time.monotonic() - t0 < 3.0
+                refused += 1
+                time.sleep(0.02)
+        with c:
+            assert c.reset(np.zeros(4)) == expected(np.zeros(4))
+        with pytest.raises(rsca.SpecError, match="no checkpoint"):
+            cartpole_client(instance, name="never-seen", resume=True)
+        report = d.stop()
+    assert report["accepted"] == 2 and report["rejected"] == refused + 1

@@ -3,7 +3,8 @@
 //! `ipc`: round trip of a Rust client through the daemon with a trivial decision (always-fast
 //! gate, the session kept in its warm-up so only the L-layer runs) for spin, block and hybrid
 //! waits on both sides, beside a raw iceoryx2 ping-pong of the same sizes measured in the same
-//! run. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
+//! run, and beside rsca-ipc's echo server (the protocol stack without an agent), so the
+//! overhead splits into protocol and agent. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
 //! real gate and CEM) with zero deadline misses over the run, for the RSCA gate and the
 //! always-slow gate.
 
@@ -14,8 +15,8 @@ use clap::Args;
 use hdrhistogram::Histogram;
 use rsca_core::gate::GateKind;
 use rsca_daemon::config::{DaemonConfig, SessionWait};
-use rsca_ipc::bench::{BENCH_OBS, bench_spec, raw_ping_pong};
-use rsca_ipc::{SessionId, WaitStrategy};
+use rsca_ipc::bench::{BENCH_OBS, EchoStats, bench_spec, echo_server, raw_ping_pong};
+use rsca_ipc::{Server, ServerError, ServerOptions, SessionId, WaitStrategy};
 use serde_json::{Value, json};
 
 use crate::serve::{ClientPlan, HostedDaemon, connect_with_retry, run_clients};
@@ -44,6 +45,13 @@ pub struct CapacityArgs {
     /// Warm-up transitions before each session's first fit.
     #[arg(long, default_value_t = 300)]
     warmup: u32,
+    /// Run one trial with this many clients per gate instead of searching (for profiling).
+    #[arg(long)]
+    clients: Option<usize>,
+    /// All clients tick at the same instant (the worst case) instead of spread evenly over
+    /// the 10 ms period as independent simulators would.
+    #[arg(long)]
+    aligned: bool,
 }
 
 fn fresh_instance(tag: &str) -> Result<String> {
@@ -56,42 +64,73 @@ fn quantiles(h: &Histogram<u64>) -> (f64, f64, f64) {
     (q(0.5), q(0.99), q(0.999))
 }
 
-/// Client → daemon → client round trips with a trivial decision, in ns.
-fn daemon_round_trips(
-    n: usize,
-    wait: WaitStrategy,
-    session_wait: SessionWait,
-) -> Result<Histogram<u64>> {
+/// What answers the bench client.
+#[derive(Clone, Copy)]
+enum Backend {
+    /// The real daemon (`Daemon::run`) with a trivial decision.
+    Daemon(SessionWait),
+    /// rsca-ipc's echo server: the protocol stack without an agent.
+    Echo,
+}
+
+/// Client → daemon (or echo) → client round trips, in ns.
+fn round_trips(n: usize, wait: WaitStrategy, backend: Backend) -> Result<Histogram<u64>> {
     let instance = fresh_instance("bi")?;
-    let daemon = HostedDaemon::start(DaemonConfig {
-        instance: instance.clone(),
-        telemetry: false,
-        session_wait,
-        ..DaemonConfig::default()
-    })?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    enum Host {
+        Daemon(HostedDaemon),
+        Echo(std::thread::JoinHandle<Result<EchoStats, ServerError>>),
+    }
+    let host = match backend {
+        Backend::Daemon(session_wait) => Host::Daemon(HostedDaemon::start(DaemonConfig {
+            instance: instance.clone(),
+            telemetry: false,
+            session_wait,
+            ..DaemonConfig::default()
+        })?),
+        Backend::Echo => {
+            let mut server = Server::new(&instance, ServerOptions::default())?;
+            let s = std::sync::Arc::clone(&stop);
+            Host::Echo(std::thread::spawn(move || {
+                echo_server(&mut server, wait, &s)
+            }))
+        }
+    };
     let mut spec = bench_spec();
     spec.gate.kind = GateKind::AlwaysFast;
     spec.warmup_steps = 1_000_000; // never fitted: the decision is the L-layer's alone
-    let mut client = connect_with_retry(
-        &instance,
-        &spec,
-        wait,
-        Instant::now() + Duration::from_secs(10),
-    )
-    .context("connect")?;
-    let obs = vec![0.01f32; BENCH_OBS];
-    client.reset(&obs, None)?;
-    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
-    for i in 0..n + 1000 {
-        let t = Instant::now();
-        client.step(&obs, 0.0, false, false, None, None)?;
-        if i >= 1000 {
-            h.record((t.elapsed().as_nanos() as u64).max(1))?;
+    let measured = (|| -> Result<Histogram<u64>> {
+        let mut client = connect_with_retry(
+            &instance,
+            &spec,
+            wait,
+            Instant::now() + Duration::from_secs(10),
+        )
+        .context("connect")?;
+        let obs = vec![0.01f32; BENCH_OBS];
+        client.reset(&obs, None)?;
+        let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+        for i in 0..n + 1000 {
+            let t = Instant::now();
+            client.step(&obs, 0.0, false, false, None, None)?;
+            if i >= 1000 {
+                h.record((t.elapsed().as_nanos() as u64).max(1))?;
+            }
+        }
+        client.close()?;
+        Ok(h)
+    })();
+    match host {
+        Host::Daemon(d) => {
+            d.stop()?;
+        }
+        Host::Echo(t) => {
+            stop.store(true, std::sync::atomic::Ordering::Release);
+            t.join()
+                .map_err(|_| anyhow::anyhow!("echo server panicked"))??;
         }
     }
-    client.close()?;
-    daemon.stop()?;
-    Ok(h)
+    measured
 }
 
 pub fn ipc(a: &IpcArgs) -> Result<()> {
@@ -107,7 +146,8 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
     ] {
         let raw =
             raw_ping_pong(&fresh_instance("br")?, a.n, wait).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let h = daemon_round_trips(a.n, wait, sw)?;
+        let echo = quantiles(&round_trips(a.n, wait, Backend::Echo)?);
+        let h = round_trips(a.n, wait, Backend::Daemon(sw))?;
         let (p50, p99, p999) = quantiles(&h);
         out.insert(
             name.into(),
@@ -115,12 +155,14 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
                 "p50_us": p50, "p99_us": p99, "p999_us": p999,
                 "raw_p50_us": raw.p50_us, "raw_p99_us": raw.p99_us,
                 "ratio_to_raw": p50 / raw.p50_us, "n": h.len(),
+                "echo_p50_us": echo.0, "echo_p99_us": echo.1,
             }),
         );
         if !a.json {
             println!(
-                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  ratio {:>5.2}",
+                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  echo p50 {:>8.2}  ratio {:>5.2}",
                 raw.p50_us,
+                echo.0,
                 p50 / raw.p50_us
             );
         }
@@ -131,8 +173,46 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
     Ok(())
 }
 
-/// One capacity trial: `n` clients at 100 Hz for `seconds`; returns (misses, rtt p99 µs, errors).
-fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<(u64, f64, usize)> {
+/// What one capacity trial saw.
+struct Trial {
+    misses: u64,
+    errors: usize,
+    /// round trip, client side, µs
+    rtt: Histogram<u64>,
+    /// the agent's step inside the daemon, µs
+    server: Histogram<u64>,
+    /// CEM of Slow-Mode steps, µs
+    plan: Histogram<u64>,
+}
+
+impl Trial {
+    fn clean(&self) -> bool {
+        self.misses == 0 && self.errors == 0
+    }
+
+    /// One line: the misses and where the time went (p50/p99/max of each stage).
+    fn describe(&self, gate: GateKind, n: usize) -> String {
+        let q = |h: &Histogram<u64>| {
+            format!(
+                "{}/{}/{}",
+                h.value_at_quantile(0.5),
+                h.value_at_quantile(0.99),
+                h.max()
+            )
+        };
+        format!(
+            "capacity {gate:?}: {n} clients → {} misses, {} errors; µs p50/p99/max: rtt {}, daemon step {}, plan {}",
+            self.misses,
+            self.errors,
+            q(&self.rtt),
+            q(&self.server),
+            q(&self.plan)
+        )
+    }
+}
+
+/// One capacity trial: `n` clients at 100 Hz for `seconds`.
+fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
     let instance = fresh_instance("bc")?;
     let daemon = HostedDaemon::start(DaemonConfig {
         instance: instance.clone(),
@@ -148,34 +228,51 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<(u64, f64, usize)
         deadline_us: Some(10_000),
         gate,
         wait: WaitStrategy::Hybrid { spin_us: 20 },
+        stagger: !a.aligned,
     };
     let results = run_clients(&instance, n, &plan);
     daemon.stop()?;
-    let mut all = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
-    let mut misses = 0;
-    let mut errors = 0;
+    let hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000, 3);
+    let mut t = Trial {
+        misses: 0,
+        errors: 0,
+        rtt: hist()?,
+        server: hist()?,
+        plan: hist()?,
+    };
     for r in &results {
-        misses += r.misses;
-        errors += usize::from(r.error.is_some());
+        t.misses += r.misses;
+        t.errors += usize::from(r.error.is_some());
         if let Some(h) = &r.rtt {
-            all.add(h)?;
+            t.rtt.add(h)?;
             // A reply later than the period is a miss too, whatever the daemon thought.
-            misses += h.count_between(10_000, u64::MAX);
+            t.misses += h.count_between(10_000, u64::MAX);
+        }
+        for (all, h) in [(&mut t.server, &r.server), (&mut t.plan, &r.plan)] {
+            if let Some(h) = h {
+                all.add(h)?;
+            }
         }
     }
-    Ok((misses, all.value_at_quantile(0.99) as f64, errors))
+    Ok(t)
 }
 
 /// Largest n in 1..=max with a clean trial (doubling, then bisection).
 fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
+    if let Some(n) = a.clients {
+        let t = trial(n, gate, a)?;
+        eprintln!("{}", t.describe(gate, n));
+        let p99 = t.rtt.value_at_quantile(0.99) as f64;
+        return Ok((if t.clean() { n } else { 0 }, p99));
+    }
     let mut good = (0usize, f64::NAN);
     let mut bad = None;
     let mut n = 1;
     while n <= a.max_clients {
-        let (m, p99, e) = trial(n, gate, a)?;
-        eprintln!("capacity {gate:?}: {n} clients → {m} misses, {e} errors, rtt p99 {p99:.0} µs");
-        if m == 0 && e == 0 {
-            good = (n, p99);
+        let t = trial(n, gate, a)?;
+        eprintln!("{}", t.describe(gate, n));
+        if t.clean() {
+            good = (n, t.rtt.value_at_quantile(0.99) as f64);
             n *= 2;
         } else {
             bad = Some(n);
@@ -186,13 +283,11 @@ fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
         let mut lo = good.0;
         while hi - lo > 1 {
             let mid = (lo + hi) / 2;
-            let (m, p99, e) = trial(mid, gate, a)?;
-            eprintln!(
-                "capacity {gate:?}: {mid} clients → {m} misses, {e} errors, rtt p99 {p99:.0} µs"
-            );
-            if m == 0 && e == 0 {
+            let t = trial(mid, gate, a)?;
+            eprintln!("{}", t.describe(gate, mid));
+            if t.clean() {
                 lo = mid;
-                good = (mid, p99);
+                good = (mid, t.rtt.value_at_quantile(0.99) as f64);
             } else {
                 hi = mid;
             }
@@ -202,7 +297,7 @@ fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
 }
 
 pub fn capacity(a: &CapacityArgs) -> Result<()> {
-    if !(a.seconds > 0.0 && a.seconds.is_finite()) || a.max_clients == 0 {
+    if !(a.seconds > 0.0 && a.seconds.is_finite()) || a.max_clients == 0 || a.clients == Some(0) {
         bail!("--seconds must be > 0 and --max-clients >= 1");
     }
     let (rn, rp) = capacity_of(GateKind::Rsca, a)?;
@@ -211,6 +306,7 @@ pub fn capacity(a: &CapacityArgs) -> Result<()> {
         "rsca_gate": {"max_clients": rn, "p99_us": rp},
         "always_slow": {"max_clients": sn, "p99_us": sp},
         "seconds_per_trial": a.seconds,
+        "ticks": if a.aligned { "aligned" } else { "staggered" },
     });
     if a.json {
         println!("{v}");

@@ -1,129 +1,14 @@
 //! The daemon across real processes: `rsca serve` spawned here, clients in this process and in
 //! child processes, signals sent with `kill`.
 
+mod common;
+
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use iceoryx2::config::Config;
-use iceoryx2::prelude::{CallbackProgression, Service};
-use rsca_core::task::Task;
-use rsca_core::{ActionSpace, Mode};
+use common::*;
 use rsca_envs::{CartPole, Env};
-use rsca_ipc::{
-    Client, ClientError, ClientOptions, Ipc, LLayerSpec, SessionId, SessionSpec, WaitStrategy,
-};
-
-fn instance() -> String {
-    format!("t{}", &SessionId::random().unwrap().to_string()[..24])
-}
-
-fn serve(instance: &str) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_rsca"))
-        .args(["serve", "--instance", instance])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn rsca serve")
-}
-
-fn signal(child: &Child, sig: &str) {
-    let ok = Command::new("kill")
-        .args([sig, &child.id().to_string()])
-        .status()
-        .expect("kill")
-        .success();
-    assert!(ok, "kill {sig} failed");
-}
-
-fn spec(seed: u64) -> SessionSpec {
-    let mut s = SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole);
-    s.l_layer = LLayerSpec::Linear {
-        weights: vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5],
-        bias: vec![0.0; 2],
-    };
-    s.seed = seed;
-    s.warmup_steps = 100;
-    s
-}
-
-fn connect(instance: &str, seed: u64, timeout: Duration) -> Client {
-    connect_spec(instance, &spec(seed), timeout)
-}
-
-/// Connects with `spec`, retrying while the spawned daemon is still starting.
-fn connect_spec(instance: &str, spec: &SessionSpec, timeout: Duration) -> Client {
-    let t0 = Instant::now();
-    loop {
-        let opts = ClientOptions {
-            wait: WaitStrategy::Hybrid { spin_us: 20 },
-            timeout,
-        };
-        match Client::connect(instance, spec, opts) {
-            Ok(c) => return c,
-            Err(ClientError::DaemonUnavailable { .. })
-                if t0.elapsed() < Duration::from_secs(10) =>
-            {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => panic!("connect: {e}"),
-        }
-    }
-}
-
-/// Steps a CartPole through `client` for `n` steps; returns the first error.
-fn run(client: &mut Client, env: &mut CartPole, n: usize) -> Result<(usize, usize), ClientError> {
-    let mut obs = [0.0f32; 4];
-    env.reset(None, &mut obs);
-    let mut a = client.reset(&obs, None)?.action[0];
-    let mut last_seq = 0;
-    let mut slow = 0;
-    for _ in 0..n {
-        let o = env.step(&[a], &mut obs).unwrap();
-        let r = client.step(
-            &obs,
-            o.reward as f32,
-            o.terminated,
-            o.truncated,
-            None,
-            Some(9.8),
-        )?;
-        assert!(r.seq > last_seq, "replies out of order");
-        last_seq = r.seq;
-        slow += usize::from(r.mode == Mode::Slow);
-        if r.is_done() {
-            env.reset(None, &mut obs);
-            a = client.reset(&obs, None)?.action[0];
-        } else {
-            assert!(r.action[0] == 0.0 || r.action[0] == 1.0);
-            a = r.action[0];
-        }
-    }
-    Ok((n, slow))
-}
-
-fn services_of(instance: &str) -> Vec<String> {
-    let prefix = format!("rsca/{instance}/");
-    let mut v = Vec::new();
-    let _ = Ipc::list(Config::global_config(), |s| {
-        let name = s.static_details.name().as_str().to_string();
-        if name.starts_with(&prefix) {
-            v.push(name);
-        }
-        CallbackProgression::Continue
-    });
-    v
-}
-
-fn wait_exit(child: &mut Child, bound: Duration) -> Option<std::process::ExitStatus> {
-    let t0 = Instant::now();
-    while t0.elapsed() < bound {
-        if let Ok(Some(s)) = child.try_wait() {
-            return Some(s);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    None
-}
+use rsca_ipc::{Client, ClientError, ClientOptions};
 
 #[test]
 fn serve_round_trip_then_sigterm_tells_clients_and_exits_clean() {
@@ -223,13 +108,15 @@ fn a_killed_client_does_not_harm_the_others() {
     let mut env = CartPole::new();
     env.reset(Some(5), &mut [0.0; 4]);
     run(&mut ours, &mut env, 100).unwrap();
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_client_loop", "--nocapture"])
-        .env("RSCA_TEST_CHILD_INSTANCE", &inst)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = Reaped(
+        Command::new(std::env::current_exe().unwrap())
+            .args(["--exact", "child_client_loop", "--nocapture"])
+            .env("RSCA_TEST_CHILD_INSTANCE", &inst)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     // Let the child step a while alongside us, then kill it mid-session.
     run(&mut ours, &mut env, 500).unwrap();
     signal(&child, "-KILL");
@@ -291,81 +178,15 @@ fn decisions_through_the_daemon_equal_the_in_process_agent() {
     rsca_ipc::quiet_iceoryx2_log();
     let inst = instance();
     let mut daemon = serve(&inst);
-    let mut sp = spec(7);
-    sp.inline_training = true;
-    // A threshold low enough that the gate really switches between the layers.
-    sp.gate.tau = 0.005;
+    let sp = deterministic_spec(7);
     let mut client = connect_spec(&inst, &sp, Duration::from_secs(10));
-    /// (action, slow, α bits, U bits) of one decision.
-    type Row = (u32, bool, u64, u64);
-    /// (obs, reward, terminated, truncated, is_reset) → decision.
-    type Stepper<'a> = dyn FnMut(&[f32], f32, bool, bool, bool) -> Row + 'a;
-    let drive = |step: &mut Stepper<'_>| -> Vec<Row> {
-        let mut env = CartPole::new();
-        let mut obs = [0.0f32; 4];
-        env.reset(Some(11), &mut obs);
-        let mut rows = vec![];
-        let mut r = step(&obs, 0.0, false, false, true);
-        for _ in 0..400 {
-            rows.push(r);
-            let o = env.step(&[r.0 as f32], &mut obs).unwrap();
-            r = step(&obs, o.reward as f32, o.terminated, o.truncated, false);
-            if o.terminated || o.truncated {
-                env.reset(None, &mut obs);
-                r = step(&obs, 0.0, false, false, true);
-            }
-        }
-        rows
-    };
-    let remote = drive(&mut |obs, reward, term, trunc, reset| {
-        let r = if reset {
-            client.reset(obs, None).unwrap()
-        } else {
-            client
-                .step(obs, reward, term, trunc, None, Some(9.8))
-                .unwrap()
-        };
-        let a = r.action.first().copied().unwrap_or(0.0) as u32;
-        (
-            a,
-            r.mode == Mode::Slow,
-            r.alpha.to_bits(),
-            r.uncertainty.to_bits(),
-        )
+    let remote = drive(11, 400, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
     });
-    let settings =
-        rsca_daemon::daemon::settings_from_spec(&sp, &rsca_daemon::config::DaemonConfig::default())
-            .unwrap();
-    let groups = rsca_daemon::group::Groups::new();
     let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
-    let mut local = rsca_daemon::session::Session::new(settings, &groups).unwrap();
-    let here = drive(&mut |obs, reward, term, trunc, reset| {
-        use rsca_daemon::session::Request;
-        let req = if reset {
-            Request::Reset {
-                obs,
-                client_action: None,
-            }
-        } else {
-            Request::Step {
-                input: rsca_core::agent::StepInput {
-                    obs,
-                    reward,
-                    terminated: term,
-                    truncated: trunc,
-                    difficulty: 9.8,
-                    client_action: None,
-                },
-            }
-        };
-        let d = local.handle(req, &trainer).unwrap();
-        let a = if d.done { 0 } else { d.action()[0] as u32 };
-        (
-            a,
-            d.mode == Mode::Slow,
-            d.alpha.to_bits(),
-            d.uncertainty.to_bits(),
-        )
+    let mut local = local_session(&sp);
+    let here = drive(11, 400, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
     });
     assert!(
         remote.iter().filter(|r| r.1).count() > 5,
@@ -379,6 +200,127 @@ fn decisions_through_the_daemon_equal_the_in_process_agent() {
     drop(client);
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
+
+#[test]
+fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let state = tempfile::tempdir().unwrap();
+    let toml = format!(
+        "state_dir = {:?}\ncheckpoint_every = 100\n",
+        state.path().join("sessions")
+    );
+    let start = || serve_config(&inst, state.path(), &toml);
+    let mut daemon = start();
+    let mut sp = deterministic_spec(8);
+    sp.name = Some("pole-1".into());
+    // Phase 1 on the daemon, then CLOSE (the last checkpoint).
+    let mut client = connect_spec(&inst, &sp, Duration::from_secs(10));
+    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
+    });
+    client.close().unwrap();
+    // A second live session may not take the same name, and resume needs a checkpoint.
+    let mut other = sp.clone();
+    other.name = Some("never-saved".into());
+    other.resume = true;
+    match Client::connect(&inst, &other, ClientOptions::default()) {
+        Err(ClientError::Rejected { message, .. }) => {
+            assert!(message.contains("no checkpoint"), "{message}")
+        }
+        r => panic!("resume of an unknown name: {:?}", r.map(|c| c.id())),
+    }
+    // The daemon restarts between the phases: only the checkpoint carries the session.
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+    let mut daemon = start();
+    let mut resumed = sp.clone();
+    resumed.resume = true;
+    let mut client = connect_spec(&inst, &resumed, Duration::from_secs(10));
+    let remote = drive(22, 200, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
+    });
+    client.close().unwrap();
+
+    // The same two phases in one uninterrupted in-process session.
+    let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
+    let mut local = local_session(&sp);
+    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
+    });
+    let store = rsca_daemon::checkpoint::Store::open(state.path().join("sessions")).unwrap();
+    let here = drive(22, 200, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
+    });
+    // The checkpoint written at the second CLOSE holds the whole history.
+    let saved = checkpoint_at(&store, "pole-1", local.agent().counters().decisions);
+    assert!(remote.iter().any(|r| r.1) && remote.iter().any(|r| !r.1));
+    assert_eq!(
+        remote, here,
+        "resumed decisions differ from the uninterrupted run"
+    );
+    // Bit-identical weights, buffer, gate and streams.
+    let mine = local.agent().snapshot();
+    let (a, b) = (&saved.state, &mine);
+    assert!(a.ensemble == b.ensemble, "ensemble differs");
+    assert!(a.replay == b.replay, "replay differs");
+    assert!(a.gate == b.gate, "gate differs");
+    assert!(a.planner == b.planner, "planner warm start differs");
+    assert!(a.rngs == b.rngs, "random streams differ");
+    assert!(a.config == b.config, "config differs");
+    assert!(a.policy == b.policy, "policy differs");
+    assert_eq!(
+        (
+            a.prev_obs.clone(),
+            a.prev_action.clone(),
+            a.in_episode,
+            a.planned_last_step
+        ),
+        (
+            b.prev_obs.clone(),
+            b.prev_action.clone(),
+            b.in_episode,
+            b.planned_last_step
+        )
+    );
+    assert_eq!(
+        (a.last_u, a.lar_decays, a.pending, a.counters),
+        (b.last_u, b.lar_decays, b.pending, b.counters)
+    );
+    assert_eq!(
+        saved.state.counters.decisions,
+        local.agent().counters().decisions
+    );
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+
+    // `rsca sessions` lists, shows and removes it.
+    let sessions = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_rsca"))
+            .arg("sessions")
+            .args(args)
+            .arg("--state-dir")
+            .arg(state.path().join("sessions"))
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+        )
+    };
+    let (ok, ls) = sessions(&["ls"]);
+    let steps = saved.state.counters.steps.to_string();
+    assert!(
+        ok && ls.contains("pole-1") && ls.contains(&steps) && ls.contains(" ok"),
+        "{ls}"
+    );
+    let (ok, show) = sessions(&["show", "pole-1"]);
+    assert!(ok && show.contains("fitted true"), "{show}");
+    assert!(sessions(&["rm", "pole-1"]).0);
+    let (ok, ls) = sessions(&["ls"]);
+    assert!(ok && ls.contains("no checkpoints"), "{ls}");
+    assert!(!sessions(&["rm", "pole-1"]).0, "rm of a missing name fails");
 }
 
 #[test]
@@ -410,6 +352,91 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
     assert!(out.status.success(), "{text}");
     assert!(text.contains(&id), "session {id} not in:\n{text}");
     drop(client);
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
+
+#[test]
+fn rsca_serve_passes_the_bad_input_conformance_suite() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    // A healthy CartPole client steps in another thread the whole time.
+    let mut other = connect(&inst, 33, Duration::from_secs(10));
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let (hellos, messages, steps) = std::thread::scope(|s| {
+        let stepper = s.spawn(|| {
+            let mut env = CartPole::new();
+            env.reset(Some(33), &mut [0.0; 4]);
+            let mut steps = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                steps += run(&mut other, &mut env, 20).expect("the other client").0;
+            }
+            steps
+        });
+        let h = rsca_ipc::conformance::bad_hellos(&inst, Duration::from_secs(10));
+        let m = rsca_ipc::conformance::bad_messages(&inst, Duration::from_secs(10));
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        (h, m, stepper.join().unwrap())
+    });
+    let hellos = hellos.unwrap();
+    let messages = messages.unwrap();
+    assert_eq!((hellos.accepted, hellos.rejected), (1, 9));
+    assert_eq!((messages.accepted, messages.errors), (2, 12));
+    assert!(steps > 0);
+    other.close().unwrap();
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+    assert!(services_of(&inst).is_empty(), "{:?}", services_of(&inst));
+}
+
+#[test]
+fn counters_report_each_session_periodically_and_at_its_end() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let dir = tempfile::tempdir().unwrap();
+    let mut daemon = serve_config(&inst, dir.path(), "counters_interval_ms = 50\n");
+    let sub = rsca_ipc::CountersSubscriber::new(&inst).unwrap();
+    let mut client = connect(&inst, 5, Duration::from_secs(5));
+    let id = client.id();
+    let mut env = CartPole::new();
+    env.reset(Some(5), &mut [0.0; 4]);
+    run(&mut client, &mut env, 30).unwrap();
+    // Periodic records arrive while the session idles.
+    let mut seen = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(5) && seen.len() < 3 {
+        while let Some(c) = sub.try_recv().unwrap() {
+            if c.session_id() == id {
+                seen.push(c);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(seen.len() >= 3, "{seen:?}");
+    let last = seen.last().unwrap();
+    // 30 steps + the RESETs (one per episode started).
+    assert_eq!(last.decisions, 30 + last.episodes);
+    assert!(last.episodes >= 1);
+    assert_eq!((last.errors, last.closed), (0, 0));
+    assert!(last.latency_p50_us > 0.0 && last.latency_p50_us <= last.latency_p99_us);
+    assert!(last.latency_p99_us <= last.latency_max_us);
+    let before = last.decisions;
+    client.close().unwrap();
+    // The final record says closed, with the same totals.
+    let t0 = Instant::now();
+    let mut fin = None;
+    while t0.elapsed() < Duration::from_secs(5) && fin.is_none() {
+        while let Some(c) = sub.try_recv().unwrap() {
+            if c.session_id() == id && c.closed == 1 {
+                fin = Some(c);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let fin = fin.expect("a closing counters record");
+    assert_eq!(fin.decisions, before);
+    drop(sub);
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }

@@ -7,7 +7,7 @@
 //! and counts it), and taking a result is one atomic swap.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 use arc_swap::ArcSwapOption;
@@ -20,6 +20,9 @@ use tracing::warn;
 #[derive(Debug, Default)]
 pub struct WeightsSlot {
     ready: ArcSwapOption<Ensemble>,
+    /// Set after `ready` is stored: the step's check is one atomic load, not an arc-swap swap
+    /// (whose debt bookkeeping showed in the per-step profile).
+    fresh: AtomicBool,
     /// Jobs submitted and not finished (0 or 1 in normal operation).
     in_flight: AtomicU64,
 }
@@ -32,6 +35,10 @@ impl WeightsSlot {
 
     /// The newest finished ensemble, if one arrived since the last call.
     pub fn take(&self) -> Option<Arc<Ensemble>> {
+        if !self.fresh.load(Ordering::Acquire) {
+            return None;
+        }
+        self.fresh.store(false, Ordering::Release);
         self.ready.swap(None)
     }
 
@@ -50,6 +57,8 @@ pub struct TrainerStats {
     pub dropped: AtomicU64,
     /// jobs that failed
     pub failed: AtomicU64,
+    /// queued jobs not run: their session was gone, or the trainer was stopping
+    pub abandoned: AtomicU64,
 }
 
 struct Work {
@@ -63,6 +72,18 @@ struct Work {
 fn lower_priority() {
     #[cfg(target_os = "linux")]
     {
+        // SCHED_IDLE, not just nice 19: under EEVDF a nice-19 thread still runs out its slice
+        // (milliseconds) before a woken session thread gets the core, while a SCHED_IDLE thread
+        // yields at once. It needs no privilege.
+        // SAFETY: sched_setscheduler with pid 0 changes only the calling thread's policy; the
+        // param struct is fully initialised (priority 0, as SCHED_IDLE requires).
+        let idle = unsafe {
+            let param = libc::sched_param { sched_priority: 0 };
+            libc::sched_setscheduler(0, libc::SCHED_IDLE, &param)
+        };
+        if idle == 0 {
+            return;
+        }
         // SAFETY: gettid has no preconditions; setpriority on our own thread id only changes
         // this thread's nice value (PRIO_PROCESS with a tid addresses one thread on Linux).
         let r = unsafe {
@@ -75,11 +96,13 @@ fn lower_priority() {
     }
 }
 
-/// Handle to the trainer threads; dropping it stops them after the queued jobs.
+/// Handle to the trainer threads; dropping it lets a running job finish, abandons the queued
+/// ones (their results would have no session to go to) and joins the threads.
 pub struct Trainer {
     tx: Option<Sender<Work>>,
     threads: Vec<JoinHandle<()>>,
     stats: Arc<TrainerStats>,
+    stopping: Arc<AtomicBool>,
 }
 
 impl Trainer {
@@ -87,19 +110,28 @@ impl Trainer {
     pub fn start(threads: usize, queue: usize) -> std::io::Result<Trainer> {
         let (tx, rx): (Sender<Work>, Receiver<Work>) = bounded(queue.max(1));
         let stats = Arc::new(TrainerStats::default());
+        let stopping = Arc::new(AtomicBool::new(false));
         let mut handles = Vec::new();
         for i in 0..threads.max(1) {
             let rx = rx.clone();
             let stats = Arc::clone(&stats);
+            let stopping = Arc::clone(&stopping);
             handles.push(
                 std::thread::Builder::new()
                     .name(format!("rsca-trainer-{i}"))
                     .spawn(move || {
                         lower_priority();
                         for w in rx.iter() {
+                            // Only the job holds the slot: its session is gone.
+                            if stopping.load(Ordering::Acquire) || Arc::strong_count(&w.slot) == 1 {
+                                w.slot.in_flight.fetch_sub(1, Ordering::AcqRel);
+                                stats.abandoned.fetch_add(1, Ordering::Relaxed);
+                                continue;
+                            }
                             match w.job.run() {
                                 Ok(e) => {
                                     w.slot.ready.store(Some(Arc::new(e)));
+                                    w.slot.fresh.store(true, Ordering::Release);
                                     stats.done.fetch_add(1, Ordering::Relaxed);
                                 }
                                 Err(e) => {
@@ -116,6 +148,7 @@ impl Trainer {
             tx: Some(tx),
             threads: handles,
             stats,
+            stopping,
         })
     }
 
@@ -144,6 +177,7 @@ impl Trainer {
 
 impl Drop for Trainer {
     fn drop(&mut self) {
+        self.stopping.store(true, Ordering::Release);
         self.tx.take();
         for t in self.threads.drain(..) {
             let _ = t.join();

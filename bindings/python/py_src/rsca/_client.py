@@ -53,6 +53,7 @@ def build_spec(
     replay_capacity: int = 10_000,
     obs_noise: float = 0.0,
     inline_training: bool = False,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """The session spec (``rsca_ipc::SessionSpec`` as JSON) for these arguments; see
     :class:`Client` for their meaning."""
@@ -76,6 +77,7 @@ def build_spec(
         "replay_capacity": int(replay_capacity),
         "obs_noise": float(obs_noise),
         "inline_training": bool(inline_training),
+        "resume": bool(resume),
     }
     g = _gate_of(gate)
     if g is not None:
@@ -123,6 +125,8 @@ class Client(_rsca._Client):
         replay_capacity: the session's replay buffer.
         obs_noise: std of noise on the ensemble's inputs.
         inline_training: train inside the step (deterministic decisions, slower steps).
+        resume: continue the named session (``name``) from the daemon's last checkpoint of it
+            (the daemon refuses the session if it keeps none).
         instance: the daemon instance (default ``$RSCA_INSTANCE`` or ``"default"``).
         wait: how to wait for replies: ``"spin"``, ``"block"`` or ``"hybrid"`` (default:
             spin ``spin_us`` µs, then block).
@@ -150,6 +154,7 @@ class Client(_rsca._Client):
         replay_capacity: int = 10_000,
         obs_noise: float = 0.0,
         inline_training: bool = False,
+        resume: bool = False,
         instance: str | None = None,
         wait: str = "hybrid",
         spin_us: int = 20,
@@ -171,6 +176,7 @@ class Client(_rsca._Client):
             replay_capacity=replay_capacity,
             obs_noise=obs_noise,
             inline_training=inline_training,
+            resume=resume,
         )
         if wait not in _WAITS:
             raise SpecError(f"wait must be one of {_WAITS}, got {wait!r}")

@@ -30,10 +30,11 @@ class Daemon:
     serve``) and owns nothing: its ``stop()`` does not stop that daemon.
 
     Use it as a context manager, or call :meth:`stop`; a hosted daemon still running at
-    interpreter exit is stopped then. Keyword arguments are ``rsca.toml`` fields:
-    ``workers``, ``trainer_threads``, ``trainer_queue``, ``max_sessions``,
-    ``cleanup_interval_ms``, ``telemetry``, ``default_deadline_us``, ``session_wait``
-    (``"block"``, ``"spin"`` or ``"hybrid"``).
+    interpreter exit is stopped then. Keyword arguments are ``rsca.toml`` fields, e.g.
+    ``trainer_threads``, ``trainer_queue``, ``max_sessions``, ``cleanup_interval_ms``,
+    ``telemetry``, ``counters_interval_ms``, ``default_deadline_us``, ``session_wait``
+    (``"block"``, ``"spin"`` or ``"hybrid"``), ``state_dir``, ``checkpoint_every``; an unknown
+    one is a :class:`rsca.SpecError`.
     """
 
     def __init__(
