@@ -22,7 +22,7 @@ pylog=$(mktemp)
 wheels=$(mktemp -d)
 trap 'rm -rf "$log" "$pylog" "$wheels"' EXIT
 set +e
-cargo test --workspace --locked 2>&1 | tee "$log"
+cargo test --workspace --locked --no-fail-fast 2>&1 | tee "$log"
 rust_status=${PIPESTATUS[0]}
 set -e
 

@@ -2,7 +2,7 @@
 
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 
 use crate::Ipc;
 use crate::protocol::{EVENT_NOTIFIER_DEAD, EVENT_NOTIFIER_DROPPED};
@@ -70,9 +70,10 @@ pub(crate) fn pause(
         }
         return Ok(p);
     }
-    listener
-        .try_wait(collect(&mut p))
-        .map_err(|e| format!("listener try_wait: {e:?}"))?;
+    match listener.try_wait(collect(&mut p)) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+        Err(e) => return Err(format!("listener try_wait: {e:?}")),
+    }
     if p.peer_event || has_data() {
         return Ok(p);
     }
@@ -80,8 +81,11 @@ pub(crate) fn pause(
     if until <= now {
         return Ok(p);
     }
-    listener
-        .timed_wait(collect(&mut p), until - now)
-        .map_err(|e| format!("listener timed_wait: {e:?}"))?;
-    Ok(p)
+    // A signal, or a stop and continue (SIGSTOP/SIGTSTP then SIGCONT: Linux fails a socket
+    // wait with a timeout with EINTR even without a handler), only ends this pause early: the
+    // caller looks again and its deadline still bounds the wait.
+    match listener.timed_wait(collect(&mut p), until - now) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(p),
+        Err(e) => Err(format!("listener timed_wait: {e:?}")),
+    }
 }
