@@ -37,6 +37,23 @@ impl Default for PretrainConfig {
     }
 }
 
+/// How the difficulty moves during a sweep (SPEC §6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// §4.2: levels ascending (loading), then descending (unloading), `episodes_per_level` at
+    /// each level and phase.
+    #[default]
+    ForwardBackward,
+    /// §5.4.1's Non-Stationary CartPole: every episode draws its level uniformly from
+    /// [`level_min`, `level_max`] (g ~ U[7, 15]); [project] each episode is recorded at the
+    /// nearest level of the grid, in phase `random`.
+    ///
+    /// [`level_min`]: SweepConfig::level_min
+    /// [`level_max`]: SweepConfig::level_max
+    RandomPerEpisode,
+}
+
 /// A forward–backward sweep (§4.2) on a built-in environment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -57,6 +74,11 @@ pub struct SweepConfig {
     pub levels: Option<Vec<f64>>,
     /// [project] Episodes per level and phase; 3 (the paper does not say).
     pub episodes_per_level: usize,
+    /// How the difficulty moves; forward–backward (§4.2).
+    pub schedule: Schedule,
+    /// `random_per_episode` only: episodes in all (default: as many as the forward–backward
+    /// sweep over the same grid, 2 × levels × `episodes_per_level`).
+    pub random_episodes: Option<usize>,
     /// Cap on steps per episode (default: the environment's time limit).
     pub max_episode_steps: Option<usize>,
     /// Return below which an episode counts as a failure (default per env: CartPole 195).
@@ -83,6 +105,8 @@ impl Default for SweepConfig {
             level_step: None,
             levels: None,
             episodes_per_level: 3,
+            schedule: Schedule::ForwardBackward,
+            random_episodes: None,
             max_episode_steps: None,
             failure_threshold: None,
             compare_full_ensemble: true,
@@ -183,7 +207,15 @@ impl SweepConfig {
         Ok(c)
     }
 
-    /// Ascending levels of the loading phase (the unloading phase visits them in reverse).
+    /// Episodes of a `random_per_episode` sweep (see [`SweepConfig::random_episodes`]).
+    pub fn random_episode_count(&self) -> Result<usize, ConfigError> {
+        Ok(self
+            .random_episodes
+            .unwrap_or(2 * self.level_list()?.len() * self.episodes_per_level))
+    }
+
+    /// Ascending levels of the loading phase (the unloading phase visits them in reverse);
+    /// for `random_per_episode`, the grid episodes are recorded at.
     pub fn level_list(&self) -> Result<Vec<f64>, ConfigError> {
         let levels = if let Some(l) = &self.levels {
             l.clone()
@@ -237,6 +269,9 @@ impl SweepConfig {
             return Err(ConfigError::Invalid(
                 "episodes_per_level must be >= 1".into(),
             ));
+        }
+        if self.random_episodes == Some(0) {
+            return Err(ConfigError::Invalid("random_episodes must be >= 1".into()));
         }
         if self.max_episode_steps == Some(0) {
             return Err(ConfigError::Invalid(

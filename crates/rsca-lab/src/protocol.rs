@@ -1,8 +1,11 @@
 //! The forward–backward sweep (paper §4.2): difficulty rises level by level from nominal to
 //! max (loading), then falls back (unloading); at each level the agent plays E episodes with
 //! its L-layer frozen and its ensemble learning online. Every step is recorded per level and
-//! phase; the first seed also keeps a per-step trace for the α plot.
+//! phase; the first seed also keeps a per-step trace for the α plot. The same runner plays
+//! §5.4.1's non-stationary schedule (a random level per episode) through a [`Plan`].
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use rsca_core::Mode;
 use rsca_core::agent::{RscaAgent, StepInput};
 use rsca_envs::Env;
@@ -18,6 +21,8 @@ pub enum Phase {
     Load,
     /// difficulty falling
     Unload,
+    /// [project] a level drawn at random for each episode (the non-stationary schedule)
+    Random,
 }
 
 impl Phase {
@@ -26,6 +31,7 @@ impl Phase {
         match self {
             Phase::Load => "load",
             Phase::Unload => "unload",
+            Phase::Random => "random",
         }
     }
 }
@@ -66,37 +72,50 @@ pub struct LevelRecord {
 
 impl LevelRecord {
     /// σ(Δ): fraction of decisions in Slow Mode as the gate chose them.
+    /// NaN when the level has no decision (a grid point no random episode fell on).
     pub fn activation(&self) -> f64 {
         let s: usize = self.episodes.iter().map(|e| e.slow_proposed).sum();
-        s as f64 / self.decisions.max(1) as f64
+        ratio(s as f64, self.decisions)
     }
     /// Fraction of decisions the H-layer actually executed.
     pub fn h_rate(&self) -> f64 {
         let s: usize = self.episodes.iter().map(|e| e.slow_executed).sum();
-        s as f64 / self.decisions.max(1) as f64
+        ratio(s as f64, self.decisions)
     }
     /// Mean episode return.
     pub fn mean_return(&self) -> f64 {
-        self.episodes.iter().map(|e| e.ret).sum::<f64>() / self.episodes.len().max(1) as f64
+        ratio(
+            self.episodes.iter().map(|e| e.ret).sum::<f64>(),
+            self.episodes.len(),
+        )
     }
     /// Mean switches per episode.
     pub fn chatter(&self) -> f64 {
-        self.episodes.iter().map(|e| e.switches as f64).sum::<f64>()
-            / self.episodes.len().max(1) as f64
+        ratio(
+            self.episodes.iter().map(|e| e.switches as f64).sum::<f64>(),
+            self.episodes.len(),
+        )
     }
     /// Fraction of episodes with return below `threshold`.
     pub fn failure_rate(&self, threshold: f64) -> f64 {
-        self.episodes.iter().filter(|e| e.ret < threshold).count() as f64
-            / self.episodes.len().max(1) as f64
+        ratio(
+            self.episodes.iter().filter(|e| e.ret < threshold).count() as f64,
+            self.episodes.len(),
+        )
     }
     /// Mean U(s).
     pub fn mean_u(&self) -> f64 {
-        self.u_sum / self.decisions.max(1) as f64
+        ratio(self.u_sum, self.decisions)
     }
     /// Mean α.
     pub fn mean_alpha(&self) -> f64 {
-        self.alpha_sum / self.decisions.max(1) as f64
+        ratio(self.alpha_sum, self.decisions)
     }
+}
+
+/// `x / n`, NaN for `n = 0` (a mean of nothing is undefined, not zero).
+fn ratio(x: f64, n: usize) -> f64 {
+    if n == 0 { f64::NAN } else { x / n as f64 }
 }
 
 /// Per-step trace (first seed only).
@@ -140,9 +159,72 @@ pub fn schedule(levels: &[f64]) -> Vec<(Phase, f64)> {
     v
 }
 
-/// Runs `agent` through the sweep on `env`. Episode `i` of the run starts from
-/// `env.reset(seed = episode_seed + i)`, so two agents of the same seed meet the same initial
-/// states. `on_level` is called after each level.
+/// One planned episode: the level it is played at and the record it is counted in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannedEpisode {
+    /// difficulty in force for the whole episode
+    pub level: f64,
+    /// index into [`Plan::records`]
+    pub record: usize,
+}
+
+/// What a run plays, in order: the records it fills (phase and level of each) and every
+/// episode with the record it belongs to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// the records, in the order a [`RunRecord`] lists them
+    pub records: Vec<(Phase, f64)>,
+    /// the episodes, in playing order
+    pub episodes: Vec<PlannedEpisode>,
+}
+
+impl Plan {
+    /// §4.2's forward–backward sweep: [`schedule`] with `episodes_per_level` episodes at each
+    /// level and phase.
+    pub fn forward_backward(levels: &[f64], episodes_per_level: usize) -> Plan {
+        let records = schedule(levels);
+        let episodes = records
+            .iter()
+            .enumerate()
+            .flat_map(|(i, &(_, level))| {
+                (0..episodes_per_level).map(move |_| PlannedEpisode { level, record: i })
+            })
+            .collect();
+        Plan { records, episodes }
+    }
+
+    /// §5.4.1's Non-Stationary CartPole: `n` episodes, each at a level drawn uniformly from
+    /// `[low, high]` with a ChaCha8 stream seeded by `seed`; [project] each is counted at the
+    /// nearest level of `grid` (ties to the lower one), in phase [`Phase::Random`].
+    pub fn random_per_episode(grid: &[f64], low: f64, high: f64, n: usize, seed: u64) -> Plan {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f_9a1d);
+        let records = grid.iter().map(|&l| (Phase::Random, l)).collect();
+        let episodes = (0..n)
+            .map(|_| {
+                let u: f64 = rng.random();
+                let level = low + (high - low) * u;
+                PlannedEpisode {
+                    level,
+                    record: nearest(grid, level),
+                }
+            })
+            .collect();
+        Plan { records, episodes }
+    }
+}
+
+/// Index of the grid point nearest to `x` (the lower one on a tie); 0 for an empty grid.
+pub fn nearest(grid: &[f64], x: f64) -> usize {
+    let mut best = 0;
+    for (i, &g) in grid.iter().enumerate() {
+        if (g - x).abs() < (grid[best] - x).abs() {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Runs `agent` through the sweep on `env`: [`run_plan`] of [`Plan::forward_backward`].
 #[allow(clippy::too_many_arguments)]
 pub fn run_sweep(
     agent: &mut RscaAgent,
@@ -154,81 +236,121 @@ pub fn run_sweep(
     keep_trace: bool,
     on_level: &(dyn Fn() + Sync),
 ) -> Result<RunRecord, LabError> {
+    let plan = Plan::forward_backward(levels, episodes_per_level);
+    run_plan(
+        agent,
+        env,
+        &plan,
+        max_episode_steps,
+        episode_seed,
+        keep_trace,
+        &|last_of_record| {
+            if last_of_record {
+                on_level()
+            }
+        },
+    )
+}
+
+/// Runs `agent` through `plan` on `env`. Episode `i` of the run starts from
+/// `env.reset(seed = episode_seed + i)`, so two agents of the same seed meet the same initial
+/// states. A record's buffer mean difficulty is the buffer's when its last episode ended.
+/// `on_episode(last_of_record)` is called after each episode, with `true` when the next
+/// episode belongs to another record (or none follows).
+pub fn run_plan(
+    agent: &mut RscaAgent,
+    env: &mut dyn Env,
+    plan: &Plan,
+    max_episode_steps: usize,
+    episode_seed: u64,
+    keep_trace: bool,
+    on_episode: &(dyn Fn(bool) + Sync),
+) -> Result<RunRecord, LabError> {
     let o = env.obs_dim();
     let mut obs = vec![0.0f32; o];
     let mut trace = keep_trace.then(Trace::default);
-    let mut records = Vec::new();
-    let mut plan_us = Vec::new();
-    let mut step_us = Vec::new();
-    let mut episode_index = 0u64;
-    for (li, (phase, level)) in schedule(levels).into_iter().enumerate() {
-        env.set_difficulty(level)?;
-        let mut rec = LevelRecord {
+    let mut records: Vec<LevelRecord> = plan
+        .records
+        .iter()
+        .map(|&(phase, level)| LevelRecord {
             phase,
             level,
-            episodes: Vec::with_capacity(episodes_per_level),
+            episodes: Vec::new(),
             u_sum: 0.0,
             alpha_sum: 0.0,
             decisions: 0,
             buffer_mean_difficulty: f64::NAN,
+        })
+        .collect();
+    let mut plan_us = Vec::new();
+    let mut step_us = Vec::new();
+    for (episode_index, pe) in plan.episodes.iter().enumerate() {
+        let li = pe.record;
+        let rec = records.get_mut(li).ok_or_else(|| {
+            LabError::Invalid(format!("plan episode counts in missing record {li}"))
+        })?;
+        let level = pe.level;
+        env.set_difficulty(level)?;
+        env.reset(
+            Some(episode_seed.wrapping_add(episode_index as u64)),
+            &mut obs,
+        );
+        let mut ep = EpisodeRecord {
+            ret: 0.0,
+            steps: 0,
+            switches: 0,
+            slow_proposed: 0,
+            slow_executed: 0,
         };
-        for _ in 0..episodes_per_level {
-            env.reset(Some(episode_seed.wrapping_add(episode_index)), &mut obs);
-            episode_index += 1;
-            let mut ep = EpisodeRecord {
-                ret: 0.0,
-                steps: 0,
-                switches: 0,
-                slow_proposed: 0,
-                slow_executed: 0,
-            };
-            let mut d = agent.reset(&obs, None)?;
-            let mut last_mode: Option<Mode> = None;
-            loop {
-                // Book-keeping of the decision just made.
-                rec.decisions += 1;
-                rec.u_sum += d.uncertainty;
-                rec.alpha_sum += d.alpha;
-                if d.proposed == Mode::Slow {
-                    ep.slow_proposed += 1;
-                }
-                if d.mode == Mode::Slow {
-                    ep.slow_executed += 1;
-                    plan_us.push(d.timings.plan_us);
-                }
-                step_us.push(d.timings.total_us);
-                if last_mode.is_some_and(|m| m != d.proposed) {
-                    ep.switches += 1;
-                }
-                last_mode = Some(d.proposed);
-                if let Some(t) = trace.as_mut() {
-                    t.alpha.push(d.alpha as f32);
-                    t.alpha_raw.push(d.alpha_raw as f32);
-                    t.uncertainty.push(d.uncertainty as f32);
-                    t.slow.push(u8::from(d.proposed == Mode::Slow));
-                    t.level_index.push(li as u16);
-                }
-                let out = env.step(d.action(), &mut obs)?;
-                ep.ret += out.reward;
-                ep.steps += 1;
-                let truncated = out.truncated || ep.steps >= max_episode_steps;
-                d = agent.step(&StepInput {
-                    obs: &obs,
-                    reward: out.reward as f32,
-                    terminated: out.terminated,
-                    truncated,
-                    difficulty: level,
-                    client_action: None,
-                })?;
-                if d.done {
-                    break;
-                }
+        let mut d = agent.reset(&obs, None)?;
+        let mut last_mode: Option<Mode> = None;
+        loop {
+            // Book-keeping of the decision just made.
+            rec.decisions += 1;
+            rec.u_sum += d.uncertainty;
+            rec.alpha_sum += d.alpha;
+            if d.proposed == Mode::Slow {
+                ep.slow_proposed += 1;
             }
-            rec.episodes.push(ep);
+            if d.mode == Mode::Slow {
+                ep.slow_executed += 1;
+                plan_us.push(d.timings.plan_us);
+            }
+            step_us.push(d.timings.total_us);
+            if last_mode.is_some_and(|m| m != d.proposed) {
+                ep.switches += 1;
+            }
+            last_mode = Some(d.proposed);
+            if let Some(t) = trace.as_mut() {
+                t.alpha.push(d.alpha as f32);
+                t.alpha_raw.push(d.alpha_raw as f32);
+                t.uncertainty.push(d.uncertainty as f32);
+                t.slow.push(u8::from(d.proposed == Mode::Slow));
+                t.level_index.push(li as u16);
+            }
+            let out = env.step(d.action(), &mut obs)?;
+            ep.ret += out.reward;
+            ep.steps += 1;
+            let truncated = out.truncated || ep.steps >= max_episode_steps;
+            d = agent.step(&StepInput {
+                obs: &obs,
+                reward: out.reward as f32,
+                terminated: out.terminated,
+                truncated,
+                difficulty: level,
+                client_action: None,
+            })?;
+            if d.done {
+                break;
+            }
         }
+        rec.episodes.push(ep);
         rec.buffer_mean_difficulty = agent.replay().mean_difficulty().unwrap_or(f64::NAN);
-        records.push(rec);
-        on_level();
+        let last_of_record = plan
+            .episodes
+            .get(episode_index + 1)
+            .is_none_or(|next| next.record != li);
+        on_episode(last_of_record);
     }
     let c = agent.counters();
     Ok(RunRecord {

@@ -9,19 +9,62 @@ use rsca_core::metrics;
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
+use crate::config::Schedule;
 use crate::plot::{self, Band};
 use crate::protocol::{Phase, RunRecord};
 use crate::sweep::{SweepOutput, SweepRecords};
 
-/// Mean, standard error and the per-seed values of one metric.
+/// Mean, standard error and the per-seed values of one metric. An undefined value (NaN) is
+/// written as JSON `null` and read back as NaN.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Stat {
     /// mean over seeds
+    #[serde(deserialize_with = "null_as_nan")]
     pub mean: f64,
     /// standard error of the mean over seeds
+    #[serde(deserialize_with = "null_as_nan")]
     pub sem: f64,
     /// one value per seed
+    #[serde(deserialize_with = "nulls_as_nan")]
     pub per_seed: Vec<f64>,
+}
+
+/// serde_json writes a non-finite f64 as `null`; this reads `null` back as NaN.
+pub fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+fn nulls_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    Ok(Vec::<Option<f64>>::deserialize(d)?
+        .into_iter()
+        .map(|x| x.unwrap_or(f64::NAN))
+        .collect())
+}
+
+/// One level of one phase over seeds (`summary.json`'s `per_level`): what the report reads
+/// for failure rates by phase (§5.5's boundary hesitation) and curves against difficulty.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LevelSummary {
+    /// load, unload or random
+    pub phase: Phase,
+    /// difficulty level
+    pub level: f64,
+    /// Slow Mode activation σ(Δ) (the gate's choice)
+    pub activation: Stat,
+    /// fraction of decisions the H-layer executed
+    pub h_rate: Stat,
+    /// fraction of episodes below the failure threshold
+    pub failure_rate: Stat,
+    /// mean episode return
+    pub mean_return: Stat,
+    /// mode switches per episode
+    pub chatter: Stat,
+    /// mean U(s)
+    pub u: Stat,
+    /// the buffer's mean difficulty tag when the level ended (App. E)
+    pub buffer_mean_difficulty: Stat,
+    /// episodes over all seeds
+    pub episodes: usize,
 }
 
 impl Stat {
@@ -99,6 +142,8 @@ pub struct Summary {
     pub levels: Vec<f64>,
     /// episodes per level and phase
     pub episodes_per_level: usize,
+    /// how the difficulty moved (`forward_backward` or `random_per_episode`)
+    pub schedule: Schedule,
     /// Eq. 7 per seed
     pub hysteresis_area: Stat,
     /// loading vs unloading activation (seed means) at matched levels
@@ -145,6 +190,8 @@ pub struct Summary {
     pub buffer_mean_difficulty_at_end: Stat,
     /// (buffer mean − nominal level) / nominal level at the end of unloading
     pub buffer_lag_at_end: Stat,
+    /// every level of every phase (the main agent), in visiting order
+    pub per_level: Vec<LevelSummary>,
     /// pre-training
     pub pretrain: PretrainSummary,
 }
@@ -181,16 +228,16 @@ fn percentile(v: &mut [f32], q: f64) -> f64 {
     v[i] as f64
 }
 
-/// The loading curve and the unloading curve (re-ordered ascending) of one value.
-fn curves(
-    r: &RunRecord,
-    n: usize,
-    f: impl Fn(&crate::protocol::LevelRecord) -> f64,
-) -> (Vec<f64>, Vec<f64>) {
-    let load: Vec<f64> = r.levels[..n].iter().map(&f).collect();
-    let mut unload: Vec<f64> = r.levels[n..].iter().map(&f).collect();
-    unload.reverse();
-    (load, unload)
+/// The loading curve and the unloading curve (both ascending in level) of one value; a phase
+/// the run does not have gives an empty curve.
+fn curves(r: &RunRecord, f: impl Fn(&crate::protocol::LevelRecord) -> f64) -> (Vec<f64>, Vec<f64>) {
+    let curve = |phase: Phase| {
+        let mut v: Vec<&crate::protocol::LevelRecord> =
+            r.levels.iter().filter(|l| l.phase == phase).collect();
+        v.sort_by(|a, b| a.level.total_cmp(&b.level));
+        v.into_iter().map(&f).collect::<Vec<f64>>()
+    };
+    (curve(Phase::Load), curve(Phase::Unload))
 }
 
 fn totals(r: &RunRecord, phase: Option<Phase>, threshold: f64) -> (f64, f64, f64, f64) {
@@ -210,12 +257,13 @@ fn totals(r: &RunRecord, phase: Option<Phase>, threshold: f64) -> (f64, f64, f64
             sw += e.switches;
         }
     }
-    let eps_f = eps.max(1) as f64;
+    // Undefined (NaN) for a phase the run does not have.
+    let per = |x: f64, n: usize| if n == 0 { f64::NAN } else { x / n as f64 };
     (
-        slow as f64 / dec.max(1) as f64,
-        fails as f64 / eps_f,
-        ret / eps_f,
-        sw as f64 / eps_f,
+        per(slow as f64, dec),
+        per(fails as f64, eps),
+        per(ret, eps),
+        per(sw as f64, eps),
     )
 }
 
@@ -233,11 +281,11 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
     let mut load_mean = vec![0.0; n];
     let mut unload_mean = vec![0.0; n];
     for r in &rec.main {
-        let (load, unload) = curves(r, n, |l| l.activation());
+        let (load, unload) = curves(r, |l| l.activation());
         area.push(metrics::hysteresis_area(&rec.levels, &load, &unload).unwrap_or(f64::NAN));
         for i in 0..n {
-            load_mean[i] += load[i] / rec.main.len() as f64;
-            unload_mean[i] += unload[i] / rec.main.len() as f64;
+            load_mean[i] += load.get(i).copied().unwrap_or(f64::NAN) / rec.main.len() as f64;
+            unload_mean[i] += unload.get(i).copied().unwrap_or(f64::NAN) / rec.main.len() as f64;
         }
         let (a, f, rt, ch) = totals(r, None, thr);
         act.push(a);
@@ -252,8 +300,14 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         fail_u.push(f);
         hc.push(r.h_calls as f64);
         decs.push(r.decisions as f64);
-        let ui = r.levels[0].mean_u();
-        let uo = r.levels[n - 1].mean_u();
+        // Nominal and top level of the loading phase (of the grid for a random schedule).
+        let (ui, uo) = match c.schedule {
+            Schedule::ForwardBackward => (r.levels[0].mean_u(), r.levels[n - 1].mean_u()),
+            Schedule::RandomPerEpisode => (
+                r.levels.first().map_or(f64::NAN, |l| l.mean_u()),
+                r.levels.last().map_or(f64::NAN, |l| l.mean_u()),
+            ),
+        };
         u_in.push(ui);
         u_out.push(uo);
         ood.push(metrics::ood_variance_increase(&[ui], &[uo]).unwrap_or(f64::NAN));
@@ -263,7 +317,11 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
             .map(|l| l.buffer_mean_difficulty)
             .unwrap_or(f64::NAN);
         buf_end.push(end);
-        lag.push((end - rec.levels[0]) / rec.levels[0]);
+        // The §6.3 lag is defined at the end of unloading, back at nominal difficulty.
+        lag.push(match c.schedule {
+            Schedule::ForwardBackward => (end - rec.levels[0]) / rec.levels[0],
+            Schedule::RandomPerEpisode => f64::NAN,
+        });
     }
     let wilcoxon = metrics::wilcoxon_signed_rank(&load_mean, &unload_mean)
         .ok()
@@ -316,6 +374,7 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         seeds: (0..c.seeds as u64).map(|i| c.first_seed + i).collect(),
         levels: rec.levels.clone(),
         episodes_per_level: c.episodes_per_level,
+        schedule: c.schedule,
         hysteresis_area: Stat::of(area),
         hysteresis_wilcoxon: wilcoxon,
         activation_rate: Stat::of(act),
@@ -343,6 +402,7 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         survival_margin_measured: measured,
         buffer_mean_difficulty_at_end: Stat::of(buf_end),
         buffer_lag_at_end: Stat::of(lag),
+        per_level: level_summaries(&rec.main, thr),
         pretrain: PretrainSummary {
             transitions: c.pretrain.transitions,
             ensemble_val_mse: Stat::of(p.iter().map(|r| mean_of(&r.fit.val_mse)).collect()),
@@ -357,6 +417,32 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
             l_layer_nominal_return: Stat::of(p.iter().map(|r| r.l_layer_nominal_return).collect()),
         },
     }
+}
+
+/// [`LevelSummary`] of every record index of `runs` (all runs share one plan shape).
+fn level_summaries(runs: &[RunRecord], threshold: f64) -> Vec<LevelSummary> {
+    let Some(first) = runs.first() else {
+        return vec![];
+    };
+    (0..first.levels.len())
+        .map(|i| {
+            let col = |f: &dyn Fn(&crate::protocol::LevelRecord) -> f64| {
+                Stat::of(runs.iter().map(|r| f(&r.levels[i])).collect())
+            };
+            LevelSummary {
+                phase: first.levels[i].phase,
+                level: first.levels[i].level,
+                activation: col(&|l| l.activation()),
+                h_rate: col(&|l| l.h_rate()),
+                failure_rate: col(&|l| l.failure_rate(threshold)),
+                mean_return: col(&|l| l.mean_return()),
+                chatter: col(&|l| l.chatter()),
+                u: col(&|l| l.mean_u()),
+                buffer_mean_difficulty: col(&|l| l.buffer_mean_difficulty),
+                episodes: runs.iter().map(|r| r.levels[i].episodes.len()).sum(),
+            }
+        })
+        .collect()
 }
 
 /// One row of `levels.csv`.
@@ -386,9 +472,10 @@ fn level_rows(variant: &'static str, runs: &[RunRecord], threshold: f64) -> Vec<
     };
     (0..first.levels.len())
         .map(|i| {
+            // Seeds without a value at this level (an empty grid point) are left out.
             let col = |f: &dyn Fn(&crate::protocol::LevelRecord) -> f64| -> (f64, f64) {
-                let v: Vec<f64> = runs.iter().map(|r| f(&r.levels[i])).collect();
-                metrics::mean_sem(&v).unwrap_or((f64::NAN, f64::NAN))
+                let s = Stat::of(runs.iter().map(|r| f(&r.levels[i])).collect());
+                (s.mean, s.sem)
             };
             let l0 = &first.levels[i];
             let (am, asem) = col(&|l| l.activation());
@@ -495,75 +582,97 @@ pub fn write(rec: &SweepRecords, out: &Path) -> Result<SweepOutput, LabError> {
     files.push(put("timing.json", &(tj + "\n"))?);
 
     // Plots.
-    let main_rows = |phase: &str, variant: &str| -> Vec<&LevelRow> {
+    let rows_of = |phase: &str, variant: &str| -> Vec<&LevelRow> {
         rows.iter()
             .filter(|r| r.phase == phase && r.variant == variant)
             .collect()
     };
-    let (load, unload) = (main_rows("load", "rsca"), main_rows("unload", "rsca"));
     let x_label = level_label(&c.env);
     let title = format!(
         "{} {} gate, beta={}, tau={} ({} seeds)",
         c.env, summary.gate, c.agent.gate.beta, c.agent.gate.tau, c.seeds
     );
-    let p = out.join("hysteresis_loop.png");
-    plot::hysteresis_loop_png(
-        &p,
-        &title,
-        x_label,
-        &band(
-            "loading",
-            &load,
-            |r| r.activation_mean,
-            |r| r.activation_sem,
-        ),
-        &band(
-            "unloading",
-            &unload,
-            |r| r.activation_mean,
-            |r| r.activation_sem,
-        ),
-        summary
-            .hysteresis_area
-            .mean
-            .is_finite()
-            .then_some(summary.hysteresis_area.mean),
-    )?;
-    files.push(p);
+    // The phases this schedule has, with their legend names.
+    let phases: &[(&str, &str)] = match c.schedule {
+        Schedule::ForwardBackward => &[("load", "loading"), ("unload", "unloading")],
+        Schedule::RandomPerEpisode => &[("random", "random level per episode")],
+    };
+    if c.schedule == Schedule::ForwardBackward {
+        let (load, unload) = (rows_of("load", "rsca"), rows_of("unload", "rsca"));
+        let p = out.join("hysteresis_loop.png");
+        plot::hysteresis_loop_png(
+            &p,
+            &title,
+            x_label,
+            &band(
+                "loading",
+                &load,
+                |r| r.activation_mean,
+                |r| r.activation_sem,
+            ),
+            &band(
+                "unloading",
+                &unload,
+                |r| r.activation_mean,
+                |r| r.activation_sem,
+            ),
+            summary
+                .hysteresis_area
+                .mean
+                .is_finite()
+                .then_some(summary.hysteresis_area.mean),
+        )?;
+        files.push(p);
+    } else {
+        let p = out.join("activation.png");
+        let series: Vec<Band> = phases
+            .iter()
+            .map(|(ph, name)| {
+                band(
+                    name,
+                    &rows_of(ph, "rsca"),
+                    |r| r.activation_mean,
+                    |r| r.activation_sem,
+                )
+            })
+            .collect();
+        plot::lines_png(
+            &p,
+            &title,
+            x_label,
+            "Slow Mode activation",
+            &series,
+            Some((0.0, 1.0)),
+        )?;
+        files.push(p);
+    }
 
-    let mut ret_series = vec![
-        band("RSCA loading", &load, |r| r.return_mean, |r| r.return_sem),
-        band(
-            "RSCA unloading",
-            &unload,
+    let mut ret_series = Vec::new();
+    let mut u_series = Vec::new();
+    for (ph, name) in phases {
+        let r = rows_of(ph, "rsca");
+        ret_series.push(band(
+            &format!("RSCA {name}"),
+            &r,
             |r| r.return_mean,
             |r| r.return_sem,
-        ),
-    ];
-    let mut u_series = vec![
-        band("U loading", &load, |r| r.u_mean, |r| r.u_sem),
-        band("U unloading", &unload, |r| r.u_mean, |r| r.u_sem),
-    ];
+        ));
+        u_series.push(band(&format!("U {name}"), &r, |r| r.u_mean, |r| r.u_sem));
+    }
     if rec.full.is_some() {
-        let (fl, fu) = (
-            main_rows("load", "full_ensemble"),
-            main_rows("unload", "full_ensemble"),
-        );
-        ret_series.push(band(
-            "Full Ensemble loading",
-            &fl,
-            |r| r.return_mean,
-            |r| r.return_sem,
-        ));
-        ret_series.push(band(
-            "Full Ensemble unloading",
-            &fu,
-            |r| r.return_mean,
-            |r| r.return_sem,
-        ));
+        for (ph, name) in phases {
+            let r = rows_of(ph, "full_ensemble");
+            ret_series.push(band(
+                &format!("Full Ensemble {name}"),
+                &r,
+                |r| r.return_mean,
+                |r| r.return_sem,
+            ));
+        }
+        let (ph, name) = phases[0];
         u_series.push(band(
-            "U Full Ensemble loading",
-            &fl,
+            &format!("U Full Ensemble {name}"),
+            &rows_of(ph, "full_ensemble"),
             |r| r.u_mean,
             |r| r.u_sem,
         ));

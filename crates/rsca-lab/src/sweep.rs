@@ -1,8 +1,11 @@
 //! `rsca sweep`: pre-train every seed, run the forward–backward protocol for the configured
 //! agent and (optionally) the Full-Ensemble baseline from the same pre-training, seeds in
-//! parallel (rayon), then aggregate and write the run directory.
+//! parallel (rayon), then aggregate and write the run directory. [`Shared`] lets many sweeps
+//! of one process (`rsca experiment`) reuse pre-training and identical runs.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -10,9 +13,11 @@ use rsca_core::agent::{AgentConfig, RscaAgent};
 use rsca_core::gate::GateKind;
 
 use crate::LabError;
-use crate::config::SweepConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Schedule, SweepConfig};
 use crate::pretrain::{self, Pretrained};
-use crate::protocol::{self, RunRecord};
+use crate::protocol::{self, Plan, RunRecord};
 use crate::results::{self, Summary};
 
 /// Which agent of a sweep a record belongs to.
@@ -98,86 +103,313 @@ fn agent_for(
     )?)
 }
 
-/// Runs the sweep protocol for every seed and returns the raw records.
+/// Runs the sweep protocol for every seed and returns the raw records (nothing shared with
+/// other sweeps).
 pub fn run_records(
     config: &SweepConfig,
     progress: &dyn Progress,
 ) -> Result<SweepRecords, LabError> {
+    run_records_shared(config, progress, &Shared::default())
+}
+
+/// [`run_records`] drawing pre-trained models and finished runs from `shared` (and adding
+/// its own): a sweep that differs from an earlier one only in what pre-training does not read
+/// reuses that pre-training, and one of its runs that equals an earlier run (same resolved
+/// configuration, seed, gate and trace) reuses that run. The records are the same as without
+/// sharing, bit for bit, because every run is deterministic for its configuration and seed.
+pub fn run_records_shared(
+    config: &SweepConfig,
+    progress: &dyn Progress,
+    shared: &Shared,
+) -> Result<SweepRecords, LabError> {
     let t0 = Instant::now();
     let config = config.resolved()?;
     let levels = config.level_list()?;
-    let compare = config.compare_full_ensemble && config.agent.gate.kind != GateKind::AlwaysSlow;
-    let variants: Vec<Variant> = if compare {
-        vec![Variant::Main, Variant::FullEnsemble]
-    } else {
-        vec![Variant::Main]
-    };
-    let per_run = 2 * levels.len() as u64;
+    let jobs = run_jobs(&config)?;
+    let per_run = jobs.first().map_or(0, |j| j.units);
     let pre_units = per_run; // pre-training weighs about one sweep's worth of levels
-    progress.start(config.seeds as u64 * (pre_units + per_run * variants.len() as u64));
+    let todo: u64 = jobs
+        .iter()
+        .filter(|j| !shared.has_run(&j.key))
+        .map(|j| j.units)
+        .sum();
+    progress.start(config.seeds as u64 * pre_units + todo);
     let seeds: Vec<u64> = (0..config.seeds as u64)
         .map(|i| config.first_seed + i)
         .collect();
-
-    let pre: Vec<Pretrained> = seeds
+    let pre: Vec<Arc<Pretrained>> = seeds
         .par_iter()
         .map(|&s| {
-            let p = pretrain::pretrain(&config, s);
+            let p = shared.pretrained(&config, s);
             progress.advance(pre_units, &format!("pre-trained seed {s}"));
             p
         })
         .collect::<Result<_, _>>()?;
     let pretrain_seconds = t0.elapsed().as_secs_f64();
-
-    let env_proto = pretrain::make_env(&config)?;
-    let cap = config
-        .max_episode_steps
-        .unwrap_or(usize::MAX)
-        .min(env_proto.max_episode_steps());
-    let jobs: Vec<(usize, Variant)> = (0..seeds.len())
-        .flat_map(|i| variants.iter().map(move |&v| (i, v)))
-        .collect();
-    let runs: Vec<((usize, Variant), RunRecord)> = jobs
-        .par_iter()
-        .map(|&(i, v)| -> Result<_, LabError> {
-            let seed = seeds[i];
-            let mut env = pretrain::make_env(&config)?;
-            let kind = match v {
-                Variant::Main => None,
-                Variant::FullEnsemble => Some(GateKind::AlwaysSlow),
-            };
-            let mut agent = agent_for(&config.agent, seed, kind, env.as_ref(), &pre[i])?;
-            let tick = || progress.advance(1, &format!("seed {seed} {}", v.name()));
-            let rec = protocol::run_sweep(
-                &mut agent,
-                env.as_mut(),
-                &levels,
-                config.episodes_per_level,
-                cap,
-                seed.wrapping_mul(100_003).wrapping_add(17),
-                i == 0 && v == Variant::Main,
-                &tick,
-            )?;
-            Ok(((i, v), rec))
-        })
-        .collect::<Result<_, _>>()?;
+    play(&jobs, shared, progress)?;
     let mut main = Vec::new();
     let mut full = Vec::new();
-    for ((_, v), r) in runs {
-        match v {
+    for j in &jobs {
+        let r = shared
+            .run(&j.key)
+            .ok_or_else(|| LabError::Invalid(format!("run of seed {} went missing", j.seed)))?;
+        let r = Arc::unwrap_or_clone(r);
+        match j.variant {
             Variant::Main => main.push(r),
             Variant::FullEnsemble => full.push(r),
         }
     }
+    let compare = jobs.iter().any(|j| j.variant == Variant::FullEnsemble);
     Ok(SweepRecords {
         levels,
         main,
         full: compare.then_some(full),
-        pretrain: pre.into_iter().map(|p| p.report).collect(),
+        pretrain: pre.iter().map(|p| p.report.clone()).collect(),
         pretrain_seconds,
         wall_seconds: t0.elapsed().as_secs_f64(),
         config,
     })
+}
+
+/// One agent's run of one seed of a sweep: what [`play`] runs and [`Shared`] remembers.
+#[derive(Debug, Clone)]
+pub struct RunJob {
+    /// the sweep's resolved configuration
+    pub config: SweepConfig,
+    /// the seed
+    pub seed: u64,
+    /// the configured agent or the Full-Ensemble baseline
+    pub variant: Variant,
+    /// the first seed's main run keeps the per-step trace
+    pub keep_trace: bool,
+    /// the run's identity (see [`Shared`])
+    pub key: String,
+    /// progress units the run reports (levels × phases, or episodes)
+    pub units: u64,
+}
+
+impl RunJob {
+    /// The gate this run uses instead of the configured one, if any.
+    pub fn gate_override(&self) -> Option<GateKind> {
+        match self.variant {
+            Variant::Main => None,
+            Variant::FullEnsemble => Some(GateKind::AlwaysSlow),
+        }
+    }
+
+    /// Whether the H-layer acts at every step (the expensive runs: worth starting first).
+    pub fn always_slow(&self) -> bool {
+        self.gate_override() == Some(GateKind::AlwaysSlow)
+            || self.config.agent.gate.kind == GateKind::AlwaysSlow
+    }
+}
+
+/// The runs of a sweep, seed by seed (the main agent, then the Full Ensemble if compared).
+pub fn run_jobs(config: &SweepConfig) -> Result<Vec<RunJob>, LabError> {
+    let config = config.resolved()?;
+    let levels = config.level_list()?;
+    let compare = config.compare_full_ensemble && config.agent.gate.kind != GateKind::AlwaysSlow;
+    let variants: &[Variant] = if compare {
+        &[Variant::Main, Variant::FullEnsemble]
+    } else {
+        &[Variant::Main]
+    };
+    let units = match config.schedule {
+        Schedule::ForwardBackward => 2 * levels.len() as u64,
+        Schedule::RandomPerEpisode => config.random_episode_count()? as u64,
+    };
+    let mut jobs = Vec::new();
+    for i in 0..config.seeds as u64 {
+        let seed = config.first_seed + i;
+        for &variant in variants {
+            let keep_trace = i == 0 && variant == Variant::Main;
+            let mut job = RunJob {
+                config: config.clone(),
+                seed,
+                variant,
+                keep_trace,
+                key: String::new(),
+                units,
+            };
+            job.key = run_key(&config, seed, job.gate_override(), keep_trace);
+            jobs.push(job);
+        }
+    }
+    Ok(jobs)
+}
+
+/// Plays every job whose run `shared` does not hold yet, in parallel (rayon), the
+/// always-Slow-Mode runs first; each distinct key is played once. Pre-training comes from
+/// `shared` too.
+pub fn play(jobs: &[RunJob], shared: &Shared, progress: &dyn Progress) -> Result<(), LabError> {
+    let mut todo: Vec<&RunJob> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for j in jobs {
+        if !shared.has_run(&j.key) && seen.insert(j.key.as_str()) {
+            todo.push(j);
+        }
+    }
+    // Longest first, so no core idles on a long tail (stable: ties keep their order).
+    todo.sort_by_key(|j| !j.always_slow());
+    todo.par_iter()
+        .map(|j| -> Result<(), LabError> {
+            let t = Instant::now();
+            let rec = play_one(j, shared, progress)?;
+            shared.insert_run(j.key.clone(), rec, t.elapsed().as_secs_f64());
+            Ok(())
+        })
+        .collect()
+}
+
+fn play_one(job: &RunJob, shared: &Shared, progress: &dyn Progress) -> Result<RunRecord, LabError> {
+    let config = &job.config;
+    let levels = config.level_list()?;
+    let pre = shared.pretrained(config, job.seed)?;
+    let mut env = pretrain::make_env(config)?;
+    let cap = config
+        .max_episode_steps
+        .unwrap_or(usize::MAX)
+        .min(env.max_episode_steps());
+    let mut agent = agent_for(
+        &config.agent,
+        job.seed,
+        job.gate_override(),
+        env.as_ref(),
+        &pre,
+    )?;
+    let episode_seed = job.seed.wrapping_mul(100_003).wrapping_add(17);
+    let plan = match config.schedule {
+        Schedule::ForwardBackward => Plan::forward_backward(&levels, config.episodes_per_level),
+        Schedule::RandomPerEpisode => Plan::random_per_episode(
+            &levels,
+            config.level_min.unwrap_or(levels[0]),
+            config.level_max.unwrap_or(levels[levels.len() - 1]),
+            config.random_episode_count()?,
+            episode_seed,
+        ),
+    };
+    let random = config.schedule == Schedule::RandomPerEpisode;
+    let msg = format!("{} seed {} {}", config.env, job.seed, job.variant.name());
+    let tick = |last_of_record: bool| {
+        if random || last_of_record {
+            progress.advance(1, &msg)
+        }
+    };
+    protocol::run_plan(
+        &mut agent,
+        env.as_mut(),
+        &plan,
+        cap,
+        episode_seed,
+        job.keep_trace,
+        &tick,
+    )
+}
+
+/// The identity of one run: the resolved configuration as one seed of itself, with the gate
+/// the run actually uses, and whether it keeps a trace. Two runs with the same key produce the
+/// same record.
+fn run_key(config: &SweepConfig, seed: u64, kind: Option<GateKind>, keep_trace: bool) -> String {
+    let mut c = config.clone();
+    c.seeds = 1;
+    c.first_seed = seed;
+    c.compare_full_ensemble = false;
+    if let Some(k) = kind {
+        c.agent.gate.kind = k;
+    }
+    format!("{}\n# trace = {keep_trace}\n", c.to_toml())
+}
+
+/// Everything pre-training reads (see [`pretrain::pretrain`]): two sweeps that agree on it
+/// pre-train identically for a seed.
+#[derive(Serialize)]
+struct PretrainKey<'a> {
+    env: &'a str,
+    seed: u64,
+    max_episode_steps: Option<usize>,
+    task: rsca_core::task::Task,
+    pretrain: &'a crate::config::PretrainConfig,
+    ensemble: &'a rsca_core::ensemble::EnsembleConfig,
+    planner: &'a rsca_core::planner::CemConfig,
+}
+
+/// The pre-training key of `config` for `seed`: [`PretrainKey`] as TOML.
+pub fn pretrain_key(config: &SweepConfig, seed: u64) -> String {
+    let k = PretrainKey {
+        env: &config.env,
+        seed,
+        max_episode_steps: config.max_episode_steps,
+        task: config.agent.task,
+        pretrain: &config.pretrain,
+        ensemble: &config.agent.ensemble,
+        planner: &config.agent.planner,
+    };
+    toml::to_string(&k).unwrap_or_else(|e| format!("unserialisable key ({e}) {config:?} {seed}"))
+}
+
+/// What sweeps run in one process share ([project], the budget of `rsca experiment all`):
+/// pre-trained models per (pre-training configuration, seed) and finished runs per run key.
+/// Both maps only grow; entries are immutable and shared by `Arc`.
+#[derive(Default)]
+pub struct Shared {
+    pretrained: Mutex<HashMap<String, Arc<Pretrained>>>,
+    runs: Mutex<HashMap<String, (Arc<RunRecord>, f64)>>,
+    counts: Mutex<SharedCounts>,
+}
+
+/// How much work [`Shared`] saw done (everything else it answered from its maps).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SharedCounts {
+    /// pre-trainings run
+    pub pretrain_runs: u64,
+    /// sweep runs played
+    pub runs_played: u64,
+}
+
+impl Shared {
+    /// The pre-trained models for `config` (resolved) and `seed`: reused, or trained now.
+    pub fn pretrained(&self, config: &SweepConfig, seed: u64) -> Result<Arc<Pretrained>, LabError> {
+        let key = pretrain_key(config, seed);
+        if let Some(p) = lock(&self.pretrained).get(&key).cloned() {
+            return Ok(p);
+        }
+        // Trained outside the lock: two sweeps asking at once both train (the same result).
+        let p = Arc::new(pretrain::pretrain(config, seed)?);
+        lock(&self.counts).pretrain_runs += 1;
+        Ok(lock(&self.pretrained).entry(key).or_insert(p).clone())
+    }
+
+    /// Whether the run with this key is held.
+    pub fn has_run(&self, key: &str) -> bool {
+        lock(&self.runs).contains_key(key)
+    }
+
+    /// The run with this key, if held.
+    pub fn run(&self, key: &str) -> Option<Arc<RunRecord>> {
+        lock(&self.runs).get(key).map(|(r, _)| r.clone())
+    }
+
+    /// Wall time the run with this key took when it was played, seconds (one core).
+    pub fn run_seconds(&self, key: &str) -> Option<f64> {
+        lock(&self.runs).get(key).map(|(_, s)| *s)
+    }
+
+    fn insert_run(&self, key: String, rec: RunRecord, seconds: f64) {
+        lock(&self.counts).runs_played += 1;
+        lock(&self.runs)
+            .entry(key)
+            .or_insert((Arc::new(rec), seconds));
+    }
+
+    /// The counts so far.
+    pub fn counts(&self) -> SharedCounts {
+        *lock(&self.counts)
+    }
+}
+
+/// A poisoned map is still consistent (entries are inserted whole), so use it.
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Runs the sweep and writes `config.toml`, `levels.csv`, `summary.json`, `timing.json` and
@@ -188,5 +420,16 @@ pub fn run(
     progress: &dyn Progress,
 ) -> Result<SweepOutput, LabError> {
     let records = run_records(config, progress)?;
+    results::write(&records, out)
+}
+
+/// [`run`] with pre-training and runs shared through `shared` (see [`run_records_shared`]).
+pub fn run_shared(
+    config: &SweepConfig,
+    out: &Path,
+    progress: &dyn Progress,
+    shared: &Shared,
+) -> Result<SweepOutput, LabError> {
+    let records = run_records_shared(config, progress, shared)?;
     results::write(&records, out)
 }
