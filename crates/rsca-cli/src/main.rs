@@ -3,6 +3,7 @@
 
 mod bench;
 mod bench_ipc;
+mod experiment;
 mod serve;
 mod top;
 
@@ -31,6 +32,8 @@ struct Cli {
 enum Command {
     /// Run the forward–backward difficulty sweep (default: the paper's CartPole experiment).
     Sweep(Box<SweepArgs>),
+    /// Run one of the paper's protocols (or `all`), or write docs/REPORT.md from the results (`report`).
+    Experiment(Box<experiment::ExperimentArgs>),
     /// Measure the kernels (plan, uncertainty, online update, pre-training) on one thread.
     Bench(bench::BenchArgs),
     /// Run the daemon: serve RSCA decisions to simulator clients over shared memory.
@@ -390,6 +393,7 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Sweep(a) => run_sweep(&a),
+        Command::Experiment(a) => experiment::run(&a),
         Command::Bench(a) => bench::run(&a),
         Command::Serve(a) => serve::serve(&a),
         Command::Demo(a) => serve::demo(&a),

@@ -3,13 +3,17 @@
 //! Pre-training at nominal difficulty ([`pretrain`]), the forward–backward sweep
 //! ([`protocol`], §4.2), seeds in parallel with the Full-Ensemble baseline beside the agent
 //! ([`sweep`]), aggregation into `levels.csv` / `summary.json` / plots ([`results`], [`plot`]).
-//! The configuration ([`config`]) is written back as the run's `config.toml`.
+//! The configuration ([`config`]) is written back as the run's `config.toml`. The paper's
+//! protocols (SPEC §6) are named sets of sweeps in [`experiment`]; [`report`] sets their
+//! results beside the paper's claims (SPEC §7) in `docs/REPORT.md`.
 #![deny(missing_docs)]
 
 pub mod config;
+pub mod experiment;
 pub mod plot;
 pub mod pretrain;
 pub mod protocol;
+pub mod report;
 pub mod results;
 pub mod sweep;
 

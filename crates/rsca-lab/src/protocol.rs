@@ -362,3 +362,81 @@ pub fn run_plan(
         step_us,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn forward_backward_plan_visits_each_level_once_per_phase() {
+        let p = Plan::forward_backward(&[1.0, 2.0, 3.0], 2);
+        assert_eq!(p.records, schedule(&[1.0, 2.0, 3.0]));
+        assert_eq!(p.episodes.len(), 12);
+        let levels: Vec<f64> = p.episodes.iter().map(|e| e.level).collect();
+        assert_eq!(
+            levels,
+            vec![1.0, 1.0, 2.0, 2.0, 3.0, 3.0, 3.0, 3.0, 2.0, 2.0, 1.0, 1.0]
+        );
+        assert!(p.episodes.iter().all(|e| p.records[e.record].1 == e.level));
+        assert_eq!(p.records[3], (Phase::Unload, 3.0));
+    }
+
+    #[test]
+    fn random_plan_draws_levels_in_range_and_counts_them_at_the_nearest_grid_point() {
+        let grid = [7.0, 9.0, 11.0, 13.0, 15.0];
+        let p = Plan::random_per_episode(&grid, 7.0, 15.0, 400, 3);
+        assert_eq!(p.records.len(), 5);
+        assert!(p.records.iter().all(|r| r.0 == Phase::Random));
+        assert_eq!(p.episodes.len(), 400);
+        for e in &p.episodes {
+            assert!((7.0..=15.0).contains(&e.level), "{}", e.level);
+            let d = (grid[e.record] - e.level).abs();
+            assert!(grid.iter().all(|g| (g - e.level).abs() >= d));
+        }
+        // Uniform: each interior grid point gets about a quarter of the episodes, the ends an
+        // eighth (400 draws: ± 4 standard deviations).
+        let count = |i: usize| p.episodes.iter().filter(|e| e.record == i).count();
+        assert!((60..=140).contains(&count(2)), "{}", count(2));
+        assert!((20..=80).contains(&count(0)), "{}", count(0));
+        // Deterministic for a seed, different for another.
+        assert_eq!(p, Plan::random_per_episode(&grid, 7.0, 15.0, 400, 3));
+        assert_ne!(p, Plan::random_per_episode(&grid, 7.0, 15.0, 400, 4));
+        assert_eq!(nearest(&grid, 8.0), 0, "ties go to the lower point");
+        assert_eq!(nearest(&grid, 14.9), 4);
+    }
+
+    #[test]
+    fn an_empty_level_is_undefined_not_zero() {
+        let r = LevelRecord {
+            phase: Phase::Random,
+            level: 7.0,
+            episodes: vec![],
+            u_sum: 0.0,
+            alpha_sum: 0.0,
+            decisions: 0,
+            buffer_mean_difficulty: f64::NAN,
+        };
+        assert!(r.activation().is_nan());
+        assert!(r.mean_return().is_nan());
+        assert!(r.failure_rate(195.0).is_nan());
+        assert!(r.chatter().is_nan());
+        let ep = EpisodeRecord {
+            ret: 100.0,
+            steps: 4,
+            switches: 2,
+            slow_proposed: 1,
+            slow_executed: 1,
+        };
+        let r = LevelRecord {
+            episodes: vec![ep, EpisodeRecord { ret: 300.0, ..ep }],
+            decisions: 8,
+            u_sum: 0.8,
+            ..r
+        };
+        assert_eq!(r.activation(), 0.25);
+        assert_eq!(r.mean_return(), 200.0);
+        assert_eq!(r.failure_rate(195.0), 0.5);
+        assert_eq!(r.chatter(), 2.0);
+        assert!((r.mean_u() - 0.1).abs() < 1e-12);
+    }
+}

@@ -143,6 +143,7 @@ pub struct Summary {
     /// episodes per level and phase
     pub episodes_per_level: usize,
     /// how the difficulty moved (`forward_backward` or `random_per_episode`)
+    #[serde(default)]
     pub schedule: Schedule,
     /// Eq. 7 per seed
     pub hysteresis_area: Stat,
@@ -191,6 +192,7 @@ pub struct Summary {
     /// (buffer mean − nominal level) / nominal level at the end of unloading
     pub buffer_lag_at_end: Stat,
     /// every level of every phase (the main agent), in visiting order
+    #[serde(default)]
     pub per_level: Vec<LevelSummary>,
     /// pre-training
     pub pretrain: PretrainSummary,
@@ -215,6 +217,10 @@ pub struct Timing {
     pub step_median_us: f64,
     /// whole agent step, µs: 99th percentile
     pub step_p99_us: f64,
+    /// whole agent step, µs: mean (the per-step compute cost, online training included)
+    pub step_mean_us: f64,
+    /// whole step of the Full-Ensemble baseline, µs: mean
+    pub full_ensemble_step_mean_us: f64,
     /// rayon threads
     pub threads: usize,
 }
@@ -567,7 +573,22 @@ pub fn write(rec: &SweepRecords, out: &Path) -> Result<SweepOutput, LabError> {
         .flatten()
         .flat_map(|r| r.plan_us.iter().copied())
         .collect();
+    let full_step: Vec<f32> = rec
+        .full
+        .iter()
+        .flatten()
+        .flat_map(|r| r.step_us.iter().copied())
+        .collect();
+    let mean = |v: &[f32]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len() as f64
+        }
+    };
     let timing = Timing {
+        step_mean_us: mean(&step),
+        full_ensemble_step_mean_us: mean(&full_step),
         wall_time_s: rec.wall_seconds,
         pretrain_s: rec.pretrain_seconds,
         plan_median_us: percentile(&mut plan, 0.5),

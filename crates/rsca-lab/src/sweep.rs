@@ -180,7 +180,7 @@ pub struct RunJob {
     pub seed: u64,
     /// the configured agent or the Full-Ensemble baseline
     pub variant: Variant,
-    /// the first seed's main run keeps the per-step trace
+    /// the first seed's runs keep the per-step trace
     pub keep_trace: bool,
     /// the run's identity (see [`Shared`])
     pub key: String,
@@ -222,7 +222,10 @@ pub fn run_jobs(config: &SweepConfig) -> Result<Vec<RunJob>, LabError> {
     for i in 0..config.seeds as u64 {
         let seed = config.first_seed + i;
         for &variant in variants {
-            let keep_trace = i == 0 && variant == Variant::Main;
+            // The first seed's runs keep a trace whichever agent they hold, so that a run's
+            // key does not depend on the role it plays in a sweep (the results plot the main
+            // agent's).
+            let keep_trace = i == 0;
             let mut job = RunJob {
                 config: config.clone(),
                 seed,
@@ -358,12 +361,14 @@ pub struct Shared {
 }
 
 /// How much work [`Shared`] saw done (everything else it answered from its maps).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct SharedCounts {
     /// pre-trainings run
     pub pretrain_runs: u64,
     /// sweep runs played
     pub runs_played: u64,
+    /// one-core seconds of the runs played
+    pub played_s: f64,
 }
 
 impl Shared {
@@ -377,6 +382,11 @@ impl Shared {
         let p = Arc::new(pretrain::pretrain(config, seed)?);
         lock(&self.counts).pretrain_runs += 1;
         Ok(lock(&self.pretrained).entry(key).or_insert(p).clone())
+    }
+
+    /// Whether pre-trained models with this key ([`pretrain_key`]) are held.
+    pub fn has_pretrained(&self, key: &str) -> bool {
+        lock(&self.pretrained).contains_key(key)
     }
 
     /// Whether the run with this key is held.
@@ -395,7 +405,11 @@ impl Shared {
     }
 
     fn insert_run(&self, key: String, rec: RunRecord, seconds: f64) {
-        lock(&self.counts).runs_played += 1;
+        {
+            let mut c = lock(&self.counts);
+            c.runs_played += 1;
+            c.played_s += seconds;
+        }
         lock(&self.runs)
             .entry(key)
             .or_insert((Arc::new(rec), seconds));
