@@ -20,6 +20,10 @@
 //! ablations [`ABLATION_EPISODES`]; every variant of every protocol that agrees on
 //! pre-training reuses it, and a run that two protocols share (e.g. `noise`'s β = 0.9, σ = 0
 //! and `adaptive`'s fixed β = 0.9, σ = 0) is played once ([`Shared`]).
+//!
+//! A variant's `timing.json` holds, as `wall_time_s`, the one-core seconds of its runs (a run
+//! shared with other variants counts in each); the experiment's `timing.json` has the
+//! protocol's real wall time and what it played and reused.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -770,7 +774,7 @@ pub fn per_seed(a: &Stat, b: &Stat, f: impl Fn(f64, f64) -> f64) -> Stat {
 }
 
 /// The level entry of `s` at `phase` and `level` (matched within 1e-9).
-pub fn level_entry<'a>(s: &'a Summary, phase: Phase, level: f64) -> Option<&'a LevelSummary> {
+pub fn level_entry(s: &Summary, phase: Phase, level: f64) -> Option<&LevelSummary> {
     s.per_level
         .iter()
         .find(|l| l.phase == phase && (l.level - level).abs() < 1e-9)

@@ -197,7 +197,7 @@ impl Plan {
     /// `[low, high]` with a ChaCha8 stream seeded by `seed`; [project] each is counted at the
     /// nearest level of `grid` (ties to the lower one), in phase [`Phase::Random`].
     pub fn random_per_episode(grid: &[f64], low: f64, high: f64, n: usize, seed: u64) -> Plan {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f_9a1d);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_9a1d);
         let records = grid.iter().map(|&l| (Phase::Random, l)).collect();
         let episodes = (0..n)
             .map(|_| {

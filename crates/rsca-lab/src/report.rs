@@ -408,8 +408,12 @@ pub fn load(results: &Path, protocol: Protocol) -> Result<Option<Loaded>, LabErr
     Ok(Some(Loaded { summary, variants }))
 }
 
-/// The paper's Table 1 rows: (environment, area ± , OOD increase ± , compute savings ±).
-pub const PAPER_TABLE1: [(&str, (f64, f64), (f64, f64), (f64, f64)); 5] = [
+/// One row of the paper's Table 1: environment, then (value, ±) of the hysteresis area, the
+/// OOD variance increase and the compute savings.
+pub type Table1Row = (&'static str, (f64, f64), (f64, f64), (f64, f64));
+
+/// The paper's Table 1 rows.
+pub const PAPER_TABLE1: [Table1Row; 5] = [
     ("CartPole-v1", (0.65, 0.08), (0.57, 0.12), (0.42, 0.05)),
     ("Acrobot-v1", (0.58, 0.11), (0.43, 0.15), (0.38, 0.07)),
     ("MountainCar-v0", (0.71, 0.09), (0.62, 0.10), (0.35, 0.06)),
@@ -1041,6 +1045,9 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
                     .push(direction("buffer share", &share.value, 0.5, true));
                 row.checks
                     .push(Band::approx(0.82).check("buffer share", &share.value));
+                if let Some(s) = b.variant("buffer200-beta0.9") {
+                    row.notes.extend(floor_note(s));
+                }
                 rows.push(row.done());
             }
             None => rows.push(row.not_run("not run: `rsca experiment buffer`")),
@@ -1219,6 +1226,32 @@ fn link(rel_results: &Path, path: &str) -> String {
     rel_results.join(path).to_string_lossy().replace('\\', "/")
 }
 
+/// The variant figures the report embeds beside each protocol's comparison plots: the loops
+/// the claims are about (Fig. 1, 2, 10) and Fig. 5's α traces; every other variant's figures
+/// are in its directory.
+fn variant_figures(p: Protocol) -> Vec<(&'static str, &'static str)> {
+    match p {
+        Protocol::Hysteresis => vec![
+            ("CartPole-v1", "hysteresis_loop.png"),
+            ("Acrobot-v1", "hysteresis_loop.png"),
+            ("MountainCar-v0", "hysteresis_loop.png"),
+            ("CartPole-v1", "uncertainty.png"),
+            ("CartPole-v1", "returns.png"),
+        ],
+        Protocol::Noise => vec![
+            ("beta0-sigma0.3", "alpha_trace.png"),
+            ("beta0.9-sigma0.3", "alpha_trace.png"),
+        ],
+        Protocol::Frozen => vec![("frozen", "hysteresis_loop.png")],
+        Protocol::Baselines => vec![
+            ("rsca", "hysteresis_loop.png"),
+            ("random", "hysteresis_loop.png"),
+            ("entropy", "alpha_trace.png"),
+        ],
+        _ => vec![],
+    }
+}
+
 /// Writes the report and returns its rows.
 pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
     let rows = claims(&opts.results)?;
@@ -1352,11 +1385,9 @@ pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
             names.sort();
             pngs.extend(names.into_iter().map(|n| format!("{}/{n}", p.name())));
         }
-        for v in &l.summary.variants {
-            for f in ["hysteresis_loop.png", "activation.png"] {
-                if dir.join(&v.name).join(f).exists() {
-                    pngs.push(format!("{}/{}/{f}", p.name(), v.name));
-                }
+        for (v, f) in variant_figures(p) {
+            if dir.join(v).join(f).exists() {
+                pngs.push(format!("{}/{v}/{f}", p.name()));
             }
         }
         for png in pngs {
