@@ -122,17 +122,36 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     let total = t0.elapsed().as_secs_f64();
     if timings.len() > 1 {
         println!(
-            "\n{:<14} {:>10} {:>10} {:>8} {:>8}",
-            "protocol", "wall s", "core s", "played", "reused"
+            "\n{:<14} {:>10} {:>10} {:>10} {:>8} {:>8}",
+            "protocol", "wall s", "cpu s", "runs s", "played", "reused"
         );
-        for t in &timings {
+        for (t, c) in timings.iter().zip(&cpu) {
             println!(
-                "{:<14} {:>10.1} {:>10.1} {:>8} {:>8}",
-                t.experiment, t.wall_time_s, t.played_core_s, t.runs_played, t.runs_reused
+                "{:<14} {:>10.1} {:>10} {:>10.1} {:>8} {:>8}",
+                t.experiment,
+                t.wall_time_s,
+                c.map_or("-".into(), |c| format!("{c:.1}")),
+                t.played_core_s,
+                t.runs_played,
+                t.runs_reused
             );
         }
-        println!("{:<14} {:>10.1}", "total", total);
-        let all = serde_json::json!({ "wall_time_s": total, "protocols": timings });
+        let cpu_total: Option<f64> = cpu.iter().copied().sum();
+        println!(
+            "{:<14} {:>10.1} {:>10}",
+            "total",
+            total,
+            cpu_total.map_or("-".into(), |c| format!("{c:.1}"))
+        );
+        let all = serde_json::json!({
+            "wall_time_s": total,
+            "cpu_s": cpu_total,
+            "protocols": timings
+                .iter()
+                .zip(&cpu)
+                .map(|(t, c)| serde_json::json!({ "timing": t, "cpu_s": c }))
+                .collect::<Vec<_>>(),
+        });
         let p = out.join("timing.json");
         std::fs::write(&p, serde_json::to_string_pretty(&all)? + "\n")
             .with_context(|| format!("writing {}", p.display()))?;

@@ -240,11 +240,11 @@ pub fn matched_return(gap: &Stat) -> Check {
     Check::new(
         if ok { Outcome::Pass } else { Outcome::Fail },
         format!(
-            "return {} of the Full Ensemble's ({:+.1}% ± {:.1}%)",
+            "return {} the Full Ensemble's (gap {:+.1}% ± {:.1}%)",
             if ok {
-                "within 5%"
+                "no more than 5% below"
             } else {
-                "more than 5% below that"
+                "more than 5% below"
             },
             100.0 * gap.mean,
             100.0 * gap.sem
@@ -530,6 +530,13 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
             .check("area", &s.hysteresis_area),
         );
         row.notes.extend(floor_note(s));
+        if s.hysteresis_area.mean < 0.05 {
+            row.notes.push(format!(
+                "the area {} is below the paper's own random-gating null baseline (0.05): \
+                 whatever its p-value, the loop is negligible",
+                num(s.hysteresis_area.mean)
+            ));
+        }
         rows.push(row.done());
     }
 
