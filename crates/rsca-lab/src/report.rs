@@ -265,6 +265,17 @@ pub fn num(x: f64) -> String {
     }
 }
 
+/// The test cell of a claim the paper states without a test: our paired Wilcoxon over seeds
+/// (`what` names the compared quantities), or why there is none.
+fn descriptive_test(test: Option<&crate::experiment::PairedTest>, what: &str) -> String {
+    test.map_or("paired test impossible: no seed differs".into(), |t| {
+        format!(
+            "(descriptive in the paper) paired Wilcoxon {what}over seeds: p = {}",
+            pval(t.p_value)
+        )
+    })
+}
+
 fn pval(p: f64) -> String {
     if p < 1e-3 {
         format!("{p:.1e}")
@@ -753,15 +764,7 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
                     pct(&f0.value),
                     pct(&d.value)
                 );
-                row.test =
-                    d.test
-                        .as_ref()
-                        .map_or("paired test impossible: no seed differs".into(), |t| {
-                            format!(
-                                "(descriptive in the paper) paired Wilcoxon over seeds: p = {}",
-                                pval(t.p_value)
-                            )
-                        });
+                row.test = descriptive_test(d.test.as_ref(), "");
                 row.checks.push(direction(
                     "β = 0.9 − β = 0 failure difference",
                     &d.value,
@@ -799,15 +802,7 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
                     pm(&fr.hysteresis_area),
                     pm(&act.hysteresis_area)
                 );
-                row.test =
-                    d.test
-                        .as_ref()
-                        .map_or("paired test impossible: no seed differs".into(), |t| {
-                            format!(
-                                "(descriptive in the paper) paired Wilcoxon over seeds: p = {}",
-                                pval(t.p_value)
-                            )
-                        });
+                row.test = descriptive_test(d.test.as_ref(), "");
                 row.checks
                     .push(direction("active − frozen area", &d.value, 0.0, true));
                 row.checks.push(
@@ -849,15 +844,7 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
                     pm(&a.hysteresis_area),
                     num(ratio)
                 );
-                row.test =
-                    d.test
-                        .as_ref()
-                        .map_or("paired test impossible: no seed differs".into(), |t| {
-                            format!(
-                                "(descriptive in the paper) paired Wilcoxon over seeds: p = {}",
-                                pval(t.p_value)
-                            )
-                        });
+                row.test = descriptive_test(d.test.as_ref(), "");
                 row.checks
                     .push(direction("RSCA − random area", &d.value, 0.0, true));
                 row.checks.push(
@@ -1045,9 +1032,7 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
                     pm(&ce.value),
                     pct(&share.value)
                 );
-                row.test = share.test.as_ref().map_or("paired test impossible: no seed differs".into(), |t| {
-                    format!("(descriptive in the paper) paired Wilcoxon |buffer effect| vs |β effect| over seeds: p = {}", pval(t.p_value))
-                });
+                row.test = descriptive_test(share.test.as_ref(), "|buffer effect| vs |β effect| ");
                 row.checks
                     .push(direction("buffer share", &share.value, 0.5, true));
                 row.checks
