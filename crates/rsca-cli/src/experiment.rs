@@ -87,15 +87,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     if a.seeds == Some(0) {
         bail!("--seeds must be >= 1");
     }
-    if let Some(t) = a.threads {
-        if t == 0 {
-            bail!("--threads must be >= 1");
-        }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build_global()
-            .context("configuring the worker pool")?;
-    }
+    crate::configure_threads(a.threads)?;
     let opts = ExperimentOptions {
         seeds: a.seeds,
         quick: a.quick,

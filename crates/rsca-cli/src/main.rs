@@ -345,13 +345,9 @@ fn print_table(s: &Summary, files: &[PathBuf]) {
     }
 }
 
-fn run_sweep(a: &SweepArgs) -> Result<()> {
-    let c = sweep_config(a)?;
-    if a.print_config {
-        print!("{}", c.to_toml());
-        return Ok(());
-    }
-    if let Some(t) = a.threads {
+/// `--threads N`: the size of rayon's global pool that runs seeds in parallel.
+pub(crate) fn configure_threads(threads: Option<usize>) -> Result<()> {
+    if let Some(t) = threads {
         if t == 0 {
             bail!("--threads must be >= 1");
         }
@@ -360,6 +356,16 @@ fn run_sweep(a: &SweepArgs) -> Result<()> {
             .build_global()
             .context("configuring the worker pool")?;
     }
+    Ok(())
+}
+
+fn run_sweep(a: &SweepArgs) -> Result<()> {
+    let c = sweep_config(a)?;
+    if a.print_config {
+        print!("{}", c.to_toml());
+        return Ok(());
+    }
+    configure_threads(a.threads)?;
     let out = a.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!(
             "sweep-{}-{}",

@@ -1111,6 +1111,15 @@ fn dedup(f: &mut Vec<Finding>) {
 // ---------------------------------------------------------------------------------------------
 
 /// A curve of one per-level statistic over the levels of one phase.
+/// The loading and the unloading curve of one metric of one variant, labelled `<name> loading`
+/// and `<name> unloading`.
+fn phase_bands(s: &Summary, name: &str, f: impl Fn(&LevelSummary) -> &Stat + Copy) -> [Band; 2] {
+    [
+        level_band(s, Phase::Load, &format!("{name} loading"), f),
+        level_band(s, Phase::Unload, &format!("{name} unloading"), f),
+    ]
+}
+
 fn level_band(s: &Summary, phase: Phase, label: &str, f: impl Fn(&LevelSummary) -> &Stat) -> Band {
     let mut ls: Vec<&LevelSummary> = s.per_level.iter().filter(|l| l.phase == phase).collect();
     ls.sort_by(|a, b| a.level.total_cmp(&b.level));
@@ -1228,18 +1237,7 @@ fn plots(
             let mut b = Vec::new();
             for n in ["beta0", "beta0.9"] {
                 if let Some(s) = get(n) {
-                    b.push(level_band(
-                        s,
-                        Phase::Load,
-                        &format!("{} loading", label(n)),
-                        |l| &l.failure_rate,
-                    ));
-                    b.push(level_band(
-                        s,
-                        Phase::Unload,
-                        &format!("{} unloading", label(n)),
-                        |l| &l.failure_rate,
-                    ));
+                    b.extend(phase_bands(s, &label(n), |l| &l.failure_rate));
                 }
             }
             lines(
@@ -1256,18 +1254,7 @@ fn plots(
             let mut b = Vec::new();
             for n in ["rsca", "frozen"] {
                 if let Some(s) = get(n) {
-                    b.push(level_band(
-                        s,
-                        Phase::Load,
-                        &format!("{} loading", label(n)),
-                        |l| &l.activation,
-                    ));
-                    b.push(level_band(
-                        s,
-                        Phase::Unload,
-                        &format!("{} unloading", label(n)),
-                        |l| &l.activation,
-                    ));
+                    b.extend(phase_bands(s, &label(n), |l| &l.activation));
                 }
             }
             lines(
