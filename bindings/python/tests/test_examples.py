@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -61,3 +62,32 @@ def test_multi_client() -> None:
 def test_every_example_says_how_to_run_it(name: str) -> None:
     text = (EXAMPLES / name).read_text()
     assert text.startswith('"""') and f"python examples/python/{name}" in text
+
+
+def test_experiments_mujoco_writes_the_report_rows_and_ignores_workers(tmp_path: Path) -> None:
+    """Both MuJoCo rows in rsca sweep's format where `rsca experiment report` reads them, the
+    same files from one worker as from two (inline training: each run a function of its
+    seed)."""
+    for workers in ("1", "2"):
+        out = run(
+            "experiments_mujoco.py",
+            "--quick",
+            "--quiet",
+            "--workers",
+            workers,
+            "--out",
+            str(tmp_path / workers),
+        )
+        assert re.search(r"^\s+Hopper-v5\s+\d+\.\d+ ± \d+\.\d+", out, re.M), out
+        assert re.search(r"^\s+Ant-v5\s+\d+\.\d+ ± \d+\.\d+", out, re.M), out
+    for env in ("hopper", "ant"):
+        d1, d2 = tmp_path / "1" / "mujoco" / env, tmp_path / "2" / "mujoco" / env
+        for f in ("summary.json", "levels.csv", "config.toml", "hysteresis_loop.png"):
+            assert (d1 / f).is_file(), f
+        s = json.loads((d1 / "summary.json").read_text())
+        assert s["levels"] == [1.0, 2.0, 3.0] and len(s["seeds"]) == 2
+        assert s["full_ensemble"] is not None and s["compute_savings"] is not None
+        # The Full Ensemble plans every step; RSCA, with U ≪ τ here, almost never.
+        assert s["full_ensemble"]["h_layer_calls"]["mean"] > 10 * s["h_layer_calls"]["mean"]
+        assert (d1 / "summary.json").read_bytes() == (d2 / "summary.json").read_bytes()
+        assert (d1 / "levels.csv").read_bytes() == (d2 / "levels.csv").read_bytes()

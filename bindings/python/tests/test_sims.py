@@ -139,3 +139,51 @@ def test_python_sweep_writes_rsca_sweep_files(daemon: rsca.Daemon, tmp_path: Pat
     assert sum(r.startswith("full_ensemble,") for r in rows) == 6
     png = (tmp_path / "run" / "hysteresis_loop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_python_sweep_random_warmup_and_workers(daemon: rsca.Daemon, tmp_path: Path) -> None:
+    """A random-policy warm-up (SPEC §5's pre-training data) with the L-layer the client
+    sends: the warm-up's transitions are the random ones (the replay holds them when the
+    sweep starts), and a factory with two workers gives the files one worker gives."""
+    w = np.array([[0.0, -0.1, -1.0, -0.5], [0.0, 0.1, 1.0, 0.5]], np.float32)
+
+    def policy(obs):
+        return int(np.argmax(w @ obs))
+
+    samples = []
+
+    def make():
+        env = gym.make("CartPole-v1")
+        sample = env.action_space.sample
+        env.action_space.sample = lambda: samples.append(1) or sample()
+        return env
+
+    def go(workers: int, out: Path) -> dict:
+        return rg.sweep(
+            make,
+            [9.8, 15.0],
+            seeds=[0, 1],
+            episodes_per_level=1,
+            max_episode_steps=40,
+            out=out,
+            workers=workers,
+            warmup_policy="random",
+            instance=daemon.instance,
+            l_layer=policy,
+            warmup_steps=300,
+            inline_training=True,
+        ).summary
+
+    one, two = go(1, tmp_path / "one"), go(2, tmp_path / "two")
+    assert one == two
+    assert (tmp_path / "one" / "levels.csv").read_text() == (
+        tmp_path / "two" / "levels.csv"
+    ).read_text()
+    # Every warm-up transition of the 2 × 2 runs was a random action; then the controller
+    # (which holds the pole) acted: every sweep episode ran to the cap.
+    assert len(samples) >= 2 * 2 * 300
+    assert one["mean_return"]["mean"] == 40.0
+    with pytest.raises(rsca.SpecError, match="env factory"):
+        rg.sweep(gym.make("CartPole-v1"), [9.8], workers=2)
+    with pytest.raises(rsca.SpecError, match="warmup_policy"):
+        rg.sweep(gym.make("CartPole-v1"), [9.8], warmup_policy="random", l_layer=(w, np.zeros(2)))

@@ -31,6 +31,10 @@ pub struct ExperimentArgs {
     /// `report` only: the results directory to read (default `results`).
     #[arg(long)]
     results: Option<PathBuf>,
+    /// `report` only: copy the figures and configs the report links into this directory and
+    /// link there (e.g. `docs/report`), so the report can be committed without the results.
+    #[arg(long)]
+    pub assets: Option<PathBuf>,
     /// `report` only: the deviations list to include (default `docs/deviations.md`).
     #[arg(long)]
     deviations: Option<PathBuf>,
@@ -57,6 +61,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                 .deviations
                 .clone()
                 .unwrap_or_else(|| PathBuf::from("docs/deviations.md")),
+            assets: a.assets.clone(),
         };
         if !opts.results.is_dir() {
             bail!("{} is not a results directory", opts.results.display());
@@ -69,8 +74,8 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         println!("\nwritten: {}", o.path.display());
         return Ok(());
     }
-    if a.results.is_some() || a.deviations.is_some() {
-        bail!("--results and --deviations belong to `rsca experiment report`");
+    if a.results.is_some() || a.deviations.is_some() || a.assets.is_some() {
+        bail!("--results, --deviations and --assets belong to `rsca experiment report`");
     }
     let protocols: Vec<Protocol> = if a.name == "all" {
         Protocol::ALL.to_vec()

@@ -242,7 +242,7 @@ fn experiment_all_quick_end_to_end() {
                 .is_some_and(|c| c.trim().parse::<u32>().is_ok())
         })
         .collect();
-    assert_eq!(rows.len(), 25, "{md}");
+    assert_eq!(rows.len(), 27, "{md}");
     let mut not_run = 0;
     for r in &rows {
         let cells: Vec<&str> = r.split('|').map(str::trim).collect();
@@ -261,14 +261,14 @@ fn experiment_all_quick_end_to_end() {
         if verdict == "**not run**" {
             not_run += 1;
             assert!(claim.contains("Hopper") || claim.contains("Ant"), "{r}");
-            assert!(r.contains("needs the Python client (issue 4)"), "{r}");
+            assert!(r.contains("needs the Python client"), "{r}");
         } else {
             assert!(ours.chars().any(|c| c.is_ascii_digit()), "{r}");
             assert!(!ours.contains("NaN") && !ours.contains("inf"), "{r}");
         }
     }
-    assert_eq!(not_run, 4, "only the MuJoCo rows lack results");
-    assert_eq!(stdout.lines().filter(|l| l.contains("not run")).count(), 4);
+    assert_eq!(not_run, 6, "only the MuJoCo rows lack results");
+    assert_eq!(stdout.lines().filter(|l| l.contains("not run")).count(), 6);
     assert!(md.contains("Test-sized results"));
     assert!(md.contains("## Deviations from the paper"));
     assert!(md.contains("| where | the paper | rsca | why |"));

@@ -482,8 +482,28 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
     }
     let m_envs =
         hyst.map_or(0, |h| h.variants.len()) + mujoco.iter().filter(|m| m.1.is_some()).count();
-    let mujoco_missing = "not run: needs the Python client (issue 4): \
+    let mujoco_missing = "not run: needs the Python client: \
                           `examples/python/experiments_mujoco.py` writes `<results>/mujoco/<env>/`";
+    // An environment's hysteresis sweep: the MuJoCo ones from the Python script, the others
+    // from `rsca experiment hysteresis`; with its source directory and command.
+    let sweep_of = |env: &str| -> Result<(&Summary, String, String), &'static str> {
+        if let Some((_, m)) = mujoco.iter().find(|m| m.0 == env) {
+            let d = MUJOCO_DIRS.iter().find(|d| d.0 == env).map_or("", |d| d.1);
+            return m
+                .as_ref()
+                .map(|s| {
+                    (
+                        s,
+                        format!("mujoco/{d}"),
+                        format!("python examples/python/experiments_mujoco.py --env {d}"),
+                    )
+                })
+                .ok_or(mujoco_missing);
+        }
+        hyst.and_then(|h| Some((h.variant(env)?, h)))
+            .map(|(s, h)| (s, src("hysteresis", env), h.summary.command.clone()))
+            .ok_or("not run: `rsca experiment hysteresis`")
+    };
 
     // 1. Hysteresis area per environment (Table 1), with significance.
     for &(env, area, _, _) in &PAPER_TABLE1 {
@@ -491,28 +511,12 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
             &format!("Hysteresis area, {env} (Table 1)"),
             &format!("{} ± {}, Wilcoxon p < 0.01", area.0, area.1),
         );
-        let (s, source, command) = match mujoco.iter().find(|m| m.0 == env) {
-            Some((_, Some(s))) => (
-                Some(s),
-                MUJOCO_DIRS
-                    .iter()
-                    .find(|d| d.0 == env)
-                    .map_or(String::new(), |d| format!("mujoco/{}", d.1)),
-                "python examples/python/experiments_mujoco.py".to_string(),
-            ),
-            Some((_, None)) => {
-                rows.push(row.not_run(mujoco_missing));
+        let (s, source, command) = match sweep_of(env) {
+            Ok(x) => x,
+            Err(why) => {
+                rows.push(row.not_run(why));
                 continue;
             }
-            None => (
-                hyst.and_then(|h| h.variant(env)),
-                src("hysteresis", env),
-                hyst.map_or(String::new(), |h| h.summary.command.clone()),
-            ),
-        };
-        let Some(s) = s else {
-            rows.push(row.not_run("not run: `rsca experiment hysteresis`"));
-            continue;
         };
         row.command = command;
         row.sources.push(source);
@@ -557,20 +561,15 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
             &format!("OOD variance increase, {env} (Table 1)"),
             &format!("+{:.0}% ± {:.0}%", 100.0 * ood.0, 100.0 * ood.1),
         );
-        let s = match mujoco.iter().find(|m| m.0 == env) {
-            Some((_, Some(s))) => Some(s),
-            Some((_, None)) => {
-                rows.push(row.not_run(mujoco_missing));
+        let (s, source, command) = match sweep_of(env) {
+            Ok(x) => x,
+            Err(why) => {
+                rows.push(row.not_run(why));
                 continue;
             }
-            None => hyst.and_then(|h| h.variant(env)),
         };
-        let Some(s) = s else {
-            rows.push(row.not_run("not run: `rsca experiment hysteresis`"));
-            continue;
-        };
-        row.command = hyst.map_or(String::new(), |h| h.summary.command.clone());
-        row.sources.push(src("hysteresis", env));
+        row.command = command;
+        row.sources.push(source);
         row.ours = format!(
             "{} (U {} at the nominal level → {} at the top, loading)",
             pct(&s.ood_variance_increase),
@@ -590,31 +589,29 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
     }
 
     // 3. Compute savings at matched return (Table 1 per env, Fig. 6 on MountainCar).
-    for &(env, _, _, sav) in &PAPER_TABLE1[..3] {
+    for &(env, _, _, sav) in &PAPER_TABLE1 {
         let mut row = ClaimRow::new(
             &format!("Compute savings vs Full Ensemble at matched return, {env} (Table 1)"),
             &format!("{:.0}% ± {:.0}%", 100.0 * sav.0, 100.0 * sav.1),
         );
-        let Some(s) = hyst.and_then(|h| h.variant(env)) else {
-            rows.push(row.not_run("not run: `rsca experiment hysteresis`"));
-            continue;
+        let (s, source, command) = match sweep_of(env) {
+            Ok(x) => x,
+            Err(why) => {
+                rows.push(row.not_run(why));
+                continue;
+            }
         };
-        let (Some(savings), Some(gap)) = (
-            s.compute_savings.as_ref(),
-            hyst.and_then(|h| h.finding(&format!("return_gap_{env}"))),
-        ) else {
+        let (Some(savings), Some(full)) = (s.compute_savings.as_ref(), s.full_ensemble.as_ref())
+        else {
             rows.push(row.not_run("the sweep ran without the Full Ensemble"));
             continue;
         };
-        row.command = hyst.map_or(String::new(), |h| h.summary.command.clone());
-        row.sources.push(src("hysteresis", env));
-        row.ours = format!(
-            "{} (return gap {:+.1}%)",
-            pct(savings),
-            100.0 * gap.value.mean
-        );
+        let gap = crate::experiment::return_gap(&s.mean_return, &full.mean_return);
+        row.command = command;
+        row.sources.push(source);
+        row.ours = format!("{} (return gap {:+.1}%)", pct(savings), 100.0 * gap.mean);
         row.checks.push(direction("savings", savings, 0.0, true));
-        row.checks.push(matched_return(&gap.value));
+        row.checks.push(matched_return(&gap));
         row.checks.push(
             Band::Paper {
                 value: sav.0,
@@ -1173,6 +1170,10 @@ pub struct ReportOptions {
     pub out: PathBuf,
     /// `docs/deviations.md`, listed at the end
     pub deviations: PathBuf,
+    /// Where to copy every file the report links (the embedded figures, the configs), in the
+    /// results' layout, linking there instead: a report that can be committed without the
+    /// results directory (`docs/report` beside `docs/REPORT.md`). `None` links into `results`.
+    pub assets: Option<PathBuf>,
 }
 
 /// What [`write`] produced.
@@ -1214,7 +1215,10 @@ fn md_cell(s: &str) -> String {
     s.replace('|', "\\|").replace('\n', " ")
 }
 
-fn link(rel_results: &Path, path: &str) -> String {
+/// The link to `path` (relative to the results) from the report, remembered in `used` so
+/// that [`ReportOptions::assets`] gets a copy.
+fn link(used: &mut Vec<String>, rel_results: &Path, path: &str) -> String {
+    used.push(path.to_string());
     rel_results.join(path).to_string_lossy().replace('\\', "/")
 }
 
@@ -1253,7 +1257,25 @@ pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
         .filter(|p| !p.as_os_str().is_empty())
         .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
     fs::create_dir_all(&out_dir).map_err(|e| LabError::io(&out_dir, e))?;
-    let rel = relative(&out_dir, &opts.results);
+    if opts
+        .assets
+        .as_ref()
+        .is_some_and(|a| relative(a, &opts.results) == Path::new("."))
+    {
+        return Err(LabError::Config(crate::ConfigError::Invalid(
+            "the assets directory must not be the results directory".into(),
+        )));
+    }
+    let rel = relative(&out_dir, opts.assets.as_ref().unwrap_or(&opts.results));
+    let mut used: Vec<String> = Vec::new();
+    // The command as typed; an absolute path would put this machine's layout in the report.
+    let shown = if opts.results.is_relative() {
+        opts.results.clone()
+    } else {
+        opts.results
+            .file_name()
+            .map_or_else(|| PathBuf::from("results"), PathBuf::from)
+    };
     let mut md = String::new();
     let _ = writeln!(md, "# RSCA: the paper's claims beside our measurements\n");
     let _ = writeln!(
@@ -1263,7 +1285,7 @@ pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
          never set by hand. The paper's tables disagree with each other in places (Table 3's \
          areas of ≈ 0.05 against Table 1's 0.65); a claim that does not reproduce is a finding, \
          and nothing here was tuned toward the paper's numbers.\n",
-        rel.display()
+        shown.display()
     );
     let mut quick = false;
     let mut seeds = Vec::new();
@@ -1335,7 +1357,10 @@ pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
         let srcs: Vec<String> = r
             .sources
             .iter()
-            .map(|s| format!("[`{s}`]({})", link(&rel, &format!("{s}/config.toml"))))
+            .map(|s| {
+                let l = link(&mut used, &rel, &format!("{s}/config.toml"));
+                format!("[`{s}`]({l})")
+            })
             .collect();
         let _ = writeln!(
             md,
@@ -1383,7 +1408,28 @@ pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
             }
         }
         for png in pngs {
-            let _ = writeln!(md, "![{png}]({})\n", link(&rel, &png));
+            let _ = writeln!(md, "![{png}]({})\n", link(&mut used, &rel, &png));
+        }
+    }
+    let mujoco: Vec<&str> = MUJOCO_DIRS
+        .iter()
+        .map(|d| d.1)
+        .filter(|d| opts.results.join("mujoco").join(d).is_dir())
+        .collect();
+    if !mujoco.is_empty() {
+        let _ = writeln!(
+            md,
+            "### mujoco — `python examples/python/experiments_mujoco.py`\n\n\
+             Table 1's MuJoCo rows through the Python client: torso mass ×1 → ×3 → ×1 (step \
+             0.2), beside the Full Ensemble\n"
+        );
+        for d in mujoco {
+            for f in ["hysteresis_loop.png", "uncertainty.png", "returns.png"] {
+                let png = format!("mujoco/{d}/{f}");
+                if opts.results.join(&png).is_file() {
+                    let _ = writeln!(md, "![{png}]({})\n", link(&mut used, &rel, &png));
+                }
+            }
         }
     }
 
@@ -1456,6 +1502,20 @@ pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
         }
     }
     fs::write(&opts.out, md).map_err(|e| LabError::io(&opts.out, e))?;
+    if let Some(assets) = &opts.assets {
+        used.sort();
+        used.dedup();
+        for f in &used {
+            let (from, to) = (opts.results.join(f), assets.join(f));
+            if !from.is_file() {
+                continue; // a row without results links a config that does not exist
+            }
+            if let Some(d) = to.parent() {
+                fs::create_dir_all(d).map_err(|e| LabError::io(d, e))?;
+            }
+            fs::copy(&from, &to).map_err(|e| LabError::io(&to, e))?;
+        }
+    }
     Ok(ReportOutput {
         rows,
         path: opts.out.clone(),

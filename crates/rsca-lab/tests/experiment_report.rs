@@ -86,7 +86,7 @@ fn frozen_protocol_files_and_report_verdicts() {
 
     // Every row but the frozen one lacks its protocol.
     let rows = report::claims(&out).unwrap();
-    assert_eq!(rows.len(), 25);
+    assert_eq!(rows.len(), 27);
     for r in &rows {
         if r.claim.starts_with("Frozen control") {
             assert_ne!(r.verdict, Verdict::NotRun);
@@ -116,9 +116,10 @@ fn frozen_protocol_files_and_report_verdicts() {
         results: out.clone(),
         out: doc.clone(),
         deviations: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/deviations.md"),
+        assets: None,
     })
     .unwrap();
-    assert_eq!(w.rows.len(), 25);
+    assert_eq!(w.rows.len(), 27);
     let md = std::fs::read_to_string(&doc).unwrap();
     assert!(md.contains("| Frozen control collapses the loop"));
     assert!(md.contains("**not reproduced**"));
@@ -137,8 +138,46 @@ fn frozen_protocol_files_and_report_verdicts() {
             .iter()
             .any(|l| l.ends_with("activation_active_vs_frozen.png"))
     );
-    for l in links {
+    for l in &links {
         assert!(doc.parent().unwrap().join(l).exists(), "broken link {l}");
     }
+
+    // With assets: the same report, every link into a copy beside it, none into the results.
+    let committed = out.join("repo").join("docs");
+    let doc2 = committed.join("REPORT.md");
+    report::write(&ReportOptions {
+        results: out.clone(),
+        out: doc2.clone(),
+        deviations: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/deviations.md"),
+        assets: Some(committed.join("report")),
+    })
+    .unwrap();
+    let md2 = std::fs::read_to_string(&doc2).unwrap();
+    let links2: Vec<&str> = md2
+        .split("](")
+        .skip(1)
+        .filter_map(|s| s.split(')').next())
+        .collect();
+    assert_eq!(links2.len(), links.len());
+    for l in &links2 {
+        assert!(l.starts_with("report/"), "{l} links outside the assets");
+        let copy = committed.join(l);
+        let orig = out.join(l.trim_start_matches("report/"));
+        assert_eq!(
+            std::fs::read(&copy).unwrap(),
+            std::fs::read(&orig).unwrap(),
+            "{l}"
+        );
+    }
+    assert!(
+        report::write(&ReportOptions {
+            results: out.clone(),
+            out: doc2,
+            deviations: out.join("none.md"),
+            assets: Some(out.clone()),
+        })
+        .is_err(),
+        "copying the results onto themselves is refused"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

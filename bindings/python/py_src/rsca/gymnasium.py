@@ -17,6 +17,7 @@ of decisions the planner executed (the daemon reports the executed mode).
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import json
 import math
 import time
@@ -163,7 +164,7 @@ def sweep(
     env: Any,
     levels: Sequence[float],
     *,
-    setter: Callable[[float], None] | None = None,
+    setter: Callable[..., None] | None = None,
     seeds: Sequence[int] = (0,),
     episodes_per_level: int = 3,
     max_episode_steps: int | None = None,
@@ -175,15 +176,19 @@ def sweep(
     keep_trace: bool = True,
     warmup_patience: float = 60.0,
     progress: Callable[[str], None] | None = None,
+    workers: int = 1,
+    warmup_policy: str | Callable[[Any], Any] | None = None,
     **client_kw: Any,
 ) -> SweepResult:
     """The forward–backward sweep on ``env`` through the daemon; writes ``out`` like
     ``rsca sweep`` and returns its summary.
 
     Args:
-        env: a gymnasium env (one instance, reused by every seed).
+        env: a gymnasium env (one instance, reused by every run), or a zero-argument factory
+            of envs (each run makes its own and closes it; needed for ``workers > 1``).
         levels: ascending difficulty levels, the first one nominal.
-        setter: ``setter(level)`` shifts ``env`` (default: :func:`rsca.shift.for_env`).
+        setter: shifts the env to a level: ``setter(level)`` for an env instance,
+            ``setter(env, level)`` for a factory (default: :func:`rsca.shift.for_env`).
         seeds: one session per seed (the client's ``seed``; episodes reset with
             ``seed * 100_000 + i``).
         episodes_per_level: E, per level and phase.
@@ -196,7 +201,18 @@ def sweep(
             return ratio), at the cost of a planner call per step.
         keep_trace: keep the first seed's α trace (``alpha_trace.png``).
         warmup_patience: seconds to wait for the warm-up fit.
-        progress: called with a line of text after each level.
+        progress: called with a line of text after each level (from the worker threads
+            when ``workers > 1``).
+        workers: runs (one session each: every seed, and every Full Ensemble run) played
+            at once on threads. The client releases the GIL while the daemon computes, so
+            sessions plan in parallel. The results do not depend on it when the sessions
+            train inline (``inline_training=True``): each run is then a function of its
+            seed alone.
+        warmup_policy: who acts in the warm-up episodes: ``None``, the L-layer; ``"random"``,
+            uniformly random actions of the env's action space seeded with the run's seed
+            (SPEC.md §5's random-policy pre-training data); or a ``policy(obs)``. Needs an
+            L-layer the client sends (``"client"`` or a callable): the daemon ignores the
+            client's action under a linear one.
         **client_kw: :class:`rsca.Client` arguments (``gate``, ``l_layer``, ``task``,
             ``warmup_steps``, ``instance``, …).
     """
@@ -207,8 +223,21 @@ def sweep(
         raise SpecError("levels must be non-empty and strictly ascending")
     if episodes_per_level < 1:
         raise SpecError("episodes_per_level must be >= 1")
-    setter = setter or shift.for_env(env)
-    env_id = env_id or getattr(getattr(env, "spec", None), "id", None) or type(env).__name__
+    if workers < 1:
+        raise SpecError("workers must be >= 1")
+    if warmup_policy is not None:
+        own_l = client_kw.get("l_layer", "client")
+        if not (own_l == "client" or callable(own_l)):
+            raise SpecError("warmup_policy needs l_layer='client' or a callable L-layer")
+        if not (warmup_policy == "random" or callable(warmup_policy)):
+            raise SpecError("warmup_policy must be None, 'random' or a callable")
+    factory = env if callable(env) and not hasattr(env, "step") else None
+    if factory is None and workers > 1:
+        raise SpecError("workers > 1 needs an env factory: every concurrent session its own env")
+    probe = factory() if factory is not None else env
+    env_id = env_id or getattr(getattr(probe, "spec", None), "id", None) or type(probe).__name__
+    if factory is not None:
+        probe.close()
     out = Path(out) if out is not None else Path("results") / f"{env_id}-python"
     warmup = int(client_kw.get("warmup_steps", 1000))
     schedule = [("load", lv) for lv in levels] + [("unload", lv) for lv in reversed(levels)]
@@ -219,6 +248,19 @@ def sweep(
         if gate is not None:
             kw["gate"] = gate
         kw.setdefault("timeout", 30.0)
+        if factory is None:
+            return play(env, setter or shift.for_env(env), seed, kw, trace)
+        own = factory()
+        try:
+            set_level = (lambda lv: setter(own, lv)) if setter is not None else shift.for_env(own)
+            return play(own, set_level, seed, kw, trace)
+        finally:
+            own.close()
+
+    def play(
+        env: Any, set_level: Callable[[float], None], seed: int, kw: dict[str, Any], trace: bool
+    ) -> dict[str, Any]:
+        label = "" if kw.get("gate") != "always_slow" else "Full Ensemble "
         run: dict[str, Any] = {
             "levels": [],
             "h_calls": 0,
@@ -227,12 +269,26 @@ def sweep(
             "plan_us": [],
             "step_us": [],
         }
-        tr = {"alpha": [], "alpha_raw": [], "uncertainty": [], "slow": [], "level_index": []}
+        tr: dict[str, list[Any]] = {
+            "alpha": [],
+            "alpha_raw": [],
+            "uncertainty": [],
+            "slow": [],
+            "level_index": [],
+        }
         tags: collections.deque[float] = collections.deque(
             maxlen=int(kw.get("replay_capacity", 10_000))
         )
+        warm_policy = policy if warmup_policy is None else warmup_policy
+        if warmup_policy == "random":
+            space = env.action_space
+            space.seed(seed)
+
+            def warm_policy(_obs: Any) -> Any:
+                return space.sample()
+
         with Client.for_env(env, seed=seed, **kw) as client:
-            setter(levels[0])
+            set_level(levels[0])
             warm_up(
                 env,
                 client,
@@ -240,12 +296,12 @@ def sweep(
                 seed=seed * 100_000 + 50_000,
                 max_steps=max_episode_steps,
                 difficulty=levels[0],
-                policy=policy,
+                policy=warm_policy,
                 patience=warmup_patience,
             )
             episode_index = 0
             for li, (phase, level) in enumerate(schedule):
-                setter(level)
+                set_level(level)
                 rec = {
                     "phase": phase,
                     "level": level,
@@ -297,18 +353,24 @@ def sweep(
                     )
                     ret = np.mean([e["ret"] for e in rec["episodes"]])
                     progress(
-                        f"seed {seed} {phase:6} level {level:g}: activation {act:.3f}, "
-                        f"return {ret:.1f}"
+                        f"{label}seed {seed} {phase:6} level {level:g}: "
+                        f"activation {act:.3f}, return {ret:.1f}"
                     )
         if trace:
             run["trace"] = tr
         return run
 
     gate_kind = client_kw.get("gate")
-    main = [one_run(s, None, keep_trace and i == 0) for i, s in enumerate(seeds)]
-    full = None
+    jobs = [(s, None, keep_trace and i == 0) for i, s in enumerate(seeds)]
     if compare_full_ensemble:
-        full = [one_run(s, "always_slow", False) for s in seeds]
+        jobs += [(s, "always_slow", False) for s in seeds]
+    if workers == 1:
+        runs = [one_run(*j) for j in jobs]
+    else:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+            runs = list(pool.map(lambda j: one_run(*j), jobs))
+    main = runs[: len(seeds)]
+    full = runs[len(seeds) :] if compare_full_ensemble else None
     gate_cfg: dict[str, Any] = {}
     if isinstance(gate_kind, str):
         gate_cfg = {"kind": gate_kind}
