@@ -229,6 +229,8 @@ fn experiment_all_quick_end_to_end() {
         .arg(&doc)
         .arg("--deviations")
         .arg(&dev)
+        .arg("--assets")
+        .arg(base.0.join("docs").join("report"))
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -283,6 +285,8 @@ fn experiment_all_quick_end_to_end() {
         .collect();
     assert!(links.iter().filter(|l| l.ends_with(".png")).count() > 20);
     for l in links {
+        // Into the copy beside the report (`--assets`), never into the results.
+        assert!(l.starts_with("report/"), "{l}");
         assert!(doc.parent().unwrap().join(l).exists(), "broken link {l}");
     }
     eprintln!(
@@ -303,6 +307,10 @@ fn bad_experiment_arguments_are_clear_errors() {
         ),
         (
             vec!["experiment", "noise", "--results", "x"],
+            "belong to `rsca experiment report`",
+        ),
+        (
+            vec!["experiment", "noise", "--assets", "x"],
             "belong to `rsca experiment report`",
         ),
     ] {

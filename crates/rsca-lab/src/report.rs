@@ -619,6 +619,16 @@ pub fn claims(results: &Path) -> Result<Vec<ClaimRow>, LabError> {
             }
             .check("savings", savings),
         );
+        if gap.mean > 0.2 {
+            row.notes.push(format!(
+                "RSCA's return is {:.0}% above the Full Ensemble's ({} vs {}): here the L-layer \
+                 alone does better than CEM on the ensemble, so the Full Ensemble is no Oracle \
+                 and \"matched return\" is not the paper's situation",
+                100.0 * gap.mean,
+                num(s.mean_return.mean),
+                num(full.mean_return.mean)
+            ));
+        }
         rows.push(row.done());
     }
     let base = get(Protocol::Baselines);
@@ -1293,6 +1303,12 @@ pub fn write(opts: &ReportOptions) -> Result<ReportOutput, LabError> {
         if let Some(l) = load(&opts.results, p)? {
             quick |= l.summary.quick;
             seeds.push(format!("{}: {} seeds", p.name(), l.summary.seeds.len()));
+        }
+    }
+    for (_, d) in MUJOCO_DIRS {
+        let f = opts.results.join("mujoco").join(d).join("summary.json");
+        if let Some(s) = read_json::<Summary>(&f)? {
+            seeds.push(format!("mujoco/{d}: {} seeds", s.seeds.len()));
         }
     }
     if quick {

@@ -165,8 +165,8 @@ pub struct Summary {
     pub failure_rate_load: Stat,
     /// … during unloading
     pub failure_rate_unload: Stat,
-    /// the failure threshold used
-    pub failure_threshold: f64,
+    /// the failure threshold used (`None`, `null` in JSON: failure is not defined by return)
+    pub failure_threshold: Option<f64>,
     /// H-layer calls per seed
     pub h_layer_calls: Stat,
     /// decisions per seed
@@ -391,7 +391,7 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         failure_rate: Stat::of(fail),
         failure_rate_load: Stat::of(fail_l),
         failure_rate_unload: Stat::of(fail_u),
-        failure_threshold: thr,
+        failure_threshold: c.failure_threshold,
         h_layer_calls: Stat::of(hc),
         decisions: Stat::of(decs),
         compute_savings: savings,
@@ -749,6 +749,8 @@ pub fn level_label(env: &str) -> &'static str {
         "CartPole-v1" => "gravity g (m/s^2)",
         "Pendulum-v1" => "gravity g (m/s^2)",
         "Acrobot-v1" => "link length and mass scale",
-        _ => "gravity scale",
+        e if e.starts_with("MountainCar") => "gravity scale",
+        e if e.starts_with("Hopper") || e.starts_with("Ant") => "torso mass scale",
+        _ => "difficulty",
     }
 }

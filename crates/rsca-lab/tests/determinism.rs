@@ -26,5 +26,19 @@ fn same_seed_same_summary_bytes() {
         std::fs::read(a.join("levels.csv")).unwrap(),
         std::fs::read(c.join("levels.csv")).unwrap()
     );
+
+    // summary.json reads back into a Summary (the report's input), with a failure threshold
+    // and without one (−∞, as the Python sweep sends: `null`).
+    let mut none = tiny();
+    none.failure_threshold = Some(f64::NEG_INFINITY);
+    let d = base.join("d");
+    rsca_lab::sweep::run(&none, &d, &NoProgress).unwrap();
+    for (dir, thr) in [(&a, Some(195.0)), (&d, None)] {
+        let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+        let s: rsca_lab::results::Summary = serde_json::from_str(&text).unwrap();
+        assert_eq!(s.failure_threshold, thr);
+        assert_eq!(s.levels, vec![9.8, 12.4, 15.0]);
+        assert_eq!(s.per_level.len(), 6);
+    }
     let _ = std::fs::remove_dir_all(&base);
 }
