@@ -221,19 +221,25 @@ def test_sigterm_stops_python_serve_cleanly(instance: str) -> None:
 
 def test_python_keeps_its_signal_handlers(daemon: rsca.Daemon) -> None:
     assert _rsca.signals_preserved()
-    with cartpole_client(daemon.instance) as c:
-        c.reset(np.zeros(4))
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-        got = []
-        old = signal.signal(signal.SIGUSR1, lambda s, f: got.append(s))
-        try:
-            signal.raise_signal(signal.SIGUSR1)
-            with pytest.raises(KeyboardInterrupt):
-                signal.raise_signal(signal.SIGINT)
-        finally:
-            signal.signal(signal.SIGUSR1, old)
-        assert got == [signal.SIGUSR1]
-        c.step(np.zeros(4), 1.0)
+    # Python's own SIGINT handler, whatever this process inherited (a job started in the
+    # background of a non-interactive shell inherits SIGINT ignored).
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with cartpole_client(daemon.instance) as c:
+            c.reset(np.zeros(4))
+            assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+            got = []
+            old = signal.signal(signal.SIGUSR1, lambda s, f: got.append(s))
+            try:
+                signal.raise_signal(signal.SIGUSR1)
+                with pytest.raises(KeyboardInterrupt):
+                    signal.raise_signal(signal.SIGINT)
+            finally:
+                signal.signal(signal.SIGUSR1, old)
+            assert got == [signal.SIGUSR1]
+            c.step(np.zeros(4), 1.0)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
 
 
 def test_the_gil_is_released_while_waiting(daemon: rsca.Daemon) -> None:

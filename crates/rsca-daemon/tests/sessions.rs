@@ -32,7 +32,8 @@ fn settings(group: Option<&str>, warmup: usize) -> SessionSettings {
     }
 }
 
-/// Steps CartPole through `s` until `done(s)` or the wall-clock bound.
+/// Steps CartPole through `s`, at a client's pace, until `done(s)`, which must come within
+/// the wall-clock bound.
 fn drive(
     s: &mut Session,
     env: &mut CartPole,
@@ -75,7 +76,17 @@ fn drive(
                 )
                 .unwrap();
         }
+        // A client's pace, not a spin: the trainer runs SCHED_IDLE and gets a core only
+        // when the sessions leave one free (on 2 cores, this thread and the test beside it).
+        std::thread::sleep(Duration::from_micros(100));
     }
+    assert!(
+        done(s),
+        "the condition was not reached within {bound:?} ({} swaps, {} transitions): \
+         a SCHED_IDLE trainer gets no CPU on a machine kept busy by other processes",
+        s.stats().swaps,
+        s.agent().replay().len()
+    );
 }
 
 #[test]
