@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use rsca_lab::report;
+
 fn rsca() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rsca"))
 }
@@ -278,11 +280,7 @@ fn experiment_all_quick_end_to_end() {
         !md.contains(base.0.to_str().unwrap()),
         "no absolute paths in the report"
     );
-    let links: Vec<&str> = md
-        .split("](")
-        .skip(1)
-        .filter_map(|s| s.split(')').next())
-        .collect();
+    let links = report::links(&md);
     assert!(links.iter().filter(|l| l.ends_with(".png")).count() > 20);
     for l in links {
         // Into the copy beside the report (`--assets`), never into the results.

@@ -1192,6 +1192,14 @@ fn plots(
             .find(|d| d.name == n)
             .map_or(n.to_string(), |d| d.label.clone())
     };
+    // One statistic's loading and unloading curves for each of `names` that ran.
+    let phase_curves = |names: &[&str], f: fn(&LevelSummary) -> &Stat| -> Vec<Band> {
+        names
+            .iter()
+            .filter_map(|&n| Some(phase_bands(get(n)?, &label(n), f)))
+            .flatten()
+            .collect()
+    };
     let mut files = Vec::new();
     let x_label = sums
         .first()
@@ -1234,12 +1242,7 @@ fn plots(
             )?;
         }
         Protocol::Boundary => {
-            let mut b = Vec::new();
-            for n in ["beta0", "beta0.9"] {
-                if let Some(s) = get(n) {
-                    b.extend(phase_bands(s, &label(n), |l| &l.failure_rate));
-                }
-            }
+            let b = phase_curves(&["beta0", "beta0.9"], |l| &l.failure_rate);
             lines(
                 &mut files,
                 dir.join("failure_by_level.png"),
@@ -1251,12 +1254,7 @@ fn plots(
             )?;
         }
         Protocol::Frozen => {
-            let mut b = Vec::new();
-            for n in ["rsca", "frozen"] {
-                if let Some(s) = get(n) {
-                    b.extend(phase_bands(s, &label(n), |l| &l.activation));
-                }
-            }
+            let b = phase_curves(&["rsca", "frozen"], |l| &l.activation);
             lines(
                 &mut files,
                 dir.join("activation_active_vs_frozen.png"),

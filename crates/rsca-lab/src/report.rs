@@ -1225,6 +1225,14 @@ fn md_cell(s: &str) -> String {
     s.replace('|', "\\|").replace('\n', " ")
 }
 
+/// The targets of the markdown links and images in `md`, in order.
+pub fn links(md: &str) -> Vec<&str> {
+    md.split("](")
+        .skip(1)
+        .filter_map(|s| s.split(')').next())
+        .collect()
+}
+
 /// The link to `path` (relative to the results) from the report, remembered in `used` so
 /// that [`ReportOptions::assets`] gets a copy.
 fn link(used: &mut Vec<String>, rel_results: &Path, path: &str) -> String {

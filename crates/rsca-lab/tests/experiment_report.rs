@@ -128,11 +128,7 @@ fn frozen_protocol_files_and_report_verdicts() {
         !md.contains(out.to_str().unwrap()),
         "no absolute paths in the report"
     );
-    let links: Vec<&str> = md
-        .split("](")
-        .skip(1)
-        .filter_map(|s| s.split(')').next())
-        .collect();
+    let links = report::links(&md);
     assert!(
         links
             .iter()
@@ -153,11 +149,7 @@ fn frozen_protocol_files_and_report_verdicts() {
     })
     .unwrap();
     let md2 = std::fs::read_to_string(&doc2).unwrap();
-    let links2: Vec<&str> = md2
-        .split("](")
-        .skip(1)
-        .filter_map(|s| s.split(')').next())
-        .collect();
+    let links2 = report::links(&md2);
     assert_eq!(links2.len(), links.len());
     for l in &links2 {
         assert!(l.starts_with("report/"), "{l} links outside the assets");

@@ -279,13 +279,13 @@ def sweep(
         tags: collections.deque[float] = collections.deque(
             maxlen=int(kw.get("replay_capacity", 10_000))
         )
-        warm_policy = policy if warmup_policy is None else warmup_policy
+        warm_policy: Callable[[Any], Any] | None
         if warmup_policy == "random":
             space = env.action_space
             space.seed(seed)
-
-            def warm_policy(_obs: Any) -> Any:
-                return space.sample()
+            warm_policy = lambda _obs: space.sample()  # noqa: E731
+        else:
+            warm_policy = policy if warmup_policy is None else warmup_policy
 
         with Client.for_env(env, seed=seed, **kw) as client:
             set_level(levels[0])
