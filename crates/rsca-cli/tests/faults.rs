@@ -266,18 +266,28 @@ fn daemon_killed_under_named_sessions_then_restarted_resumes_each_from_its_check
     }
     drop(clients);
 
-    // One checkpoint corrupted on disk: its session must resume from the previous one.
+    // The kill may land inside a save, between moving `<name>.ckpt` to `.prev` and renaming the
+    // new file into place: that session has no current file and must resume from the previous
+    // one. Of the others, one has its current file corrupted on disk and must do the same.
     let store = rsca_daemon::checkpoint::Store::open(&sessions).unwrap();
-    let newest_7 = store.load("robot-7").unwrap().0;
-    let p7 = store.path("robot-7");
-    let mut bytes = std::fs::read(&p7).unwrap();
+    let mid_save: Vec<bool> = (0..8)
+        .map(|i| !store.path(&format!("robot-{i}")).exists())
+        .collect();
+    let victim = (0..8)
+        .rev()
+        .find(|&i| !mid_save[i])
+        .expect("at least one session between saves");
+    let victim_name = format!("robot-{victim}");
+    let newest = store.load(&victim_name).unwrap().0;
+    let p = store.path(&victim_name);
+    let mut bytes = std::fs::read(&p).unwrap();
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0xff;
-    std::fs::write(&p7, &bytes).unwrap();
+    std::fs::write(&p, &bytes).unwrap();
     let saved: Vec<_> = (0..8)
         .map(|i| {
             let (c, src) = store.load(&format!("robot-{i}")).unwrap();
-            let want = if i == 7 {
+            let want = if i == victim || mid_save[i] {
                 rsca_daemon::checkpoint::Source::Previous
             } else {
                 rsca_daemon::checkpoint::Source::Current
@@ -286,7 +296,7 @@ fn daemon_killed_under_named_sessions_then_restarted_resumes_each_from_its_check
             c
         })
         .collect();
-    assert!(saved[7].state.counters.decisions < newest_7.state.counters.decisions);
+    assert!(saved[victim].state.counters.decisions < newest.state.counters.decisions);
 
     // Restart: each named session resumes from exactly that checkpoint.
     let mut daemon = serve_config(&inst, dir.path(), &toml);
@@ -330,7 +340,9 @@ fn daemon_killed_under_named_sessions_then_restarted_resumes_each_from_its_check
         );
     }
     eprintln!(
-        "faults: daemon SIGKILLed under 8 named sessions: 8 typed errors, 8 resumed bit-identical (1 from its previous checkpoint after corruption), 0 lost"
+        "faults: daemon SIGKILLed under 8 named sessions: 8 typed errors, 8 resumed bit-identical \
+         (1 from its previous checkpoint after corruption, {} killed mid-save), 0 lost",
+        mid_save.iter().filter(|&&m| m).count()
     );
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));

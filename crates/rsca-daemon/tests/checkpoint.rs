@@ -132,6 +132,34 @@ fn torn_truncated_corrupted_and_foreign_files_are_refused_and_the_previous_one_u
 }
 
 #[test]
+fn a_crash_between_the_two_renames_resumes_from_the_previous_file_and_the_next_save_recovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    let first = checkpoint("s", 40);
+    let second = checkpoint("s", 70);
+    store.save(&first).unwrap();
+    store.save(&second).unwrap();
+    // A save of a third killed after `s.ckpt` moved to `s.ckpt.prev`, before the temp file
+    // was renamed into place.
+    let third = checkpoint("s", 90);
+    std::fs::write(dir.path().join("s.ckpt.tmp"), encode(&third).unwrap()).unwrap();
+    std::fs::rename(store.path("s"), dir.path().join("s.ckpt.prev")).unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    let (c, src) = store.load("s").unwrap();
+    assert_eq!(src, Source::Previous);
+    assert!(c == second, "the newest complete checkpoint");
+    assert!(store.list().unwrap()[0].status.is_ok());
+    // The next save finds no current file to keep and must not drop the previous one.
+    let fourth = checkpoint("s", 110);
+    store.save(&fourth).unwrap();
+    let (c, src) = store.load("s").unwrap();
+    assert_eq!(src, Source::Current);
+    assert!(c == fourth);
+    std::fs::write(store.path("s"), b"").unwrap();
+    assert!(store.load("s").unwrap().0 == second);
+}
+
+#[test]
 fn list_shows_every_name_with_its_status() {
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(dir.path()).unwrap();
