@@ -148,13 +148,19 @@ pub enum TrainingKind {
 impl TrainingJob {
     /// Trains a copy of `base` and returns it.
     pub fn run(&self) -> Result<Ensemble, EnsembleError> {
+        self.run_until(&|| false)
+    }
+
+    /// [`TrainingJob::run`] that gives up with [`EnsembleError::Cancelled`] once `stop()` holds
+    /// (checked before every minibatch): an owner shutting down need not wait for a whole fit.
+    pub fn run_until(&self, stop: &dyn Fn() -> bool) -> Result<Ensemble, EnsembleError> {
         let mut e = (*self.base).clone();
         match self.kind {
             TrainingKind::Fit => {
-                e.fit(&self.data)?;
+                e.fit_until(&self.data, stop)?;
             }
             TrainingKind::Online { t } => {
-                e.online_update(&self.data, t)?;
+                e.online_update_until(&self.data, t, stop)?;
             }
         }
         Ok(e)

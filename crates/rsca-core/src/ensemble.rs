@@ -142,6 +142,10 @@ pub enum EnsembleError {
     /// The action space is malformed.
     #[error(transparent)]
     Space(#[from] crate::spec::SpaceError),
+    /// The caller's stop condition held before training finished; the partly trained
+    /// ensemble must be discarded.
+    #[error("training stopped before it finished")]
+    Cancelled,
 }
 
 impl EnsembleConfig {
@@ -532,8 +536,15 @@ impl Ensemble {
         }
     }
 
-    /// One epoch of member `k` over rows `rows` of the (standardised) train buffers.
-    fn train_epoch(&mut self, k: usize, rows: &[usize], lr: f32) -> f32 {
+    /// One epoch of member `k` over rows `rows` of the (standardised) train buffers; `None` if
+    /// `stop()` held before a minibatch.
+    fn train_epoch(
+        &mut self,
+        k: usize,
+        rows: &[usize],
+        lr: f32,
+        stop: &dyn Fn() -> bool,
+    ) -> Option<f32> {
         let (n_in, n_out) = (self.n_in(), self.n_out());
         let bs = self.config.batch_size;
         let noise = self.config.input_noise;
@@ -547,6 +558,9 @@ impl Ensemble {
         let mut loss_sum = 0.0f64;
         let mut batches = 0usize;
         for chunk in t.order.chunks(bs) {
+            if stop() {
+                return None;
+            }
             let b = chunk.len();
             t.bx.resize(b * n_in, 0.0);
             t.by.resize(b * n_out, 0.0);
@@ -571,7 +585,7 @@ impl Ensemble {
             loss_sum += loss as f64;
             batches += 1;
         }
-        (loss_sum / batches.max(1) as f64) as f32
+        Some((loss_sum / batches.max(1) as f64) as f32)
     }
 
     /// Mean MSE of member `k` on rows `rows` of the standardised train buffers (no noise).
@@ -600,6 +614,17 @@ impl Ensemble {
     /// minibatches until the validation MSE has not improved for `patience` epochs (or
     /// `max_epochs`), keeping each member's best weights.
     pub fn fit(&mut self, data: &Replay) -> Result<FitReport, EnsembleError> {
+        self.fit_until(data, &|| false)
+    }
+
+    /// [`Ensemble::fit`] that gives up with [`EnsembleError::Cancelled`] as soon as `stop()`
+    /// holds (checked before every minibatch), so an owner that shuts down waits at most one
+    /// minibatch for it. A cancelled ensemble is partly trained: discard it.
+    pub fn fit_until(
+        &mut self,
+        data: &Replay,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<FitReport, EnsembleError> {
         self.check_replay(data)?;
         let n = data.len();
         let n_val = ((n as f64) * self.config.val_fraction).round() as usize;
@@ -641,7 +666,9 @@ impl Ensemble {
             let mut epochs = 0;
             let mut last_train = f32::NAN;
             for _ in 0..self.config.max_epochs {
-                last_train = self.train_epoch(k, &train, lr);
+                last_train = self
+                    .train_epoch(k, &train, lr, stop)
+                    .ok_or(EnsembleError::Cancelled)?;
                 epochs += 1;
                 let v = self.eval_mse(k, &val, &mut scratch);
                 if v < best.0 {
@@ -667,6 +694,18 @@ impl Ensemble {
     /// transitions of `replay` with lr_t = lr_0 · decay^(t / decay_every), `t` = environment
     /// steps since the sweep began. The normaliser stays fixed. Returns the mean training MSE.
     pub fn online_update(&mut self, replay: &Replay, t: u64) -> Result<f32, EnsembleError> {
+        self.online_update_until(replay, t, &|| false)
+    }
+
+    /// [`Ensemble::online_update`] that gives up with [`EnsembleError::Cancelled`] as soon as
+    /// `stop()` holds (checked before every minibatch). A cancelled ensemble is partly trained:
+    /// discard it.
+    pub fn online_update_until(
+        &mut self,
+        replay: &Replay,
+        t: u64,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<f32, EnsembleError> {
         self.check_replay(replay)?;
         if replay.is_empty() {
             return Ok(0.0);
@@ -686,7 +725,13 @@ impl Ensemble {
         let mut loss = 0.0;
         for k in 0..self.members.len() {
             for _ in 0..self.config.online_epochs {
-                loss += self.train_epoch(k, &rows, lr);
+                match self.train_epoch(k, &rows, lr, stop) {
+                    Some(l) => loss += l,
+                    None => {
+                        self.train.rows = rows;
+                        return Err(EnsembleError::Cancelled);
+                    }
+                }
             }
         }
         self.train.rows = rows;
@@ -977,6 +1022,61 @@ mod tests {
             a.fit(&tiny),
             Err(EnsembleError::TooLittleData { .. })
         ));
+    }
+
+    #[test]
+    fn training_stops_at_the_minibatch_where_the_stop_condition_holds() {
+        use std::cell::Cell;
+        let data = toy_data(600);
+        let fresh =
+            || Ensemble::new(2, ActionSpace::Discrete { n: 2 }, false, small_cfg()).unwrap();
+        // A stop condition that never holds changes nothing.
+        let (mut a, mut b) = (fresh(), fresh());
+        let calls = Cell::new(0usize);
+        let never = || {
+            calls.set(calls.get() + 1);
+            false
+        };
+        let report = b.fit_until(&data, &never).unwrap();
+        assert_eq!(a.fit(&data).unwrap(), report);
+        assert_eq!(a, b);
+        // Asked once per minibatch: 540 training rows in batches of 64 are 9 an epoch.
+        let epochs: usize = report.epochs.iter().sum();
+        assert_eq!(report.n_train, 540);
+        assert_eq!(calls.get(), epochs * 9);
+        // It holds at the 5th minibatch: cancelled there, after 4 minibatches of work.
+        let calls = Cell::new(0usize);
+        let fifth = || {
+            calls.set(calls.get() + 1);
+            calls.get() >= 5
+        };
+        let mut c = fresh();
+        assert_eq!(c.fit_until(&data, &fifth), Err(EnsembleError::Cancelled));
+        assert_eq!(calls.get(), 5);
+        assert!(!c.is_fitted());
+        // The online update likewise, and a cancelled one does not count as an update.
+        let mut d = a.clone();
+        let mut e = a.clone();
+        let l = d.online_update(&data, 10).unwrap();
+        assert_eq!(e.online_update_until(&data, 10, &|| false).unwrap(), l);
+        assert_eq!(d, e);
+        let calls = Cell::new(0usize);
+        let second = || {
+            calls.set(calls.get() + 1);
+            calls.get() >= 2
+        };
+        let before = e.online_updates();
+        assert_eq!(
+            e.online_update_until(&data, 11, &second),
+            Err(EnsembleError::Cancelled)
+        );
+        assert_eq!((calls.get(), e.online_updates()), (2, before));
+        // The row list survives a cancelled update: the next one allocates nothing new.
+        assert_eq!(d.online_update(&data, 11).unwrap(), {
+            let mut f = a.clone();
+            f.online_update(&data, 10).unwrap();
+            f.online_update(&data, 11).unwrap()
+        });
     }
 
     #[test]

@@ -13,7 +13,7 @@ use std::thread::JoinHandle;
 use arc_swap::ArcSwapOption;
 use crossbeam_channel::{Receiver, Sender, TrySendError, bounded};
 use rsca_core::agent::TrainingJob;
-use rsca_core::ensemble::Ensemble;
+use rsca_core::ensemble::{Ensemble, EnsembleError};
 use tracing::warn;
 
 /// Where finished weights wait for their owner.
@@ -59,6 +59,8 @@ pub struct TrainerStats {
     pub failed: AtomicU64,
     /// queued jobs not run: their session was gone, or the trainer was stopping
     pub abandoned: AtomicU64,
+    /// jobs stopped midway for the same reasons (their results discarded)
+    pub cancelled: AtomicU64,
 }
 
 struct Work {
@@ -96,8 +98,9 @@ fn lower_priority() {
     }
 }
 
-/// Handle to the trainer threads; dropping it lets a running job finish, abandons the queued
-/// ones (their results would have no session to go to) and joins the threads.
+/// Handle to the trainer threads; dropping it stops a running job at its next minibatch,
+/// abandons the queued ones (their results would have no session to go to) and joins the
+/// threads.
 pub struct Trainer {
     tx: Option<Sender<Work>>,
     threads: Vec<JoinHandle<()>>,
@@ -122,17 +125,26 @@ impl Trainer {
                     .spawn(move || {
                         lower_priority();
                         for w in rx.iter() {
-                            // Only the job holds the slot: its session is gone.
-                            if stopping.load(Ordering::Acquire) || Arc::strong_count(&w.slot) == 1 {
+                            // Only the job holds the slot: its session is gone. Checked again
+                            // before every minibatch, so that a shutdown never waits for a
+                            // whole fit (at SCHED_IDLE on a loaded machine that could be
+                            // minutes).
+                            let pointless = || {
+                                stopping.load(Ordering::Acquire) || Arc::strong_count(&w.slot) == 1
+                            };
+                            if pointless() {
                                 w.slot.in_flight.fetch_sub(1, Ordering::AcqRel);
                                 stats.abandoned.fetch_add(1, Ordering::Relaxed);
                                 continue;
                             }
-                            match w.job.run() {
+                            match w.job.run_until(&pointless) {
                                 Ok(e) => {
                                     w.slot.ready.store(Some(Arc::new(e)));
                                     w.slot.fresh.store(true, Ordering::Release);
                                     stats.done.fetch_add(1, Ordering::Relaxed);
+                                }
+                                Err(EnsembleError::Cancelled) => {
+                                    stats.cancelled.fetch_add(1, Ordering::Relaxed);
                                 }
                                 Err(e) => {
                                     warn!(error = %e, "training job failed");

@@ -230,13 +230,15 @@ fn model_group_members_share_one_ensemble() {
     ));
 }
 
-#[test]
-fn a_full_trainer_queue_drops_instead_of_blocking() {
-    let trainer = Trainer::start(1, 1).unwrap();
-    let slot = rsca_daemon::trainer::WeightsSlot::new();
+/// A pre-training job on 3,000 CartPole-like transitions that runs `epochs` epochs.
+fn fit_job(epochs: usize) -> rsca_core::agent::TrainingJob {
     let space = ActionSpace::Discrete { n: 2 };
-    let ens =
-        Arc::new(rsca_core::ensemble::Ensemble::new(4, space, false, Default::default()).unwrap());
+    let cfg = rsca_core::ensemble::EnsembleConfig {
+        max_epochs: epochs,
+        patience: epochs,
+        ..Default::default()
+    };
+    let ens = Arc::new(rsca_core::ensemble::Ensemble::new(4, space, false, cfg).unwrap());
     let mut data = rsca_core::replay::Replay::new(3000, 4, 1).unwrap();
     for i in 0..3000 {
         let x = (i as f32 * 0.01).sin();
@@ -250,11 +252,18 @@ fn a_full_trainer_queue_drops_instead_of_blocking() {
         )
         .unwrap();
     }
-    let job = rsca_core::agent::TrainingJob {
+    rsca_core::agent::TrainingJob {
         base: ens,
         data,
         kind: rsca_core::agent::TrainingKind::Fit,
-    };
+    }
+}
+
+#[test]
+fn a_full_trainer_queue_drops_instead_of_blocking() {
+    let trainer = Trainer::start(1, 1).unwrap();
+    let slot = rsca_daemon::trainer::WeightsSlot::new();
+    let job = fit_job(rsca_core::ensemble::EnsembleConfig::default().max_epochs);
     let t0 = Instant::now();
     let accepted = (0..5)
         .filter(|_| trainer.submit(job.clone(), &slot))
@@ -268,4 +277,52 @@ fn a_full_trainer_queue_drops_instead_of_blocking() {
             .load(std::sync::atomic::Ordering::Relaxed)
             >= 1
     );
+}
+
+/// Runs `f` on a thread and waits for it at most `bound`; false if it did not return in time.
+fn returns_within(bound: Duration, f: impl FnOnce() + Send + 'static) -> bool {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        f();
+        let _ = tx.send(());
+    });
+    rx.recv_timeout(bound).is_ok()
+}
+
+#[test]
+fn a_running_fit_stops_when_its_session_goes_or_the_trainer_stops() {
+    use std::sync::atomic::Ordering::Relaxed;
+    // A million epochs: hours of work, so finishing in time means the job was stopped.
+    let endless = fit_job(1_000_000);
+    let trainer = Trainer::start(1, 4).unwrap();
+    // Its session goes while it runs: the trainer moves on to the next session's job.
+    let gone = rsca_daemon::trainer::WeightsSlot::new();
+    assert!(trainer.submit(endless.clone(), &gone));
+    std::thread::sleep(Duration::from_millis(300));
+    drop(gone);
+    let next = rsca_daemon::trainer::WeightsSlot::new();
+    assert!(trainer.submit(fit_job(2), &next));
+    let t0 = Instant::now();
+    while next.busy() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the next job waited for a job whose session was gone"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(next.take().is_some_and(|e| e.is_fitted()));
+    assert_eq!(trainer.stats().cancelled.load(Relaxed), 1);
+    assert_eq!(trainer.stats().done.load(Relaxed), 1);
+    // The trainer stops under a running job: dropping it returns without finishing the job,
+    // which publishes nothing.
+    let alive = rsca_daemon::trainer::WeightsSlot::new();
+    assert!(trainer.submit(endless, &alive));
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(alive.busy());
+    assert!(
+        returns_within(Duration::from_secs(60), move || drop(trainer)),
+        "dropping the trainer waited for the whole fit"
+    );
+    assert!(!alive.busy());
+    assert!(alive.take().is_none());
 }
