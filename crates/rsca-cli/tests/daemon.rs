@@ -345,6 +345,7 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
     let id = client.id().to_string();
     let stop = std::sync::atomic::AtomicBool::new(false);
     let out = std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
         let stepper = s.spawn(|| {
             let mut env = CartPole::new();
             env.reset(Some(21), &mut [0.0; 4]);
@@ -378,6 +379,7 @@ fn rsca_serve_passes_the_bad_input_conformance_suite() {
     let mut other = connect(&inst, 33, Duration::from_secs(10));
     let stop = std::sync::atomic::AtomicBool::new(false);
     let (hellos, messages, steps) = std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
         let stepper = s.spawn(|| {
             let mut env = CartPole::new();
             env.reset(Some(33), &mut [0.0; 4]);

@@ -104,6 +104,7 @@ fn fifty_clients_killed_mid_session_while_eight_others_keep_stepping() {
     let stop = AtomicBool::new(false);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let (results, cleanup) = std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
         let hs: Vec<_> = others
             .iter_mut()
             .enumerate()
@@ -231,15 +232,16 @@ fn daemon_killed_under_named_sessions_then_restarted_resumes_each_from_its_check
         .collect();
     // All eight step until the daemon dies under them.
     let killed_at = std::sync::Mutex::new(None::<Instant>);
+    let stop = AtomicBool::new(false);
     let outcomes = std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
         let hs: Vec<_> = clients
             .iter_mut()
             .enumerate()
             .map(|(i, c)| {
-                let killed_at = &killed_at;
+                let (killed_at, stop) = (&killed_at, &stop);
                 s.spawn(move || {
-                    let never = AtomicBool::new(false);
-                    let (steps, err) = keep_stepping(c, 60 + i as u64, &never);
+                    let (steps, err) = keep_stepping(c, 60 + i as u64, stop);
                     let at = killed_at.lock().unwrap().expect("an error before the kill");
                     (steps, err, at.elapsed())
                 })

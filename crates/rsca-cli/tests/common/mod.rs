@@ -45,6 +45,17 @@ impl Drop for Reaped {
     }
 }
 
+/// Sets its flag when dropped. Held by a `thread::scope` body whose threads loop until the flag
+/// is set: if the body panics, the threads still stop, and the scope re-raises the panic
+/// instead of waiting for them forever.
+pub struct StopOnDrop<'a>(pub &'a std::sync::atomic::AtomicBool);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Release);
+    }
+}
+
 pub fn serve(instance: &str) -> Reaped {
     Reaped(
         Command::new(env!("CARGO_BIN_EXE_rsca"))
