@@ -47,6 +47,16 @@ fn checkpoint(name: &str, steps: usize) -> Checkpoint {
     Checkpoint::now(name, &SessionSpec::default(), agent(steps).snapshot())
 }
 
+/// A store in `dir` to which "s" was saved twice: `first` (40 steps), then `second` (70).
+fn saved_twice(dir: &std::path::Path) -> (Store, Checkpoint, Checkpoint) {
+    let store = Store::open(dir).unwrap();
+    let first = checkpoint("s", 40);
+    let second = checkpoint("s", 70);
+    store.save(&first).unwrap();
+    store.save(&second).unwrap();
+    (store, first, second)
+}
+
 #[test]
 fn a_checkpoint_round_trips_bit_for_bit_and_restores_an_equal_agent() {
     let dir = tempfile::tempdir().unwrap();
@@ -65,11 +75,7 @@ fn a_checkpoint_round_trips_bit_for_bit_and_restores_an_equal_agent() {
 #[test]
 fn torn_truncated_corrupted_and_foreign_files_are_refused_and_the_previous_one_used() {
     let dir = tempfile::tempdir().unwrap();
-    let store = Store::open(dir.path()).unwrap();
-    let first = checkpoint("s", 40);
-    let second = checkpoint("s", 70);
-    store.save(&first).unwrap();
-    store.save(&second).unwrap();
+    let (store, first, second) = saved_twice(dir.path());
     let path = store.path("s");
     let good = std::fs::read(&path).unwrap();
     assert!(decode(&good, &path).unwrap() == second);
@@ -134,11 +140,7 @@ fn torn_truncated_corrupted_and_foreign_files_are_refused_and_the_previous_one_u
 #[test]
 fn a_crash_between_the_two_renames_resumes_from_the_previous_file_and_the_next_save_recovers() {
     let dir = tempfile::tempdir().unwrap();
-    let store = Store::open(dir.path()).unwrap();
-    let first = checkpoint("s", 40);
-    let second = checkpoint("s", 70);
-    store.save(&first).unwrap();
-    store.save(&second).unwrap();
+    let (store, first, second) = saved_twice(dir.path());
     // A save of a third killed after `s.ckpt` moved to `s.ckpt.prev`, before the temp file
     // was renamed into place.
     let third = checkpoint("s", 90);
