@@ -140,7 +140,7 @@ fn torn_truncated_corrupted_and_foreign_files_are_refused_and_the_previous_one_u
 #[test]
 fn a_crash_between_the_two_renames_resumes_from_the_previous_file_and_the_next_save_recovers() {
     let dir = tempfile::tempdir().unwrap();
-    let (store, first, second) = saved_twice(dir.path());
+    let (store, _, second) = saved_twice(dir.path());
     // A save of a third killed after `s.ckpt` moved to `s.ckpt.prev`, before the temp file
     // was renamed into place.
     let third = checkpoint("s", 90);
