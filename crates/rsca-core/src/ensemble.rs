@@ -722,19 +722,19 @@ impl Ensemble {
         self.gather_raw(replay, range);
         self.standardise_train_buffers();
         let lr = self.online_lr(t);
-        let mut loss = 0.0;
-        for k in 0..self.members.len() {
+        let mut loss = Some(0.0);
+        'members: for k in 0..self.members.len() {
             for _ in 0..self.config.online_epochs {
-                match self.train_epoch(k, &rows, lr, stop) {
-                    Some(l) => loss += l,
-                    None => {
-                        self.train.rows = rows;
-                        return Err(EnsembleError::Cancelled);
-                    }
+                loss = loss
+                    .zip(self.train_epoch(k, &rows, lr, stop))
+                    .map(|(a, l)| a + l);
+                if loss.is_none() {
+                    break 'members;
                 }
             }
         }
         self.train.rows = rows;
+        let loss = loss.ok_or(EnsembleError::Cancelled)?;
         self.online_updates += 1;
         Ok(loss / (self.members.len() * self.config.online_epochs.max(1)) as f32)
     }
@@ -1071,7 +1071,8 @@ mod tests {
             Err(EnsembleError::Cancelled)
         );
         assert_eq!((calls.get(), e.online_updates()), (2, before));
-        // The row list survives a cancelled update: the next one allocates nothing new.
+        // Updates in sequence stay a function of their inputs: two on one clone equal two on
+        // another.
         assert_eq!(d.online_update(&data, 11).unwrap(), {
             let mut f = a.clone();
             f.online_update(&data, 10).unwrap();
