@@ -1,19 +1,27 @@
-"""A wall-clock paced 100 Hz control loop: gymnasium CartPole-v1 at g = 15 m/s² with the RSCA
-gate (β 0.9, τ 0.5), the daemon deciding every tick. Prints tick lateness and act latency
-percentiles, ticks late by more than 2 ms, Slow-Mode share and deadline misses.
+"""A wall-clock paced 100 Hz control loop: gymnasium CartPole-v1 with the RSCA gate (β 0.9,
+τ 0.5, the rest the project default: ``rsca.default_gate()``), the daemon deciding every tick,
+gravity 9.8 → 98 → 9.8 m/s² (a step held through the middle third of the run; ×10, as in
+``rsca demo``: a change that hurts a balancing policy, where the paper's 9.8 → 15 changes the
+transition by less than the model's own error). Prints tick lateness and act latency
+percentiles, ticks late by more than 2 ms, deadline misses, and per phase (nominal, shifted,
+back) the Slow-Mode share, mean α and steps; ``--json`` prints all of it as one JSON object
+(the ``phases`` of ``rsca demo --json``).
 
     python examples/python/control_100hz.py                # 60 s
     python examples/python/control_100hz.py --seconds 5    # a short run
+    python examples/python/control_100hz.py --json         # one JSON object on stdout
 
 Pacing: sleep to 1 ms before the tick, then spin to it (``time.sleep`` alone is late by
 0.1–0.5 ms here); a tick's lateness is how late the loop started it. The session first warms up
-at g = 9.8 (as fast as it can), then the loop runs at g = 15 with a 5 ms deadline per decision
-(half the period). Measure on an idle machine: a parallel build makes any 100 Hz loop late.
+at g = 9.8 (as fast as it can), then the paced loop runs its three phases with a 5 ms deadline
+per decision (half the period). Measure on an idle machine: a parallel build makes any 100 Hz
+loop late.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import gymnasium as gym
@@ -22,6 +30,7 @@ import numpy as np
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
+from rsca.phases import PhaseTally, phase_at
 
 W = np.array([[0.0, -0.1, -1.0, -0.5], [0.0, 0.1, 1.0, 0.5]], np.float32)
 
@@ -34,9 +43,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=100.0)
-    ap.add_argument("--g", type=float, default=15.0)
+    ap.add_argument("--g", type=float, default=98.0, help="gravity of the shifted phase")
     ap.add_argument("--instance", default=None, help="attach to this rsca serve instead")
+    ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
     a = ap.parse_args()
+    out = sys.stderr if a.json else sys.stdout
+    g0 = 9.8
     period = 1.0 / a.rate
     env = gym.make("CartPole-v1")
     instance = a.instance or _rsca.random_instance("hz")
@@ -52,16 +64,23 @@ def main() -> None:
             gate={"beta": 0.9, "tau": 0.5},
         ) as client,
     ):
-        rg.warm_up(env, client, 1000, difficulty=9.8)
-        shift.set_cartpole_gravity(env, a.g)
+        rg.warm_up(env, client, 1000, difficulty=g0)
         late_ms: list[float] = []
         act_us: list[float] = []
-        slow = misses = episodes = 0
+        tally = PhaseTally()
+        misses = episodes = 0
         obs, _ = env.reset(seed=1)
         action = client.reset(obs)
         n = int(a.seconds * a.rate)
         start = time.perf_counter() + 0.05
+        g = g0
         for tick in range(n):
+            # Ticks are paced, so thirds of the ticks are thirds of the wall-clock time.
+            phase = phase_at(tick, n)
+            want = a.g if phase == "shifted" else g0
+            if want != g:
+                g = want
+                shift.set_cartpole_gravity(env, g)
             due = start + tick * period
             now = time.perf_counter()
             if due - now > 0.001:
@@ -71,25 +90,54 @@ def main() -> None:
             late_ms.append((time.perf_counter() - due) * 1e3)
             t0 = time.perf_counter()
             obs, r, term, trunc, _ = env.step(action)
-            action = client.step(obs, r, term, trunc, difficulty=a.g)
+            action = client.step(obs, r, term, trunc, difficulty=g)
             if action is None:
                 episodes += 1
                 obs, _ = env.reset()
                 action = client.reset(obs)
             act_us.append((time.perf_counter() - t0) * 1e6)
             last = client.last
-            slow += last.mode == "slow"
+            tally.record(phase, last)
             misses += last.deadline_missed
-    print(f"{n} ticks at {a.rate:g} Hz over {a.seconds:g} s, g = {a.g}, {episodes} episodes ended")
+    late = sum(x > 2.0 for x in late_ms)
+    print(
+        f"{n} ticks at {a.rate:g} Hz over {a.seconds:g} s, g = {g0} → {a.g} → {g0}, "
+        f"{episodes} episodes ended",
+        file=out,
+    )
     print(
         f"tick lateness ms: p50 {pct(late_ms, 50):.3f}  p99 {pct(late_ms, 99):.3f}  "
-        f"max {max(late_ms):.3f}  late > 2 ms: {sum(x > 2.0 for x in late_ms)}"
+        f"max {max(late_ms):.3f}  late > 2 ms: {late}",
+        file=out,
     )
     print(
         f"act latency µs (env.step + client.step): p50 {pct(act_us, 50):.1f}  "
-        f"p99 {pct(act_us, 99):.1f}  max {max(act_us):.1f}"
+        f"p99 {pct(act_us, 99):.1f}  max {max(act_us):.1f}",
+        file=out,
     )
-    print(f"slow mode {100 * slow / n:.1f} % of ticks, deadline misses {misses}")
+    print(f"deadline misses {misses}", file=out)
+    g_of = {"nominal": f"g {g0:g}", "shifted": f"g {a.g:g}", "back": f"g {g0:g}"}
+    print(tally.table(labels=g_of), file=out)
+    if a.json:
+        print(
+            tally.to_json(
+                shift={
+                    "parameter": "gravity",
+                    "multiplier": a.g / g0,
+                    "nominal": g0,
+                    "shifted": a.g,
+                    "unit": "m/s²",
+                },
+                ticks=n,
+                rate=a.rate,
+                seconds=a.seconds,
+                episodes=episodes,
+                tick_lateness_ms={"p50": pct(late_ms, 50), "p99": pct(late_ms, 99)},
+                act_latency_us={"p50": pct(act_us, 50), "p99": pct(act_us, 99)},
+                late_ticks=late,
+                deadline_misses=misses,
+            )
+        )
 
 
 if __name__ == "__main__":

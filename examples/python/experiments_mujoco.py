@@ -1,8 +1,9 @@
 """The paper's MuJoCo rows (Table 1: Hopper-v5 and Ant-v5, torso mass ×δ ∈ [1, 3]) through the
 Python client: the forward–backward sweep of ``rsca experiment hysteresis`` (δ 1 → 3 → 1 in
-steps of 0.2, 3 episodes per level and phase, 10 seeds, SPEC.md's gate: β 0.9, τ 0.5, k 10,
-sampled selection) beside the Full Ensemble, written where ``rsca experiment report`` reads
-them: ``<out>/mujoco/{hopper,ant}/`` (summary.json, levels.csv, the hysteresis loop PNG …).
+steps of 0.2, 3 episodes per level and phase, 10 seeds, SPEC.md's gate: β 0.9, τ 0.5, k 10;
+its input and selection the project default's, or the paper's with ``--paper-gate``) beside the
+Full Ensemble, written where ``rsca experiment report`` reads them: ``<out>/mujoco/{hopper,ant}/``
+(summary.json, levels.csv, the hysteresis loop PNG …).
 
     python examples/python/experiments_mujoco.py                 # both envs, 10 seeds
     python examples/python/experiments_mujoco.py --env hopper    # one of them
@@ -27,6 +28,7 @@ import argparse
 import os
 import time
 from pathlib import Path
+from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -61,6 +63,21 @@ def pd_layer(env: gym.Env, kp: float, kd: float) -> tuple[np.ndarray, np.ndarray
     return w, b
 
 
+def pd_controller(name: str) -> Callable[[np.ndarray], np.ndarray]:
+    """The L-layer of ``ENVS[name]``: :func:`pd_layer` with that env's gains, clipped to its
+    action space, as a ``policy(obs) -> float32 action``."""
+    env_id, kwargs, kp, kd = ENVS[name]
+    probe = gym.make(env_id, **kwargs)
+    w, b = pd_layer(probe, kp, kd)
+    lo, hi = probe.action_space.low, probe.action_space.high
+    probe.close()
+
+    def pd(obs: np.ndarray) -> np.ndarray:
+        return np.clip(w @ obs + b, lo, hi).astype(np.float32)
+
+    return pd
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", nargs="+", choices=sorted(ENVS), default=["hopper", "ant"])
@@ -70,6 +87,11 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--quick", action="store_true", help="3 levels, 2 seeds, 1 short episode")
     ap.add_argument("--quiet", action="store_true", help="no per-level progress lines")
+    ap.add_argument(
+        "--paper-gate",
+        action="store_true",
+        help="the paper's gate input (rsca.paper_gate()) instead of the project default",
+    )
     a = ap.parse_args()
     if a.quick:
         levels, seeds, episodes, cap, warmup = [1.0, 2.0, 3.0], 2, 1, 100, 1000
@@ -80,15 +102,8 @@ def main() -> None:
     rows = []
     with rsca.Daemon(instance):
         for name in a.env:
-            env_id, kwargs, kp, kd = ENVS[name]
-            probe = gym.make(env_id, **kwargs)
-            w, b = pd_layer(probe, kp, kd)
-            lo, hi = probe.action_space.low, probe.action_space.high
-            probe.close()
-
-            def pd(obs: np.ndarray, w=w, b=b, lo=lo, hi=hi) -> np.ndarray:
-                return np.clip(w @ obs + b, lo, hi).astype(np.float32)
-
+            env_id, kwargs, _, _ = ENVS[name]
+            pd = pd_controller(name)
             out = Path(a.out) / "mujoco" / name
             t0 = time.monotonic()
             res = rg.sweep(
@@ -104,7 +119,10 @@ def main() -> None:
                 progress=None if a.quiet else lambda line, n=name: print(f"{n}: {line}"),
                 instance=instance,
                 l_layer=pd,
+                gate=rsca.paper_gate() if a.paper_gate else rsca.default_gate(),
                 warmup_policy="random",
+                # τ's reference on the PD controller's own states (the calibration window).
+                calibration_policy="l_layer",
                 warmup_steps=warmup,
                 replay_capacity=10_000,
                 inline_training=True,

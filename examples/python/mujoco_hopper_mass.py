@@ -1,9 +1,12 @@
-"""MuJoCo Hopper-v5 through the rsca daemon: torso mass ×1 → ×3 → ×1 with continuous actions
-and the planner's hopper task reward (Eq. 12: forward velocity, control cost, height
-penalty); prints, per phase, the Slow-Mode share, mean α and U, and the mean return.
+"""MuJoCo Hopper-v5 through the rsca daemon: torso mass ×1 → ×3 → ×1 (nominal, shifted, back:
+a step held through the middle phase) with continuous actions and the planner's hopper task
+reward (Eq. 12: forward velocity, control cost, height penalty); prints, per phase, the
+Slow-Mode share, mean α, steps, mean U and the mean return; ``--json`` prints one JSON object
+(the ``phases`` of ``rsca demo --json``).
 
     python examples/python/mujoco_hopper_mass.py            # 10 episodes per phase
     python examples/python/mujoco_hopper_mass.py --quick    # 2 episodes per phase
+    python examples/python/mujoco_hopper_mass.py --json     # one JSON object on stdout
 
 The L-layer is a PD controller on the three joints (toward straight legs) plus seeded
 exploration noise; the session warms up on 1000 of its transitions at the nominal mass. Gate:
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -27,6 +31,7 @@ import numpy as np
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
+from rsca.phases import PHASES, PhaseTally
 
 
 def main() -> None:
@@ -37,7 +42,9 @@ def main() -> None:
     ap.add_argument("--beta", type=float, default=0.5, help="gate memory β")
     ap.add_argument("--tau", type=float, default=1.0, help="gate threshold τ on U")
     ap.add_argument("--gravity", type=float, default=None, help="shift gravity instead")
+    ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
     a = ap.parse_args()
+    out = sys.stderr if a.json else sys.stdout
     episodes = 2 if a.quick else a.episodes
     warmup = 400 if a.quick else 1000
     env = gym.make("Hopper-v5", terminate_when_unhealthy=a.gravity is None)
@@ -59,40 +66,51 @@ def main() -> None:
             gate={"beta": a.beta, "tau": a.tau, "selection": "threshold"},
         ) as client,
     ):
+        m0 = float(env.unwrapped.model.body_mass[1])
         print(
-            f"task {json.loads(client.spec_json)['task']}, "
-            f"torso mass {env.unwrapped.model.body_mass[1]:.3f} kg"
+            f"task {json.loads(client.spec_json)['task']}, torso mass {m0:.3f} kg",
+            file=out,
         )
         done = rg.warm_up(env, client, warmup, max_steps=300)
-        print(f"warm-up: {done} transitions at the nominal mass, ensemble fitted")
-        print(
-            f"{'phase':>10} {'episodes':>9} {'steps':>6} {'slow %':>7} {'mean α':>7} "
-            f"{'mean U':>7} {'return':>8} {'rtt p50 µs':>11}"
-        )
+        print(f"warm-up: {done} transitions at the nominal mass, ensemble fitted", file=out)
+        # Per phase: (label, torso mass factor, gravity); the shift is held through "shifted".
         if a.gravity is None:
-            phases = [("×1", 1.0, 9.81), (f"×{a.scale:g}", a.scale, 9.81), ("×1 again", 1.0, 9.81)]
+            what = {"parameter": "torso mass", "multiplier": a.scale, "unit": "kg"}
+            what.update(nominal=m0, shifted=m0 * a.scale)
+            phases = {"nominal": ("×1", 1.0, 9.81), "shifted": (f"×{a.scale:g}", a.scale, 9.81)}
         else:
-            phases = [
-                ("g 9.81", 1.0, 9.81),
-                (f"g {a.gravity:g}", 1.0, a.gravity),
-                ("g 9.81", 1.0, 9.81),
-            ]
-        for name, scale, g in phases:
+            what = {"parameter": "gravity", "multiplier": a.gravity / 9.81, "unit": "m/s²"}
+            what.update(nominal=9.81, shifted=a.gravity)
+            phases = {
+                "nominal": ("g 9.81", 1.0, 9.81),
+                "shifted": (f"g {a.gravity:g}", 1.0, a.gravity),
+            }
+        phases["back"] = phases["nominal"]
+        tally = PhaseTally()
+        details: dict[str, dict[str, float]] = {"mean_u": {}, "mean_return": {}, "rtt_p50_us": {}}
+        for phase in PHASES:
+            _, scale, g = phases[phase]
             shift.set_mujoco_body_mass(env, "torso", scale=scale)
             shift.set_mujoco_gravity(env, g)
             eps = [
                 rg.run_episode(env, client, seed=10_000 + k, max_steps=1000)
                 for k in range(episodes)
             ]
-            modes = [m for e in eps for m in e.modes]
-            print(
-                f"{name:>10} {episodes:9d} {sum(e.steps for e in eps):6d} "
-                f"{100 * np.mean(modes):7.2f} "
-                f"{np.mean([x for e in eps for x in e.alphas]):7.3f} "
-                f"{np.mean([x for e in eps for x in e.uncertainties]):7.3f} "
-                f"{np.mean([e.ret for e in eps]):8.1f} "
-                f"{np.median([x for e in eps for x in e.round_trip_us]):11.1f}"
-            )
+            for e in eps:
+                tally.record_episode(phase, e)
+            details["mean_u"][phase] = float(np.mean([x for e in eps for x in e.uncertainties]))
+            details["mean_return"][phase] = float(np.mean([e.ret for e in eps]))
+            rtts = [x for e in eps for x in e.round_trip_us]
+            details["rtt_p50_us"][phase] = float(np.median(rtts))
+    columns: dict[str, dict[str, float | int | str]] = {
+        "episodes": dict.fromkeys(PHASES, episodes),
+        "mean U": details["mean_u"],
+        "return": details["mean_return"],
+        "rtt p50 µs": details["rtt_p50_us"],
+    }
+    print(tally.table(labels={p: v[0] for p, v in phases.items()}, extra=columns), file=out)
+    if a.json:
+        print(tally.to_json(shift=what, episodes_per_phase=episodes, details=details))
 
 
 if __name__ == "__main__":

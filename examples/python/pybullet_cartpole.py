@@ -1,9 +1,11 @@
 """pybullet's cartpole.urdf through the rsca daemon, torque (force) control of the cart, with
-a gravity shift 9.8 → 25 → 9.8 m/s²; prints per phase the Slow-Mode share, mean α and U,
-episode length, and the round trip.
+a gravity shift 9.8 → 25 → 9.8 m/s² (nominal, shifted, back: a step held through the middle
+phase); prints per phase the Slow-Mode share, mean α, steps, max U, episode length and the
+round trip; ``--json`` prints one JSON object (the ``phases`` of ``rsca demo --json``).
 
     python examples/python/pybullet_cartpole.py            # 10 episodes per phase
     python examples/python/pybullet_cartpole.py --quick    # 2 episodes per phase
+    python examples/python/pybullet_cartpole.py --json     # one JSON object on stdout
 
 The L-layer is a linear balancing controller with seeded noise; it holds the pole at 9.8 m/s²
 and loses it at 25, which takes the states where the session's ensemble has not been.
@@ -12,6 +14,7 @@ and loses it at 25, which takes the states where the session's ensemble has not 
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 
@@ -19,6 +22,7 @@ import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
 from rsca.bullet import CartPoleBullet
+from rsca.phases import PHASES, PhaseTally
 
 
 def main() -> None:
@@ -26,7 +30,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--g", type=float, default=25.0, help="gravity of the shifted phase")
+    ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
     a = ap.parse_args()
+    out = sys.stderr if a.json else sys.stdout
     episodes = 2 if a.quick else a.episodes
     env = CartPoleBullet()
     k = np.array([0.5, 1.0, 15.0, 2.0])
@@ -35,6 +41,15 @@ def main() -> None:
     def balance(obs: np.ndarray) -> np.ndarray:
         return np.array([k @ obs + rng.normal(0.0, 0.5)], np.float32)
 
+    g0 = 9.8
+    gravity = {"nominal": g0, "shifted": a.g, "back": g0}
+    tally = PhaseTally()
+    extra: dict[str, dict[str, float | int | str]] = {
+        "episodes": {},
+        "mean len": {},
+        "max U": {},
+        "rtt p50 µs": {},
+    }
     instance = _rsca.random_instance("pb")
     try:
         with (
@@ -50,28 +65,43 @@ def main() -> None:
                 gate={"beta": 0.5, "tau": 0.3, "selection": "threshold"},
             ) as client,
         ):
-            done = rg.warm_up(env, client, 1000, max_steps=300, difficulty=9.8)
-            print(f"warm-up: {done} transitions at g = 9.8, ensemble fitted")
-            print(
-                f"{'g':>6} {'episodes':>9} {'mean len':>9} {'slow %':>7} {'mean α':>7} "
-                f"{'max U':>7} {'rtt p50 µs':>11}"
-            )
-            for g in (9.8, a.g, 9.8):
+            done = rg.warm_up(env, client, 1000, max_steps=300, difficulty=g0)
+            print(f"warm-up: {done} transitions at g = {g0}, ensemble fitted", file=out)
+            for phase in PHASES:
+                g = gravity[phase]
                 shift.set_pybullet_gravity(g, physics_client=env.physics_client)
                 eps = [
                     rg.run_episode(env, client, seed=10_000 + j, max_steps=300, difficulty=g)
                     for j in range(episodes)
                 ]
-                modes = [m for e in eps for m in e.modes]
-                print(
-                    f"{g:6.1f} {episodes:9d} {np.mean([e.steps for e in eps]):9.1f} "
-                    f"{100 * np.mean(modes):7.2f} "
-                    f"{np.mean([x for e in eps for x in e.alphas]):7.3f} "
-                    f"{max(x for e in eps for x in e.uncertainties):7.3f} "
-                    f"{np.median([x for e in eps for x in e.round_trip_us]):11.1f}"
-                )
+                for e in eps:
+                    tally.record_episode(phase, e)
+                extra["episodes"][phase] = episodes
+                extra["mean len"][phase] = float(np.mean([e.steps for e in eps]))
+                extra["max U"][phase] = max(x for e in eps for x in e.uncertainties)
+                rtts = [x for e in eps for x in e.round_trip_us]
+                extra["rtt p50 µs"][phase] = float(np.median(rtts))
     finally:
         env.close()
+    print(tally.table(labels={p: f"g {g:g}" for p, g in gravity.items()}, extra=extra), file=out)
+    if a.json:
+        print(
+            tally.to_json(
+                shift={
+                    "parameter": "gravity",
+                    "multiplier": a.g / g0,
+                    "nominal": g0,
+                    "shifted": a.g,
+                    "unit": "m/s²",
+                },
+                episodes_per_phase=episodes,
+                details={
+                    "mean_len": extra["mean len"],
+                    "max_u": extra["max U"],
+                    "rtt_p50_us": extra["rtt p50 µs"],
+                },
+            )
+        )
 
 
 if __name__ == "__main__":

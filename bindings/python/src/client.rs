@@ -10,12 +10,16 @@ use std::time::{Duration, Instant};
 
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 use rsca_core::agent::Timings;
+use rsca_core::uncertainty::Trigger;
 use rsca_core::{ActionSpace, Mode};
-use rsca_ipc::{Client, ClientError, ClientOptions, Limits, Reply, SessionSpec, WaitStrategy};
+use rsca_ipc::{
+    Client, ClientError, ClientOptions, HelloHeader, Limits, RawHello, Reply, SessionId,
+    SessionSpec, WaitStrategy,
+};
 
-use crate::errors::{ProtocolError, client_error, spec_error};
+use crate::errors::{ProtocolError, RscaError, client_error, spec_error};
 
 /// Parses the wait strategy's name.
 pub fn parse_wait(wait: &str, spin_us: u32) -> PyResult<WaitStrategy> {
@@ -48,9 +52,13 @@ struct Last {
     alpha: f64,
     alpha_raw: f64,
     uncertainty: f64,
+    surprise: f64,
+    signal: f64,
+    trigger: Trigger,
     plan_iterations: u32,
     deadline_missed: bool,
     trained: bool,
+    warming_up: bool,
     timings: Timings,
     round_trip_us: f64,
     action: Vec<f32>,
@@ -64,9 +72,13 @@ impl Last {
         self.alpha = r.alpha;
         self.alpha_raw = r.alpha_raw;
         self.uncertainty = r.uncertainty;
+        self.surprise = r.surprise;
+        self.signal = r.signal;
+        self.trigger = r.trigger;
         self.plan_iterations = r.plan_iterations;
         self.deadline_missed = r.deadline_missed;
         self.trained = r.trained;
+        self.warming_up = r.warming_up;
         self.timings = r.timings;
         self.round_trip_us = round_trip.as_secs_f64() * 1e6;
         self.action.clear();
@@ -86,16 +98,29 @@ pub struct PyReply {
     pub mode: &'static str,
     /// α_t after this step.
     pub alpha: f64,
-    /// σ(k(U − τ)) of this step.
+    /// σ(k(x − τ)) of this step (x: `signal`).
     pub alpha_raw: f64,
-    /// U(s_t), the ensemble's disagreement.
+    /// U(s_t), the ensemble's disagreement D_t (Eq. 6).
     pub uncertainty: f64,
+    /// S_t, the surprise of the transition that led here (its standardised residual against
+    /// the ensemble's prediction); 0 before the first fit.
+    pub surprise: f64,
+    /// x_t, the gate's input: the session's signal (`gate["signal"]`) after calibration.
+    pub signal: f64,
+    /// Which signal set x_t: `"disagreement"`, `"surprise"`, `"entropy"` or `"none"` (the
+    /// warm-up, or a final step).
+    pub trigger: &'static str,
     /// CEM iterations run.
     pub plan_iterations: u32,
     /// The step overran the session's deadline.
     pub deadline_missed: bool,
-    /// An online ensemble update ran during this step.
+    /// An online ensemble update ran inside this step (sessions with `inline_training`).
     pub trained: bool,
+    /// The session is still warming up: collecting its warm-up transitions, waiting for its
+    /// warm-up fit, or in its calibration window (`calibration_steps`, under nominal
+    /// calibration). The L-layer acted and the gate was not consulted; False from the first
+    /// gated decision on.
+    pub warming_up: bool,
     /// L-layer time inside the daemon, µs.
     pub policy_us: f32,
     /// U(s) time inside the daemon, µs.
@@ -129,15 +154,24 @@ impl PyReply {
 
     fn __repr__(&self) -> String {
         format!(
-            "Reply(seq={}, mode='{}', alpha={:.4}, uncertainty={:.4}, done={}, round_trip_us={:.1})",
+            "Reply(seq={}, mode='{}', alpha={:.4}, uncertainty={:.4}, surprise={:.4}, signal={:.4}, trigger='{}', warming_up={}, done={}, round_trip_us={:.1})",
             self.seq,
             self.mode,
             self.alpha,
             self.uncertainty,
-            if self.done { "True" } else { "False" },
+            self.surprise,
+            self.signal,
+            self.trigger,
+            py_bool(self.warming_up),
+            py_bool(self.done),
             self.round_trip_us
         )
     }
+}
+
+/// `True` / `False`, as Python prints them.
+fn py_bool(b: bool) -> &'static str {
+    if b { "True" } else { "False" }
 }
 
 /// Where an observation's floats are: in the caller's float32 array, or in our buffer.
@@ -495,7 +529,8 @@ impl PyClient {
         )
     }
 
-    /// The last reply (mode, α, U, timings), or None before the first or after an error.
+    /// The last reply (mode, α, U, S, gate input, trigger, warming_up, timings), or None
+    /// before the first or after an error.
     #[getter]
     fn last(&self) -> Option<PyReply> {
         self.last.as_ref().map(|l| PyReply {
@@ -505,9 +540,13 @@ impl PyClient {
             alpha: l.alpha,
             alpha_raw: l.alpha_raw,
             uncertainty: l.uncertainty,
+            surprise: l.surprise,
+            signal: l.signal,
+            trigger: l.trigger.name(),
             plan_iterations: l.plan_iterations,
             deadline_missed: l.deadline_missed,
             trained: l.trained,
+            warming_up: l.warming_up,
             policy_us: l.timings.policy_us,
             uncertainty_us: l.timings.uncertainty_us,
             plan_us: l.timings.plan_us,
@@ -588,4 +627,45 @@ impl PyClient {
         client.set_options(opts);
         Ok(())
     }
+}
+
+/// The postcard bytes a hello carries for `spec_json` (an `rsca_ipc::SessionSpec` in JSON),
+/// *without* validating it: with [`raw_hello`], for testing a daemon's answers to bad specs.
+#[pyfunction]
+pub fn encode_spec<'py>(py: Python<'py>, spec_json: &str) -> PyResult<Bound<'py, PyBytes>> {
+    let spec: SessionSpec =
+        serde_json::from_str(spec_json).map_err(|e| spec_error(format!("session spec: {e}")))?;
+    let bytes = spec.encode().map_err(|e| spec_error(e.to_string()))?;
+    Ok(PyBytes::new(py, &bytes))
+}
+
+/// Sends one hello exactly as given (a fresh session id, `protocol_version`, the `spec` bytes
+/// unchecked) and waits (GIL released) for the daemon's answer: a rejection raises what
+/// `Client` would (`SpecError` for a spec the daemon refuses, `ProtocolError` for a version
+/// mismatch…); an accepted session is closed again at once. For conformance tests of a
+/// daemon: applications use `Client`, which checks the spec before anything is sent.
+#[pyfunction]
+#[pyo3(signature = (instance, spec, protocol_version = rsca_ipc::PROTOCOL_VERSION, timeout = 5.0))]
+pub fn raw_hello(
+    py: Python<'_>,
+    instance: &str,
+    spec: &[u8],
+    protocol_version: u32,
+    timeout: f64,
+) -> PyResult<()> {
+    let opts = ClientOptions {
+        wait: WaitStrategy::Hybrid { spin_us: 20 },
+        timeout: parse_timeout(timeout)?,
+    };
+    let id = SessionId::random().map_err(|e| RscaError::new_err(e.to_string()))?;
+    let mut header = HelloHeader::new(id);
+    header.protocol_version = protocol_version;
+    let hello = RawHello {
+        header,
+        spec_bytes: spec.to_vec(),
+        max_payload: 64,
+    };
+    let inst = instance.to_string();
+    py.detach(move || Client::connect_raw(&inst, &hello, opts).and_then(Client::close))
+        .map_err(client_error)
 }

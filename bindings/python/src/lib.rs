@@ -10,9 +10,13 @@
 //! - [`daemon`]: `_Daemon`, `rsca_daemon::Daemon::run` hosted on a background thread, and the
 //!   probes behind `rsca.Daemon.attach` (is an instance served?) and the tests' leak checks.
 //! - [`telemetry`]: `_Monitor`, the daemon's per-step telemetry records.
+//! - [`gate`]: the gate's signal and calibration names, `GateConfig::default()` and
+//!   `GateConfig::paper()`, for the checks and docs of `Client(gate=…)`.
 //! - [`envs`]: `_Env`, rsca-envs' built-in simulators (gymnasium-exact), for parity tests.
 //! - [`sweep`]: `write_sweep`, the Python sweep's records through rsca-lab's own aggregation
 //!   and result files (the same metrics code as `rsca sweep`).
+//! - [`detection`]: `write_detection`, a Python detection experiment's runs through rsca-lab's
+//!   metrics, rows, rule and files (the same code as `rsca experiment detection`).
 //! - [`bench`]: the raw iceoryx2 floors that `python -m rsca.bench` compares with.
 //!
 //! Errors become the Python exceptions of `rsca._errors` ([`errors`]).
@@ -29,8 +33,10 @@ use pyo3::prelude::*;
 pub mod bench;
 pub mod client;
 pub mod daemon;
+pub mod detection;
 pub mod envs;
 pub mod errors;
+pub mod gate;
 pub mod signals;
 pub mod sweep;
 pub mod telemetry;
@@ -43,6 +49,8 @@ fn _rsca(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("PROTOCOL_VERSION", rsca_ipc::PROTOCOL_VERSION)?;
     m.add("DEFAULT_INSTANCE", rsca_ipc::DEFAULT_INSTANCE)?;
     m.add("ENV_IDS", rsca_envs::KNOWN_IDS.to_vec())?;
+    m.add("GATE_SIGNALS", gate::signal_names())?;
+    m.add("GATE_CALIBRATIONS", gate::calibration_names())?;
     m.add_class::<client::PyClient>()?;
     m.add_class::<client::PyReply>()?;
     m.add_class::<daemon::PyDaemon>()?;
@@ -54,7 +62,12 @@ fn _rsca(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(daemon::cleanup_dead_nodes, m)?)?;
     m.add_function(wrap_pyfunction!(daemon::validate_spec, m)?)?;
     m.add_function(wrap_pyfunction!(daemon::default_daemon_config, m)?)?;
+    m.add_function(wrap_pyfunction!(gate::default_gate, m)?)?;
+    m.add_function(wrap_pyfunction!(gate::paper_gate, m)?)?;
+    m.add_function(wrap_pyfunction!(client::encode_spec, m)?)?;
+    m.add_function(wrap_pyfunction!(client::raw_hello, m)?)?;
     m.add_function(wrap_pyfunction!(sweep::write_sweep, m)?)?;
+    m.add_function(wrap_pyfunction!(detection::write_detection, m)?)?;
     m.add_function(wrap_pyfunction!(envs::difficulty_range, m)?)?;
     m.add_function(wrap_pyfunction!(bench::raw_ping_pong, m)?)?;
     m.add_function(wrap_pyfunction!(bench::random_instance, m)?)?;

@@ -20,6 +20,12 @@ struct PyLevel {
     level: f64,
     episodes: Vec<EpisodeRecord>,
     u_sum: f64,
+    /// sum of the surprise S (0 from a client that does not report it)
+    #[serde(default)]
+    surprise_sum: f64,
+    /// sum of the gate input
+    #[serde(default)]
+    signal_sum: f64,
     alpha_sum: f64,
     decisions: usize,
     /// None (JSON null) when unknown.
@@ -80,6 +86,8 @@ fn run_record(r: PyRun, levels: &[f64]) -> Result<RunRecord, String> {
                 level: l.level,
                 episodes: l.episodes,
                 u_sum: l.u_sum,
+                surprise_sum: l.surprise_sum,
+                signal_sum: l.signal_sum,
                 alpha_sum: l.alpha_sum,
                 decisions: l.decisions,
                 buffer_mean_difficulty: l.buffer_mean_difficulty.unwrap_or(f64::NAN),

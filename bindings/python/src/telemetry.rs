@@ -3,13 +3,27 @@
 use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
+use rsca_ipc::protocol::{ACT_FLAG_WARMING_UP, MODE_SLOW, trigger_from_u32};
 use rsca_ipc::{TelemetryRecord, TelemetrySubscriber};
 
 use crate::errors::{RscaError, spec_error};
 
 /// One record as a tuple: (session, step, alpha, uncertainty, slow, latency_us, difficulty,
-/// deadline_missed).
-pub type RecordTuple = (String, u64, f64, f64, bool, f32, f32, bool);
+/// deadline_missed, surprise, signal, trigger, warming_up).
+pub type RecordTuple = (
+    String,
+    u64,
+    f64,
+    f64,
+    bool,
+    f32,
+    f32,
+    bool,
+    f64,
+    f64,
+    &'static str,
+    bool,
+);
 
 fn tuple(r: &TelemetryRecord) -> RecordTuple {
     (
@@ -17,10 +31,14 @@ fn tuple(r: &TelemetryRecord) -> RecordTuple {
         r.step,
         r.alpha,
         r.uncertainty,
-        r.mode == 1,
+        r.mode == MODE_SLOW,
         r.latency_us,
         r.difficulty,
         r.deadline_missed != 0,
+        r.surprise,
+        r.signal,
+        trigger_from_u32(r.trigger).name(),
+        r.flags & ACT_FLAG_WARMING_UP != 0,
     )
 }
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import threading
 import time
@@ -14,6 +15,7 @@ import rsca
 import rsca.gymnasium
 import rsca.monitor
 from rsca import _rsca
+from rsca._client import build_spec
 
 from conftest import serve_subprocess
 
@@ -340,3 +342,259 @@ def test_a_named_session_resumes_from_its_checkpoint(instance: str, tmp_path) ->
             cartpole_client(instance, name="never-seen", resume=True)
         report = d.stop()
     assert report["accepted"] == 2 and report["rejected"] == refused + 1
+
+
+def test_the_gate_vocabulary_and_defaults_come_from_the_core() -> None:
+    assert _rsca.GATE_SIGNALS == ["disagreement", "surprise", "combined"]
+    assert _rsca.GATE_CALIBRATIONS == ["none", "nominal"]
+    g = rsca.default_gate()
+    assert g["signal"] in _rsca.GATE_SIGNALS and g["calibration"] in _rsca.GATE_CALIBRATIONS
+    assert 0.0 < g["quantile"] < 1.0 and g["theta_shock"] == float("inf")
+    # A spec without gate= carries exactly these defaults (JSON writes the +inf as null).
+    spec = json.loads(_rsca.validate_spec(json.dumps(build_spec(4, 2, task="cartpole"))))
+    assert {k: v for k, v in spec["gate"].items() if k != "theta_shock"} == {
+        k: v for k, v in g.items() if k != "theta_shock"
+    }
+
+
+@pytest.mark.parametrize(
+    ("gate", "field"),
+    [
+        ({"signal": "variance"}, "signal"),
+        ({"signal": 1}, "signal"),
+        ({"signal": None}, "signal"),
+        ({"calibration": "quantile"}, "calibration"),
+        ({"calibration": "Nominal"}, "calibration"),
+        ({"quantile": 0.0}, "quantile"),
+        ({"quantile": 1.0}, "quantile"),
+        ({"quantile": 1.5}, "quantile"),
+        ({"quantile": -0.1}, "quantile"),
+        ({"quantile": float("nan")}, "quantile"),
+        ({"quantile": "0.9"}, "quantile"),
+        ({"quantile": True}, "quantile"),
+    ],
+)
+def test_bad_gate_input_settings_raise_spec_error_before_anything_is_sent(
+    instance: str, gate: dict, field: str
+) -> None:
+    # No daemon serves the instance: a SpecError (not DaemonUnavailable) means the check ran
+    # before any connection was tried.
+    with pytest.raises(rsca.SpecError) as e:
+        rsca.Client(4, 2, task="cartpole", gate=gate, instance=instance)
+    msg = str(e.value)
+    assert f"gate {field}" in msg, msg
+    allowed = {"signal": _rsca.GATE_SIGNALS, "calibration": _rsca.GATE_CALIBRATIONS}
+    for name in allowed.get(field, []):
+        assert repr(name) in msg, msg
+    if field == "quantile":
+        assert "(0, 1)" in msg, msg
+
+
+def test_the_gate_input_reaches_the_daemon_and_comes_back_in_last(daemon: rsca.Daemon) -> None:
+    # Past a short warm-up fit (inline: deterministic), the L-layer keeps acting (always_fast)
+    # while the gate's signals are measured at every step.
+    gates = [
+        {"kind": "always_fast", "signal": "surprise", "calibration": "none"},
+        {"kind": "always_fast", "signal": "combined", "calibration": "nominal", "quantile": 0.9},
+        {"kind": "always_fast", "signal": "disagreement", "calibration": "none"},
+    ]
+    for gate in gates:
+        c = cartpole_client(daemon.instance, gate=gate, warmup_steps=40, inline_training=True)
+        with c:
+            sent = json.loads(c.spec_json)["gate"]
+            assert (sent["signal"], sent["calibration"]) == (gate["signal"], gate["calibration"])
+            assert sent["quantile"] == gate.get("quantile", rsca.default_gate()["quantile"])
+            obs = np.zeros(4, np.float32)
+            c.reset(obs)
+            assert c.last.trigger == "none" and c.last.surprise == 0.0  # warming up
+            for i in range(80):
+                obs = np.array([0.01 * i, 0.0, 0.02 * np.sin(i / 5), 0.0], np.float32)
+                c.step(obs, 1.0)
+            last = c.last
+            assert last.surprise > 0.0 and last.uncertainty > 0.0 and last.signal > 0.0
+            if gate["signal"] == "combined":
+                assert last.trigger in ("disagreement", "surprise")
+            else:
+                assert last.trigger == gate["signal"]
+            if gate == gates[0]:
+                assert last.signal == last.surprise  # uncalibrated: x = S
+            if gate == gates[2]:
+                assert last.signal == last.uncertainty  # the paper's input: x = U
+            assert f"trigger='{last.trigger}'" in repr(last)
+
+
+def test_a_daemon_refuses_bad_gate_specs_from_a_raw_client_and_serves_on(
+    daemon: rsca.Daemon,
+) -> None:
+    good = build_spec(4, 2, task="cartpole", l_layer=(W, B), gate={"kind": "always_fast"})
+    good_bytes = _rsca.encode_spec(json.dumps(good))
+    _rsca.raw_hello(daemon.instance, good_bytes)  # accepted (and closed): the control
+
+    # q outside (0, 1), which Client would refuse locally: the daemon refuses it too.
+    bad = json.loads(json.dumps(good))
+    bad["gate"]["quantile"] = 1.5
+    with pytest.raises(rsca.SpecError, match="quantile"):
+        _rsca.raw_hello(daemon.instance, _rsca.encode_spec(json.dumps(bad)))
+
+    # A signal the daemon does not know can only travel as an index past the last one: find
+    # the signal's byte by encoding two signals, then write the first unknown index there.
+    other = json.loads(json.dumps(good))
+    other["gate"]["signal"] = "combined"
+    other_bytes = _rsca.encode_spec(json.dumps(other))
+    diff = [i for i, (a, b) in enumerate(zip(good_bytes, other_bytes)) if a != b]
+    assert len(diff) == 1
+    unknown = bytearray(good_bytes)
+    unknown[diff[0]] = len(_rsca.GATE_SIGNALS)
+    with pytest.raises(rsca.SpecError, match="undecodable"):
+        _rsca.raw_hello(daemon.instance, bytes(unknown))
+
+    # A client of the previous protocol version gets the typed version rejection.
+    old = rsca.PROTOCOL_VERSION - 1
+    with pytest.raises(rsca.ProtocolError) as e:
+        _rsca.raw_hello(daemon.instance, good_bytes, protocol_version=old)
+    assert e.value.code == "WrongProtocolVersion"
+    assert f"protocol version {old}, this daemon speaks {rsca.PROTOCOL_VERSION}" in str(e.value)
+
+    # The daemon serves on.
+    with cartpole_client(daemon.instance) as c:
+        assert c.reset(np.zeros(4, np.float32)) == expected(np.zeros(4, np.float32))
+        c.step(np.zeros(4, np.float32), 1.0)
+    report = daemon.stop()
+    assert (report["accepted"], report["rejected"]) == (2, 3)
+
+
+def test_the_monitor_shows_surprise_gate_input_and_trigger(daemon: rsca.Daemon) -> None:
+    mon = rsca.monitor.Monitor(daemon.instance)
+    gate = {"kind": "always_fast", "signal": "surprise", "calibration": "none"}
+    seen = []
+    with cartpole_client(daemon.instance, gate=gate, warmup_steps=30, inline_training=True) as c:
+        c.reset(np.zeros(4, np.float32))
+        for i in range(60):
+            c.step(np.array([0.01 * i, 0.0, 0.02 * np.sin(i / 5), 0.0], np.float32), 1.0)
+            seen.append((c.last.surprise, c.last.signal, c.last.trigger))
+        sid = c.session_id
+    got: list[rsca.monitor.TelemetryRecord] = []
+    t0 = time.monotonic()
+    while len(got) < 61 and time.monotonic() - t0 < 5:
+        got += [r for r in mon.poll(timeout=0.5) if r.session == sid]
+    assert len(got) == 61
+    # Record for record what the client was told (the first record answers the RESET).
+    assert [(r.surprise, r.signal, r.trigger) for r in got[1:]] == seen
+    assert got[0].trigger == "none" and got[-1].trigger == "surprise"
+    assert got[-1].surprise > 0.0 and got[-1].signal == got[-1].surprise
+    del mon
+
+
+def window_client(instance: str, **kw) -> rsca.Client:
+    """A CartPole session whose gate calibrates on its own nominal data: 40 warm-up
+    transitions, the fit inside the step (inline: the window opens at a known step), then a
+    calibration window of 60 decisions."""
+    gate = {"kind": "rsca", "signal": "surprise", "calibration": "nominal"}
+    kw.setdefault("calibration_steps", 60)
+    return cartpole_client(instance, gate=gate, warmup_steps=40, inline_training=True, **kw)
+
+
+def test_last_says_warming_up_through_the_fit_and_the_calibration_window(
+    daemon: rsca.Daemon,
+) -> None:
+    mon = rsca.monitor.Monitor(daemon.instance)
+    env = gym.make("CartPole-v1")
+    seen: list[tuple[bool, bool, float]] = []  # (a STEP's decision, warming_up, U)
+    with window_client(daemon.instance) as c:
+        assert json.loads(c.spec_json)["calibration_steps"] == 60
+        obs, _ = env.reset(seed=3)
+        action = c.reset(obs)
+        seen.append((False, c.last.warming_up, c.last.uncertainty))
+        while len(seen) < 200:
+            obs, r, term, trunc, _ = env.step(action)
+            action = c.step(obs, float(r), term, trunc)
+            if action is None:
+                obs, _ = env.reset()
+                action = c.reset(obs)
+                seen.append((False, c.last.warming_up, c.last.uncertainty))
+            else:
+                seen.append((True, c.last.warming_up, c.last.uncertainty))
+        assert "warming_up=False" in repr(c.last)
+        sid = c.session_id
+    warm = next(i for i, s in enumerate(seen) if not s[1])
+    assert all(not s[1] for s in seen[warm:]), seen
+    # Before the fit U = 0; in the window U > 0 and the replies still say warming up: 60 STEP
+    # decisions, one recorded transition each.
+    window = [s for s in seen[:warm] if s[2] > 0]
+    assert sum(1 for s in window if s[0]) == 60, seen
+    assert all(s[2] == 0.0 for s in seen[: warm - len(window)]), seen
+    # The telemetry carries the flag too.
+    got: list[rsca.monitor.TelemetryRecord] = []
+    t0 = time.monotonic()
+    while len(got) < 100 and time.monotonic() - t0 < 5:
+        got += [r for r in mon.poll(timeout=0.5) if r.session == sid]
+    assert got and got[0].warming_up
+    del mon
+
+
+def test_warm_up_plays_until_the_calibration_window_is_over(daemon: rsca.Daemon) -> None:
+    env = gym.make("CartPole-v1")
+    with window_client(daemon.instance, calibration_steps=150) as c:
+        played = rsca.gymnasium.warm_up(env, c, 40, max_steps=60)
+        # The fit (after 40) and the window (150 more transitions) are both behind it.
+        assert played >= 40 + 150
+        assert c.last is not None and not c.last.warming_up
+        ep = rsca.gymnasium.run_episode(env, c, seed=9, max_steps=30)
+        assert ep.warming_up == [False] * 30
+    # Without a window (calibration none: the paper's gate) the fit alone ends the warm-up.
+    with cartpole_client(
+        daemon.instance, gate=rsca.paper_gate(), warmup_steps=40, inline_training=True
+    ) as c:
+        played = rsca.gymnasium.warm_up(env, c, 40, max_steps=60)
+        assert 40 <= played < 40 + 60 and not c.last.warming_up
+
+
+def test_warm_up_hands_over_to_the_calibration_policy_after_its_steps(
+    daemon: rsca.Daemon,
+) -> None:
+    """``policy`` acts for the warm-up transitions, ``calibration_policy`` from then on (the
+    calibration window), mid-episode; one call per transition played."""
+    env = gym.make("CartPole-v1")
+    calls: list[str] = []
+
+    def warm(_obs: object) -> int:
+        calls.append("warm")
+        return 0
+
+    def calibrate(obs: object) -> int:
+        calls.append("calibrate")
+        return 1
+
+    gate = {"kind": "rsca", "signal": "surprise", "calibration": "nominal"}
+    with rsca.Client.for_env(
+        env,
+        instance=daemon.instance,
+        gate=gate,
+        l_layer=calibrate,
+        warmup_steps=40,
+        inline_training=True,
+        calibration_steps=60,
+    ) as c:
+        played = rsca.gymnasium.warm_up(
+            env, c, 40, max_steps=25, policy=warm, calibration_policy=calibrate
+        )
+        assert c.last is not None and not c.last.warming_up
+    assert len(calls) == played >= 40 + 60
+    assert calls[:40] == ["warm"] * 40 and set(calls[40:]) == {"calibrate"}
+
+
+def test_bad_calibration_steps_raise_spec_error(daemon: rsca.Daemon) -> None:
+    with pytest.raises(rsca.SpecError, match="invalid value"):
+        window_client(daemon.instance, calibration_steps=-1)  # not a u32
+    with pytest.raises(rsca.SpecError, match="calibration_steps is 2000000, the limit"):
+        window_client(daemon.instance, calibration_steps=2_000_000)
+    # Past the limit from a raw client: the daemon refuses it with its typed rejection.
+    spec = build_spec(4, 2, task="cartpole", l_layer=(W, B), calibration_steps=1_000_001)
+    with pytest.raises(rsca.SpecError, match="calibration_steps"):
+        _rsca.raw_hello(daemon.instance, _rsca.encode_spec(json.dumps(spec)))
+    # for_env passes it through.
+    env = gym.make("CartPole-v1")
+    with rsca.Client.for_env(
+        env, instance=daemon.instance, l_layer=(W, B), calibration_steps=0
+    ) as c:
+        assert json.loads(c.spec_json)["calibration_steps"] == 0

@@ -1,5 +1,7 @@
 """Every example of examples/python runs in its short mode and prints what it measured
-(sb3_l_layer.py needs the optional stable-baselines3 and is not run here)."""
+(sb3_l_layer.py needs the optional stable-baselines3 and is not run here); the shift examples
+print the gate per phase (nominal, shifted, back) as a table and, with ``--json``, as one JSON
+object of ``rsca demo --json``'s ``phases`` shape."""
 
 from __future__ import annotations
 
@@ -8,13 +10,14 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples" / "python"
 
 
-def run(name: str, *args: str, timeout: float = 300) -> str:
+def run_process(name: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     p = subprocess.run(
         [sys.executable, str(EXAMPLES / name), *args],
         capture_output=True,
@@ -23,7 +26,41 @@ def run(name: str, *args: str, timeout: float = 300) -> str:
         check=False,
     )
     assert p.returncode == 0, p.stderr
-    return p.stdout
+    return p
+
+
+def run(name: str, *args: str, timeout: float = 300) -> str:
+    return run_process(name, *args, timeout=timeout).stdout
+
+
+def run_json(name: str, *args: str) -> tuple[dict[str, Any], str]:
+    """Runs with ``--json``: stdout is exactly one JSON object; returns it and stderr (where
+    the human-readable output went)."""
+    p = run_process(name, *args, "--json")
+    return json.loads(p.stdout), p.stderr
+
+
+def check_phases(phases: dict[str, Any]) -> list[int]:
+    """``rsca demo --json``'s ``phases`` shape; returns the steps of each phase."""
+    assert list(phases) == ["nominal", "shifted", "back"], phases
+    steps = []
+    for name, ph in phases.items():
+        assert set(ph) == {"slow_share", "mean_alpha", "steps"}, ph
+        assert isinstance(ph["steps"], int) and ph["steps"] >= 0, ph
+        for k in ("slow_share", "mean_alpha"):
+            if ph["steps"] == 0:
+                assert ph[k] is None, (name, ph)
+            else:
+                assert 0.0 <= ph[k] <= 1.0, (name, ph)
+        steps.append(ph["steps"])
+    return steps
+
+
+def table_steps(text: str) -> list[int]:
+    """The steps column of rsca.phases' table (one row per phase, in order)."""
+    rows = re.findall(r"^(nominal|shifted|back)\s+.*?\s(\d+)\s+(\d+\.\d+|-)\s+", text, re.M)
+    assert [r[0] for r in rows] == ["nominal", "shifted", "back"], text
+    return [int(r[1]) for r in rows]
 
 
 def test_cartpole_gravity_sweep(tmp_path: Path) -> None:
@@ -35,21 +72,47 @@ def test_cartpole_gravity_sweep(tmp_path: Path) -> None:
         assert (tmp_path / f"beta{beta}" / "summary.json").is_file()
 
 
-def test_mujoco_hopper_mass() -> None:
-    out = run("mujoco_hopper_mass.py", "--quick")
-    assert "task hopper" in out
-    assert len(re.findall(r"^\s+×\S+( again)?\s+2\s+\d+", out, re.M)) == 3
+def test_mujoco_hopper_mass_prints_the_gate_per_phase() -> None:
+    v, err = run_json("mujoco_hopper_mass.py", "--quick")
+    assert "task hopper" in err
+    steps = check_phases(v["phases"])
+    # Two episodes per phase, all after the warm-up: every phase has decisions.
+    assert all(s > 0 for s in steps), v
+    assert table_steps(err) == steps
+    assert re.search(r"^shifted\s+×3\s", err, re.M), err
+    assert v["shift"]["parameter"] == "torso mass" and v["shift"]["multiplier"] == 3.0
+    assert set(v["details"]["mean_return"]) == {"nominal", "shifted", "back"}
 
 
-def test_pybullet_cartpole() -> None:
-    out = run("pybullet_cartpole.py", "--quick")
-    assert len(re.findall(r"^\s+(9\.8|25\.0)\s+2\s+\d+\.\d", out, re.M)) == 3
+def test_pybullet_cartpole_prints_the_gate_per_phase() -> None:
+    v, err = run_json("pybullet_cartpole.py", "--quick")
+    steps = check_phases(v["phases"])
+    assert all(s > 0 for s in steps), v
+    assert table_steps(err) == steps
+    assert re.search(r"^shifted\s+g 25\s", err, re.M), err
+    assert v["shift"] == {
+        "parameter": "gravity",
+        "multiplier": 25.0 / 9.8,
+        "nominal": 9.8,
+        "shifted": 25.0,
+        "unit": "m/s²",
+    }
 
 
 def test_control_100hz() -> None:
     out = run("control_100hz.py", "--seconds", "1")
-    assert "100 ticks at 100 Hz" in out
+    assert "100 ticks at 100 Hz" in out and "9.8 → 98.0 → 9.8" in out
     assert re.search(r"late > 2 ms: \d+", out) and "deadline misses" in out
+    # One decision per tick, all after the warm-up, the ticks split in thirds.
+    assert table_steps(out) == [34, 33, 33]
+
+
+def test_control_100hz_json() -> None:
+    v, err = run_json("control_100hz.py", "--seconds", "1")
+    assert "100 ticks at 100 Hz" in err
+    assert check_phases(v["phases"]) == [34, 33, 33]
+    assert v["ticks"] == 100 and v["shift"]["shifted"] == 98.0
+    assert isinstance(v["late_ticks"], int) and isinstance(v["deadline_misses"], int)
 
 
 def test_multi_client() -> None:
@@ -91,3 +154,66 @@ def test_experiments_mujoco_writes_the_report_rows_and_ignores_workers(tmp_path:
         assert s["full_ensemble"]["h_layer_calls"]["mean"] > 10 * s["h_layer_calls"]["mean"]
         assert (d1 / "summary.json").read_bytes() == (d2 / "summary.json").read_bytes()
         assert (d1 / "levels.csv").read_bytes() == (d2 / "levels.csv").read_bytes()
+
+
+def test_detection_mujoco_writes_the_report_rows_and_ignores_workers(tmp_path: Path) -> None:
+    """Hopper's detection rows where the report's detection section reads them
+    (``detection_mujoco/summary.json``, rsca-lab's ``DetectionSummary``), the same from one
+    worker as from two apart from the command line."""
+    summaries = []
+    for workers in ("1", "2"):
+        out = run(
+            "detection_mujoco.py", "--quick", "--workers", workers, "--out", str(tmp_path / workers)
+        )
+        assert re.search(r"^\s+gravity×5\s+-?\d+\.\d+\s+(yes|no)\s+single_policy\s", out, re.M), out
+        d = tmp_path / workers / "detection_mujoco"
+        for f in ("summary.json", "summary.csv", "hopper.png"):
+            assert (d / f).is_file(), f
+        s = json.loads((d / "summary.json").read_text())
+        assert s["experiment"] == "detection" and s["quick"] is True and s["seeds"] == [0]
+        assert s["segment_steps"] == 100
+        assert [x["shift"] for x in s["shifts"]] == ["gravity×5", "torso_mass×5"]
+        variants = {r["variant"] for r in s["rows"]}
+        assert {"single_policy", "disagreement-none-sample"} <= variants, variants
+        for x in s["shifts"]:
+            # The Python side knows neither the oracle shift nor the model's nominal error.
+            assert x["oracle_shift"] is None and x["nominal_error"] is None
+        for r in s["rows"]:
+            assert r["shifted_return"]["per_seed"][0] is not None
+            assert 0.0 <= r["false_alarm_rate"]["mean"] <= 1.0
+            if r["variant"] == "single_policy":
+                assert r["false_alarm_rate"]["mean"] == 0.0
+        s.pop("command")
+        summaries.append(s)
+    assert summaries[0] == summaries[1]
+
+
+def test_stress_mujoco_writes_the_four_agents_sweeps(tmp_path: Path) -> None:
+    """Hopper's stress rows in rsca sweep's layout: one directory per agent, levels ×1, ×3,
+    ×5 of the gravity, the knob recorded."""
+    out = run("stress_mujoco.py", "--quick", "--quiet", "--out", str(tmp_path))
+    assert re.search(r"^\s+5\s+-?\d+\.\d+\s+-?\d+\.\d+\s+-?\d+\.\d+\s+-?\d+\.\d+\s", out, re.M), out
+    for agent in ("single_policy", "full_ensemble", "rsca_paper", "rsca_default"):
+        d = tmp_path / "stress" / f"hopper-{agent}"
+        for f in ("summary.json", "levels.csv", "config.toml"):
+            assert (d / f).is_file(), (agent, f)
+        s = json.loads((d / "summary.json").read_text())
+        assert s["levels"] == [1.0, 3.0, 5.0], (agent, s["levels"])
+        assert s["knob"] == "gravity", (agent, s["knob"])
+        calls, decisions = s["h_layer_calls"]["mean"], s["decisions"]["mean"]
+        assert (
+            s["gate"]
+            == {
+                "single_policy": "alwaysfast",
+                "full_ensemble": "alwaysslow",
+                "rsca_paper": "rsca",
+                "rsca_default": "rsca",
+            }[agent]
+        )
+        if agent == "single_policy":
+            assert calls == 0, calls
+        if agent == "full_ensemble":
+            # The planner at every decision; its runs are rsca_default's comparison.
+            assert s["full_ensemble"] is None and calls == decisions > 0
+        if agent == "rsca_default":
+            assert s["full_ensemble"] is not None

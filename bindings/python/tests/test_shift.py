@@ -68,6 +68,24 @@ def test_mujoco_body_mass_scales_from_the_nominal_value_with_its_inertia() -> No
     assert m.body_mass[torso] == pytest.approx(2 * m0)
 
 
+def test_mujoco_gravity_scales_from_the_nominal_value() -> None:
+    env = gym.make("Hopper-v5")
+    m = env.unwrapped.model
+    g0 = float(-m.opt.gravity[2])
+    assert shift.set_mujoco_gravity(env, scale=5.0) == pytest.approx(5 * g0)
+    assert m.opt.gravity.tolist() == pytest.approx([0.0, 0.0, -5 * g0])
+    assert shift.set_mujoco_gravity(env, scale=2.0) == pytest.approx(2 * g0)  # not 10 × g0
+    assert shift.set_mujoco_gravity(env, 20.0) == 20.0
+    assert shift.set_mujoco_gravity(env, scale=1.0) == g0
+    with pytest.raises(rsca.SpecError):
+        shift.set_mujoco_gravity(env)
+    with pytest.raises(rsca.SpecError):
+        shift.set_mujoco_gravity(env, 9.0, scale=1.0)
+    with pytest.raises(rsca.SpecError):
+        shift.set_mujoco_gravity(env, scale=0.0)
+    assert m.opt.gravity[2] == -g0
+
+
 def test_pybullet_gravity_and_link_mass() -> None:
     env = CartPoleBullet()
     try:

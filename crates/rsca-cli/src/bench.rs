@@ -2,6 +2,12 @@
 //! p99 (hdrhistogram) over `n` runs. Sizes are SPEC's: CEM N=50, E=10, I=3, H=10, K=5.
 //! `plan` uses an ensemble fitted on CartPole data; `plan_hopper` an initialised one of Hopper's
 //! dimensions (obs 11, Box(3)); `uncertainty_m8` uses Hopper's dimensions with 8 candidates.
+//! `signals_m2` / `signals_m8` are the same forward passes with the surprise of the last
+//! transition measured in them (one more row, the residual and its normalisation): what the
+//! gate's input costs per step; `signals_nominal_m2` / `_m8` the same once online learning
+//! has moved the ensemble away from the nominal model that S is measured against (the row
+//! runs through that second ensemble, then S's window median); `surprise_extra_us` gives each
+//! one's median minus the disagreement alone's.
 
 use std::time::Instant;
 
@@ -15,6 +21,7 @@ use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch};
 use rsca_core::planner::{CemConfig, Planner};
 use rsca_core::replay::Replay;
 use rsca_core::task::Task;
+use rsca_core::uncertainty::SurpriseWindow;
 use serde::Serialize;
 
 #[derive(clap::Subcommand)]
@@ -125,6 +132,66 @@ fn uncertainty_entry(n: usize, obs_dim: usize, space: ActionSpace, m: usize) -> 
     Ok(e)
 }
 
+/// The inputs of a signals measurement: s_t, s_{t−1}, the candidates and a_{t−1}.
+fn signal_inputs(
+    obs_dim: usize,
+    space: &ActionSpace,
+    m: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut draw =
+        |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-0.05..0.05)).collect() };
+    let (obs, prev) = (draw(obs_dim), draw(obs_dim));
+    let (cands, action) = match space {
+        ActionSpace::Discrete { n } => ((0..*n).map(|i| i as f32).collect(), vec![1.0]),
+        ActionSpace::Box { .. } => (draw(m * space.dim()), draw(space.dim())),
+    };
+    (obs, prev, cands, action)
+}
+
+fn signals_entry(n: usize, obs_dim: usize, space: ActionSpace, m: usize) -> Result<Entry> {
+    let ens = ensemble(obs_dim, &space, 2)?;
+    let mut scratch = EnsembleScratch::new();
+    let (obs, prev, cands, action) = signal_inputs(obs_dim, &space, m);
+    let mut sink = 0.0;
+    let e = measure(n * 10, 200, || {
+        let s = ens.signals(&obs, &cands, m, Some((&prev, &action, &obs)), &mut scratch);
+        sink += s.disagreement + s.surprise.unwrap_or(0.0);
+    })?;
+    std::hint::black_box(sink);
+    Ok(e)
+}
+
+/// What the surprise costs once online learning has moved the ensemble away from the nominal
+/// model: D over the candidates on the learning ensemble, then the transition row alone
+/// through the nominal model (a second ensemble), then S's window median.
+fn signals_nominal_entry(n: usize, obs_dim: usize, space: ActionSpace, m: usize) -> Result<Entry> {
+    let ens = ensemble(obs_dim, &space, 2)?;
+    let nominal = ensemble(obs_dim, &space, 4)?;
+    let (mut scratch, mut nominal_scratch) = (EnsembleScratch::new(), EnsembleScratch::new());
+    let mut window = SurpriseWindow::default();
+    let (obs, prev, cands, action) = signal_inputs(obs_dim, &space, m);
+    let mut sink = 0.0;
+    let e = measure(n * 10, 200, || {
+        let d = ens
+            .signals(&obs, &cands, m, None, &mut scratch)
+            .disagreement;
+        let s = nominal
+            .signals(
+                &obs,
+                &[],
+                0,
+                Some((&prev, &action, &obs)),
+                &mut nominal_scratch,
+            )
+            .surprise
+            .unwrap_or(0.0);
+        sink += d + window.push(s);
+    })?;
+    std::hint::black_box(sink);
+    Ok(e)
+}
+
 /// CartPole random-policy transitions from the built-in simulator.
 fn cartpole_data(n: usize, seed: u64) -> Result<Replay> {
     let mut env = rsca_envs::make("CartPole-v1")?;
@@ -172,7 +239,25 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             plan_entry(n, 11, hop.clone(), Task::Hopper, None)?,
         ),
         ("uncertainty_m2", uncertainty_entry(n, 4, cart.clone(), 2)?),
-        ("uncertainty_m8", uncertainty_entry(n, 11, hop, 8)?),
+        ("signals_m2", signals_entry(n, 4, cart.clone(), 2)?),
+        (
+            "signals_nominal_m2",
+            signals_nominal_entry(n, 4, cart.clone(), 2)?,
+        ),
+        ("uncertainty_m8", uncertainty_entry(n, 11, hop.clone(), 8)?),
+        ("signals_m8", signals_entry(n, 11, hop.clone(), 8)?),
+        ("signals_nominal_m8", signals_nominal_entry(n, 11, hop, 8)?),
+    ];
+    let median = |k: &str, v: &[(&str, Entry)]| {
+        v.iter()
+            .find(|(name, _)| *name == k)
+            .map_or(f64::NAN, |(_, e)| e.median_us)
+    };
+    let extra = [
+        median("signals_m2", &out) - median("uncertainty_m2", &out),
+        median("signals_m8", &out) - median("uncertainty_m8", &out),
+        median("signals_nominal_m2", &out) - median("uncertainty_m2", &out),
+        median("signals_nominal_m8", &out) - median("uncertainty_m8", &out),
     ];
     // Online update: one epoch on the most recent 1,000 transitions, K = 5.
     let data = cartpole_data(1000, 4)?;
@@ -200,10 +285,19 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         ));
     }
     if a.json {
-        let map: serde_json::Map<String, serde_json::Value> = out
+        let mut map: serde_json::Map<String, serde_json::Value> = out
             .into_iter()
             .map(|(k, v)| (k.to_string(), serde_json::to_value(v).unwrap_or_default()))
             .collect();
+        map.insert(
+            "surprise_extra_us".into(),
+            serde_json::json!({
+                "m2": extra[0],
+                "m8": extra[1],
+                "nominal_m2": extra[2],
+                "nominal_m8": extra[3],
+            }),
+        );
         println!("{}", serde_json::Value::Object(map));
     } else {
         println!(
@@ -216,6 +310,10 @@ pub fn run(a: &BenchArgs) -> Result<()> {
                 e.median_us, e.p99_us, e.n
             );
         }
+        println!(
+            "surprise adds {:.2} µs (2 candidates) and {:.2} µs (8 candidates) to the median step",
+            extra[0], extra[1]
+        );
     }
     Ok(())
 }

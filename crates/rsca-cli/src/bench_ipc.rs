@@ -13,13 +13,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use hdrhistogram::Histogram;
-use rsca_core::gate::GateKind;
+use rsca_core::gate::{GateConfig, GateKind};
 use rsca_daemon::config::{DaemonConfig, SessionWait};
+use rsca_envs::CartPole;
 use rsca_ipc::bench::{BENCH_OBS, EchoStats, bench_spec, echo_server, raw_ping_pong};
 use rsca_ipc::{Server, ServerError, ServerOptions, SessionId, WaitStrategy};
 use serde_json::{Value, json};
 
-use crate::serve::{ClientPlan, HostedDaemon, connect_with_retry, run_clients};
+use crate::serve::{ClientPlan, HostedDaemon, Schedule, Shift, connect_with_retry, run_clients};
 
 #[derive(Args)]
 pub struct IpcArgs {
@@ -223,10 +224,16 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
         rate: 100.0,
         seconds: a.seconds,
         warmup: a.warmup,
-        g_max: 15.0,
-        fixed_g: true,
+        calibration_steps: rsca_ipc::SessionSpec::default().calibration_steps,
+        // A trial measures the sessions from their hello on, warm-ups included.
+        warm_up_first: false,
+        shift: Shift::new("gravity", 15.0 / CartPole::NOMINAL_GRAVITY)?,
+        schedule: Schedule::Held,
         deadline_us: Some(10_000),
-        gate,
+        gate: GateConfig {
+            kind: gate,
+            ..GateConfig::default()
+        },
         wait: WaitStrategy::Hybrid { spin_us: 20 },
         stagger: !a.aligned,
     };

@@ -7,8 +7,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use rsca_lab::detection::{self, DetectionOptions};
 use rsca_lab::experiment::{self, ExperimentOptions, ExperimentOutput, Protocol};
-use rsca_lab::report::{self, ReportOptions};
+use rsca_lab::report::{self, Configuration, ReportColumn, ReportOptions};
 use rsca_lab::sweep::Shared;
 
 use crate::{Bar, pm};
@@ -16,7 +17,9 @@ use crate::{Bar, pm};
 #[derive(Args)]
 pub struct ExperimentArgs {
     /// A protocol (hysteresis, noise, boundary, frozen, buffer, tau, baselines, nonstationary,
-    /// adaptive), `all` of them, or `report` (docs/REPORT.md from the results).
+    /// adaptive), `all` of them, `detection` (does the gate notice a change of the physics:
+    /// every env and knob, every signal × calibration), or `report` (docs/REPORT.md from the
+    /// results).
     name: String,
     /// Seeds per variant (default 10; 2 with --quick).
     #[arg(long)]
@@ -28,9 +31,15 @@ pub struct ExperimentArgs {
     /// (default `docs/REPORT.md`).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// `report` only: the results directory to read (default `results`).
+    /// `report` only: the results directory to read (default `results`): a one-column report.
     #[arg(long)]
     results: Option<PathBuf>,
+    /// `report` only, instead of --results and repeatable: a configuration's label and results
+    /// root (`rsca experiment all --out DIR`), one column each in the order given, e.g.
+    /// `--column paper=results/paper --column default=results/default`. With two or more,
+    /// --assets copies each one's files to `<assets>/<LABEL>/`.
+    #[arg(long, value_name = "LABEL=DIR")]
+    column: Vec<String>,
     /// `report` only: copy the figures and configs the report links into this directory and
     /// link there (e.g. `docs/report`), so the report can be committed without the results.
     #[arg(long)]
@@ -41,6 +50,12 @@ pub struct ExperimentArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// The protocols' gate input (signal, calibration, q; `--paper-gate` for the paper's).
+    #[command(flatten)]
+    gate_input: crate::gate_args::GateInputArgs,
+    /// Mode selection from α for every protocol's RSCA gate.
+    #[arg(long, value_enum)]
+    selection: Option<crate::gate_args::SelectionArg>,
 }
 
 pub fn run(a: &ExperimentArgs) -> Result<()> {
@@ -48,11 +63,14 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         if a.seeds.is_some() || a.quick {
             bail!("`report` reads results; --seeds and --quick belong to the protocols");
         }
+        let configurations = configurations(a)?;
+        for c in &configurations {
+            if !c.results.is_dir() {
+                bail!("{} is not a results directory", c.results.display());
+            }
+        }
         let opts = ReportOptions {
-            results: a
-                .results
-                .clone()
-                .unwrap_or_else(|| PathBuf::from("results")),
+            configurations,
             out: a
                 .out
                 .clone()
@@ -63,29 +81,26 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
                 .unwrap_or_else(|| PathBuf::from("docs/deviations.md")),
             assets: a.assets.clone(),
         };
-        if !opts.results.is_dir() {
-            bail!("{} is not a results directory", opts.results.display());
-        }
         let o = report::write(&opts)?;
-        println!("{:<4} {:<16} claim", "#", "verdict");
-        for (i, r) in o.rows.iter().enumerate() {
-            println!("{:<4} {:<16} {}", i + 1, r.verdict.text(), r.claim);
-        }
+        print_verdicts(&o.columns);
         println!("\nwritten: {}", o.path.display());
         return Ok(());
     }
-    if a.results.is_some() || a.deviations.is_some() || a.assets.is_some() {
-        bail!("--results, --deviations and --assets belong to `rsca experiment report`");
+    if a.results.is_some() || !a.column.is_empty() || a.deviations.is_some() || a.assets.is_some() {
+        bail!("--results, --column, --deviations and --assets belong to `rsca experiment report`");
     }
     let protocols: Vec<Protocol> = if a.name == "all" {
         Protocol::ALL.to_vec()
+    } else if a.name == "detection" {
+        vec![]
     } else {
         match Protocol::from_name(&a.name) {
             Some(p) => vec![p],
             None => bail!(
-                "unknown experiment {:?}: expected one of {}, all, report",
+                "unknown experiment {:?}: expected one of {}, {}, all, detection, report",
                 a.name,
-                Protocol::ALL.map(|p| p.name()).join(", ")
+                Protocol::ALL.map(|p| p.name()).join(", "),
+                Protocol::EXTRA.map(|p| p.name()).join(", ")
             ),
         }
     };
@@ -93,9 +108,19 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         bail!("--seeds must be >= 1");
     }
     crate::configure_threads(a.threads)?;
+    if a.name == "detection" {
+        return detection(a);
+    }
+    let mut gate = rsca_core::gate::GateConfig::default();
+    a.gate_input.apply(&mut gate);
+    if let Some(s) = a.selection {
+        gate.selection = s.into();
+    }
+    gate.validate()?;
     let opts = ExperimentOptions {
         seeds: a.seeds,
         quick: a.quick,
+        gate,
     };
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
     let shared = Shared::default();
@@ -158,6 +183,118 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// `rsca experiment detection`: runs it and prints the shifts, the rule's table and its choice.
+fn detection(a: &ExperimentArgs) -> Result<()> {
+    let opts = DetectionOptions::new(a.seeds, a.quick);
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
+    let shared = Shared::default();
+    let t0 = Instant::now();
+    let bar = Bar(Mutex::new(None));
+    let o = detection::run(&opts, &out, &shared, &bar)?;
+    if let Ok(g) = bar.0.lock()
+        && let Some(pb) = g.as_ref()
+    {
+        pb.finish_and_clear();
+    }
+    let s = &o.summary;
+    println!("detection — {}", s.command);
+    println!(
+        "  {:<26} {:<20} {:>10} {:>8} {:>12} {:>9}",
+        "env", "shift", "L-layer loss", "hurts", "oracle Δs", "model err"
+    );
+    for x in &s.shifts {
+        println!(
+            "  {:<26} {:<20} {:>10.2} {:>8} {:>12.4} {:>9.4}",
+            x.env, x.shift, x.single_policy_loss, x.hurts, x.oracle_shift, x.nominal_error
+        );
+    }
+    println!(
+        "
+  the rule: {}",
+        s.choice.rule
+    );
+    println!(
+        "  {:<40} {:>12} {:<26} {:>10} {:>10} {:>10}",
+        "candidate", "worst FA", "(env)", "detected", "delay", "loss"
+    );
+    for c in s.choice.candidates.iter().take(12) {
+        println!(
+            "  {:<40} {:>12.4} {:<26} {:>6}/{:<3} {:>10.1} {:>10.3}",
+            c.variant,
+            c.worst_false_alarm,
+            c.worst_env,
+            c.hurting_detected,
+            c.hurting,
+            c.mean_delay,
+            c.mean_shifted_loss
+        );
+    }
+    println!(
+        "  chosen: {}",
+        s.choice.chosen.as_deref().unwrap_or("(none)")
+    );
+    println!(
+        "  wall {:.1} s; written: {}",
+        t0.elapsed().as_secs_f64(),
+        out.join("detection").display()
+    );
+    Ok(())
+}
+
+/// The report's configurations: every `--column LABEL=DIR`, or the one `--results` directory.
+fn configurations(a: &ExperimentArgs) -> Result<Vec<Configuration>> {
+    if a.column.is_empty() {
+        let results = a
+            .results
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("results"));
+        return Ok(vec![Configuration {
+            label: "results".into(),
+            results,
+        }]);
+    }
+    if a.results.is_some() {
+        bail!("give every configuration with --column LABEL=DIR, or one with --results, not both");
+    }
+    a.column
+        .iter()
+        .map(|c| match c.split_once('=') {
+            Some((label, dir)) if !label.is_empty() && !dir.is_empty() => Ok(Configuration {
+                label: label.into(),
+                results: PathBuf::from(dir),
+            }),
+            _ => bail!("--column {c:?}: expected LABEL=DIR"),
+        })
+        .collect()
+}
+
+/// Each claim's verdict, one column per configuration.
+fn print_verdicts(columns: &[ReportColumn]) {
+    let Some(first) = columns.first() else {
+        return;
+    };
+    if let [only] = columns {
+        println!("{:<4} {:<16} claim", "#", "verdict");
+        for (i, r) in only.rows.iter().enumerate() {
+            println!("{:<4} {:<16} {}", i + 1, r.verdict.text(), r.claim);
+        }
+        return;
+    }
+    let width = |c: &ReportColumn| c.label.len().max(16);
+    let head: String = columns
+        .iter()
+        .map(|c| format!("{:<w$} ", c.label, w = width(c)))
+        .collect();
+    println!("{:<4} {head}claim", "#");
+    for (i, r) in first.rows.iter().enumerate() {
+        let cells: String = columns
+            .iter()
+            .map(|c| format!("{:<w$} ", c.rows[i].verdict.text(), w = width(c)))
+            .collect();
+        println!("{:<4} {cells}{}", i + 1, r.claim);
+    }
 }
 
 fn print_table(o: &ExperimentOutput, out: &std::path::Path) {

@@ -3,7 +3,9 @@
 
 mod bench;
 mod bench_ipc;
+mod demo;
 mod experiment;
+mod gate_args;
 mod serve;
 mod sessions;
 mod soak;
@@ -15,7 +17,7 @@ use std::sync::Mutex;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use rsca_core::gate::{GateKind, Selection};
+use rsca_core::gate::GateKind;
 use rsca_lab::SweepConfig;
 use rsca_lab::results::Summary;
 
@@ -40,8 +42,9 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Run the daemon: serve RSCA decisions to simulator clients over shared memory.
     Serve(serve::ServeArgs),
-    /// A daemon plus N built-in CartPole clients under a gravity sweep, over real shared memory.
-    Demo(serve::DemoArgs),
+    /// A daemon plus N built-in CartPole clients over real shared memory; one knob shifted
+    /// through the middle third; the gate's Slow-Mode share and α per phase.
+    Demo(demo::DemoArgs),
     /// A live table of a daemon's sessions from its telemetry.
     Top(top::TopArgs),
     /// Inspect or delete named-session checkpoints (ls, show NAME, rm NAME).
@@ -73,12 +76,6 @@ impl From<GateArg> for GateKind {
     }
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum SelectionArg {
-    Sample,
-    Threshold,
-}
-
 #[derive(Args)]
 struct SweepArgs {
     /// TOML file with a full or partial sweep configuration (flags override it).
@@ -92,7 +89,13 @@ struct SweepArgs {
     gate: Option<GateArg>,
     /// Mode selection from α: sample (Alg. 1) or threshold (α ≥ 0.5).
     #[arg(long, value_enum)]
-    selection: Option<SelectionArg>,
+    selection: Option<gate_args::SelectionArg>,
+    #[command(flatten)]
+    gate_input: gate_args::GateInputArgs,
+    /// A knob of the environment (e.g. CartPole force, pole_length): the levels are then its
+    /// multipliers (default x1 to x2, step 0.1).
+    #[arg(long)]
+    knob: Option<String>,
     /// Hysteresis coefficient β.
     #[arg(long)]
     beta: Option<f64>,
@@ -171,11 +174,12 @@ fn sweep_config(a: &SweepArgs) -> Result<SweepConfig> {
     if let Some(v) = a.gate {
         g.kind = v.into();
     }
+    a.gate_input.apply(g);
     if let Some(v) = a.selection {
-        g.selection = match v {
-            SelectionArg::Sample => Selection::Sample,
-            SelectionArg::Threshold => Selection::Threshold,
-        };
+        g.selection = v.into();
+    }
+    if a.knob.is_some() {
+        c.knob = a.knob.clone();
     }
     macro_rules! set {
         ($field:expr, $v:expr) => {
@@ -406,7 +410,7 @@ fn main() -> Result<()> {
         Command::Experiment(a) => experiment::run(&a),
         Command::Bench(a) => bench::run(&a),
         Command::Serve(a) => serve::serve(&a),
-        Command::Demo(a) => serve::demo(&a),
+        Command::Demo(a) => demo::demo(&a),
         Command::Top(a) => top::top(&a),
         Command::Sessions(a) => sessions::sessions(&a),
     }

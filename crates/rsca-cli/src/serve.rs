@@ -1,20 +1,22 @@
-//! `rsca serve`: host the daemon in this process until SIGINT/SIGTERM; `rsca demo`: a daemon
-//! plus N built-in CartPole clients under a gravity sweep, talking only through shared memory.
+//! `rsca serve`: host the daemon in this process until SIGINT/SIGTERM; and the built-in
+//! CartPole client that `rsca demo` and the capacity and soak benchmarks run in threads, talking
+//! to the daemon only through shared memory, its physics shifted by one knob ([`Shift`]) on a
+//! wall-clock [`Schedule`].
 
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Barrier, OnceLock};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use hdrhistogram::Histogram;
-use rsca_core::gate::GateKind;
+use rsca_core::gate::GateConfig;
 use rsca_core::task::Task;
 use rsca_core::{ActionSpace, Mode};
 use rsca_daemon::Daemon;
 use rsca_daemon::config::DaemonConfig;
-use rsca_envs::{CartPole, Env};
+use rsca_envs::{CartPole, Env, EnvError, KnobInfo};
 use rsca_ipc::{Client, ClientError, ClientOptions, LLayerSpec, SessionSpec, WaitStrategy};
 
 #[derive(Args)]
@@ -68,34 +70,6 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     Ok(())
 }
 
-#[derive(Args)]
-pub struct DemoArgs {
-    /// Simulator clients, each in its own thread with its own CartPole.
-    #[arg(long, default_value_t = 4)]
-    clients: usize,
-    /// How long the clients run.
-    #[arg(long, default_value_t = 20.0)]
-    seconds: f64,
-    /// Control rate per client (0 = as fast as possible).
-    #[arg(long, default_value_t = 100.0)]
-    rate: f64,
-    /// Transitions each session collects before its ensemble is first fitted.
-    #[arg(long, default_value_t = 500)]
-    warmup: u32,
-    /// Gravity at the middle of the sweep (it rises from 9.8 and falls back).
-    #[arg(long, default_value_t = 15.0)]
-    g_max: f64,
-    /// Per-step deadline in µs (default: half the control period).
-    #[arg(long)]
-    deadline_us: Option<u32>,
-    /// Gate: rsca, always-slow, always-fast.
-    #[arg(long, default_value = "rsca")]
-    gate: String,
-    /// Service instance (default: a fresh one for this run).
-    #[arg(long)]
-    instance: Option<String>,
-}
-
 /// A daemon hosted on a thread of this process.
 pub(crate) struct HostedDaemon {
     stop: Arc<AtomicBool>,
@@ -124,23 +98,153 @@ impl HostedDaemon {
     }
 }
 
+/// The part of a run a decision falls in: `rsca demo` holds its shift through the middle third.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// The first third: nominal physics.
+    Nominal,
+    /// The middle third: the shift applied.
+    Shifted,
+    /// The last third: nominal physics again.
+    Back,
+}
+
+impl Phase {
+    /// The three phases in time order.
+    pub const ALL: [Phase; 3] = [Phase::Nominal, Phase::Shifted, Phase::Back];
+
+    /// The name in tables and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Nominal => "nominal",
+            Phase::Shifted => "shifted",
+            Phase::Back => "back",
+        }
+    }
+
+    /// The phase at `elapsed` into a run of `total`: thirds of the wall-clock time.
+    pub fn at(elapsed: Duration, total: Duration) -> Phase {
+        let third = total.as_secs_f64() / 3.0;
+        let t = elapsed.as_secs_f64();
+        if t < third {
+            Phase::Nominal
+        } else if t < 2.0 * third {
+            Phase::Shifted
+        } else {
+            Phase::Back
+        }
+    }
+}
+
+/// A step change of one physical knob of the clients' CartPole (`Env::set_knob`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shift {
+    /// The knob (name, parameter, nominal value, unit).
+    pub knob: KnobInfo,
+    /// Its multiplier while the shift is on (1 is nominal).
+    pub multiplier: f64,
+}
+
+impl Shift {
+    /// The shift of CartPole's knob `name` to `multiplier`, checked by `CartPole::set_knob`
+    /// itself (an unknown name lists the known ones; the multiplier must be finite and > 0).
+    pub fn new(name: &str, multiplier: f64) -> Result<Shift, EnvError> {
+        CartPole::new().set_knob(name, multiplier)?;
+        let knob = CartPole::KNOBS
+            .iter()
+            .find(|k| k.name == name)
+            .copied()
+            .ok_or_else(|| EnvError::UnknownKnob {
+                env: "CartPole-v1",
+                name: name.to_string(),
+                known: CartPole::KNOBS.iter().map(|k| k.name).collect(),
+            })?;
+        Ok(Shift { knob, multiplier })
+    }
+
+    /// Parses `KNOB=MULTIPLIER` (the `--shift` flag), e.g. `gravity=1.5306`.
+    pub fn parse(s: &str) -> Result<Shift, String> {
+        let (name, m) = s
+            .split_once('=')
+            .ok_or_else(|| format!("expected KNOB=MULTIPLIER (e.g. gravity=1.5306), got {s:?}"))?;
+        let multiplier: f64 = m
+            .trim()
+            .parse()
+            .map_err(|e| format!("bad multiplier {m:?} for knob {name:?}: {e}"))?;
+        Shift::new(name.trim(), multiplier).map_err(|e| e.to_string())
+    }
+
+    /// The parameter's value while the shift is on.
+    pub fn shifted_value(&self) -> f64 {
+        self.knob.nominal * self.multiplier
+    }
+
+    /// E.g. `gravity ×1.5306 (9.8 → 15 m/s²)`: the values to 4 significant digits.
+    pub fn describe(&self) -> String {
+        let unit = if self.knob.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {}", self.knob.unit)
+        };
+        format!(
+            "{} ×{} ({} → {}{unit})",
+            self.knob.name,
+            self.multiplier,
+            sig4(self.knob.nominal),
+            sig4(self.shifted_value())
+        )
+    }
+}
+
+/// `x` to 4 significant digits, without trailing zeros: 14.99988 → `15`, 0.65 → `0.65`.
+fn sig4(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return x.to_string();
+    }
+    let decimals = (3 - x.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{x:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
+/// When a client's shift is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Schedule {
+    /// Nominal, shifted, back: the shift held through the middle third of the run.
+    Phases,
+    /// The shift held for the whole run (every decision counts as [`Phase::Shifted`]).
+    Held,
+}
+
 /// What one built-in CartPole client does.
 #[derive(Debug, Clone)]
 pub struct ClientPlan {
     /// control rate (0 = as fast as possible)
     pub rate: f64,
-    /// run time
+    /// run time (of the paced run: a warm-up first comes on top)
     pub seconds: f64,
     /// warm-up transitions before the session's first fit
     pub warmup: u32,
-    /// gravity rises from 9.8 to this at half time and falls back (or stays, with `fixed_g`)
-    pub g_max: f64,
-    /// hold gravity at `g_max` for the whole run
-    pub fixed_g: bool,
+    /// the session's calibration window (`SessionSpec::calibration_steps`; opens only under
+    /// nominal calibration)
+    pub calibration_steps: u32,
+    /// run the session's whole warm-up (transitions, fit, calibration window) as fast as the
+    /// client can before the start line, so that every paced decision is a gated one and the
+    /// phases start at the same instants for all clients; false: the warm-up happens inside
+    /// the paced run (the capacity and soak benchmarks, which measure the daemon as clients
+    /// come and go)
+    pub warm_up_first: bool,
+    /// the change of physics
+    pub shift: Shift,
+    /// when it is on
+    pub schedule: Schedule,
     /// per-step deadline, µs
     pub deadline_us: Option<u32>,
     /// the gate
-    pub gate: GateKind,
+    pub gate: GateConfig,
     /// how the client waits for replies
     pub wait: WaitStrategy,
     /// spread the clients' ticks evenly over the control period (independent simulators),
@@ -148,37 +252,100 @@ pub struct ClientPlan {
     pub stagger: bool,
 }
 
-/// A hand-made CartPole controller as the L-layer: push toward where the pole falls.
-fn cartpole_spec(seed: u64, p: &ClientPlan) -> SessionSpec {
+/// Longest a client's warm-up before the start line may take (its fit runs on the daemon's
+/// SCHED_IDLE trainer thread: minutes on a machine kept busy by other work, seconds here).
+pub const WARMUP_LIMIT: Duration = Duration::from_secs(180);
+
+/// Where the clients' common clock starts: each client connects (and, with
+/// [`ClientPlan::warm_up_first`], warms its session up), then waits here until all have, so
+/// that phase boundaries (and ticks) are the same wall-clock instants for all.
+pub struct StartLine {
+    barrier: Barrier,
+    t0: OnceLock<Instant>,
+}
+
+impl StartLine {
+    /// A start line for `n` clients.
+    pub fn new(n: usize) -> StartLine {
+        StartLine {
+            barrier: Barrier::new(n.max(1)),
+            t0: OnceLock::new(),
+        }
+    }
+
+    /// Waits for every client; returns the common start instant.
+    fn wait(&self) -> Instant {
+        self.barrier.wait();
+        *self.t0.get_or_init(Instant::now)
+    }
+}
+
+/// The spec of one built-in client: CartPole's shapes, a hand-made controller as the L-layer
+/// (push toward where the pole falls), the plan's gate, warm-up and calibration window.
+pub fn cartpole_spec(seed: u64, p: &ClientPlan) -> SessionSpec {
     let mut s = SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole);
     s.l_layer = LLayerSpec::Linear {
         weights: vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5],
         bias: vec![0.0; 2],
     };
-    s.gate.kind = p.gate;
+    s.gate = p.gate.clone();
     s.seed = seed;
     s.warmup_steps = p.warmup;
+    s.calibration_steps = p.calibration_steps;
     s.deadline_us = p.deadline_us;
     s
 }
 
+/// The gated decisions of one phase.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PhaseTally {
+    /// post-warm-up decisions
+    pub steps: u64,
+    /// of them, Slow-Mode decisions
+    pub slow: u64,
+    /// Σα over them
+    pub alpha_sum: f64,
+}
+
+impl PhaseTally {
+    /// Slow-Mode share (None without decisions).
+    pub fn slow_share(&self) -> Option<f64> {
+        (self.steps > 0).then(|| self.slow as f64 / self.steps as f64)
+    }
+    /// Mean α (None without decisions).
+    pub fn mean_alpha(&self) -> Option<f64> {
+        (self.steps > 0).then(|| self.alpha_sum / self.steps as f64)
+    }
+    /// Adds another tally.
+    pub fn add(&mut self, o: &PhaseTally) {
+        self.steps += o.steps;
+        self.slow += o.slow;
+        self.alpha_sum += o.alpha_sum;
+    }
+}
+
 #[derive(Default)]
 pub struct ClientResult {
-    /// decisions received
+    /// decisions received (warm-up included; DONE replies are not decisions)
     pub steps: u64,
-    /// Slow-Mode decisions
-    pub slow: u64,
-    /// Σα
-    pub alpha_sum: f64,
-    /// daemon-reported deadline misses
+    /// of them, decisions the daemon flagged `warming_up` (warm-up transitions, the wait for
+    /// the fit, the calibration window: the L-layer acted, the gate was not consulted)
+    pub warmup_steps: u64,
+    /// wall time of the warm-up before the start line, s (0 without
+    /// [`ClientPlan::warm_up_first`])
+    pub warmup_s: f64,
+    /// post-warm-up decisions by [`Phase`] (in `Phase::ALL` order); they add up to
+    /// `steps - warmup_steps`
+    pub phases: [PhaseTally; 3],
+    /// daemon-reported deadline misses (of the paced run)
     pub misses: u64,
-    /// finished episodes
+    /// finished episodes (of the paced run)
     pub episodes: u64,
-    /// Σ returns of finished episodes
+    /// Σ returns of finished episodes (of the paced run)
     pub returns: f64,
     /// ticks started more than 2 ms late
     pub late_ticks: u64,
-    /// round trips, µs
+    /// round trips of the paced run, µs
     pub rtt: Option<Histogram<u64>>,
     /// the daemon's own time per decision (agent step, as the reply reports it), µs
     pub server: Option<Histogram<u64>>,
@@ -186,6 +353,22 @@ pub struct ClientResult {
     pub plan: Option<Histogram<u64>>,
     /// what stopped the client early
     pub error: Option<String>,
+}
+
+impl ClientResult {
+    /// Counts one decision: in [`ClientResult::warmup_steps`] if the session was warming up,
+    /// else in `phase`'s tally.
+    fn count(&mut self, phase: Phase, d: &Answer) {
+        self.steps += 1;
+        if d.warming_up {
+            self.warmup_steps += 1;
+        } else {
+            let t = &mut self.phases[phase as usize];
+            t.steps += 1;
+            t.slow += u64::from(d.mode == Mode::Slow);
+            t.alpha_sum += d.alpha;
+        }
+    }
 }
 
 /// Connects, retrying while no daemon answers yet (it may still be starting) until `until`.
@@ -209,13 +392,151 @@ pub(crate) fn connect_with_retry(
     }
 }
 
-/// Runs one CartPole client against the daemon on `instance`, its ticks offset by `phase`.
+/// What a client keeps of one DECISION (the reply borrows the client).
+#[derive(Debug, Clone, Copy)]
+struct Answer {
+    mode: Mode,
+    alpha: f64,
+    uncertainty: f64,
+    warming_up: bool,
+    deadline_missed: bool,
+    total_us: f32,
+    plan_us: f32,
+}
+
+/// What one exchange with the daemon was.
+enum Exchange {
+    /// A DECISION, its action applied to the simulator.
+    Decision(Answer),
+    /// The episode ended (DONE) with this return; the next exchange is a RESET.
+    Done(f64),
+}
+
+/// A CartPole episode played through the daemon.
+struct Cart {
+    env: CartPole,
+    obs: [f32; 4],
+    /// reward, terminated, truncated of the last `env.step`
+    last: (f32, bool, bool),
+    pending_reset: bool,
+    ep_ret: f64,
+}
+
+impl Cart {
+    fn new(seed: u64) -> Cart {
+        let mut env = CartPole::new();
+        let mut obs = [0.0f32; 4];
+        env.reset(Some(seed), &mut obs);
+        Cart {
+            env,
+            obs,
+            last: (0.0, false, false),
+            pending_reset: true,
+            ep_ret: 0.0,
+        }
+    }
+
+    /// Sends the observation (a RESET at an episode's start, else a STEP with the last
+    /// reward, flags and difficulty) and applies the answer: the action to the simulator, or
+    /// the end of the episode. Returns it and the round trip.
+    fn exchange(&mut self, client: &mut Client) -> Result<(Exchange, Duration), String> {
+        let sent = Instant::now();
+        let reply = if self.pending_reset {
+            client.reset(&self.obs, None)
+        } else {
+            let level = self.env.difficulty() as f32;
+            let (r, te, tr) = self.last;
+            client.step(&self.obs, r, te, tr, None, Some(level))
+        }
+        .map_err(|e| e.to_string())?;
+        let rtt = sent.elapsed();
+        if reply.is_done() {
+            let ret = std::mem::take(&mut self.ep_ret);
+            self.env.reset(None, &mut self.obs);
+            self.pending_reset = true;
+            return Ok((Exchange::Done(ret), rtt));
+        }
+        let d = Answer {
+            mode: reply.mode,
+            alpha: reply.alpha,
+            uncertainty: reply.uncertainty,
+            warming_up: reply.warming_up,
+            deadline_missed: reply.deadline_missed,
+            total_us: reply.timings.total_us,
+            plan_us: reply.timings.plan_us,
+        };
+        let action = [reply.action.first().copied().unwrap_or(0.0)];
+        self.pending_reset = false;
+        let o = self
+            .env
+            .step(&action, &mut self.obs)
+            .map_err(|e| e.to_string())?;
+        self.ep_ret += o.reward;
+        self.last = (o.reward as f32, o.terminated, o.truncated);
+        Ok((Exchange::Decision(d), rtt))
+    }
+}
+
+/// The session's warm-up, as fast as the client can, at nominal physics: until a reply says the
+/// session no longer warms up (its transitions collected, its fit in, its calibration window
+/// over). Warm-up decisions are counted in [`ClientResult::warmup_steps`]; the first gated
+/// one, whose action the paced run goes on from, in the nominal phase. Its episodes, round
+/// trips and misses stay out of the paced run's figures.
+fn warm_up(
+    client: &mut Client,
+    cart: &mut Cart,
+    a: &ClientPlan,
+    stop: &AtomicBool,
+    r: &mut ClientResult,
+) -> Result<(), String> {
+    let t0 = Instant::now();
+    let mut transitions = 0u64;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return Err("stopped during the warm-up".into());
+        }
+        if t0.elapsed() > WARMUP_LIMIT {
+            return Err(format!(
+                "the session was still warming up after {WARMUP_LIMIT:?} ({transitions} \
+                 transitions)"
+            ));
+        }
+        transitions += u64::from(!cart.pending_reset);
+        match cart.exchange(client)?.0 {
+            Exchange::Done(_) => {}
+            Exchange::Decision(d) => {
+                r.count(Phase::Nominal, &d);
+                if !d.warming_up {
+                    r.warmup_s = t0.elapsed().as_secs_f64();
+                    return Ok(());
+                }
+                // U is exactly 0 until the fit is in. The fit runs on the daemon's SCHED_IDLE
+                // trainer thread, which gets a core only when the sessions leave one free: a
+                // client stepping flat out while its fit is due would starve the fit it waits
+                // for. So it waits a millisecond between those steps.
+                if d.uncertainty == 0.0 && transitions >= u64::from(a.warmup) {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            }
+        }
+    }
+}
+
+/// Runs one CartPole client against the daemon on `instance`: connects, warms its session up
+/// first if the plan says so, waits at `start`, then ticks from the common start instant, its
+/// ticks offset by `offset`. The plan's shift is set with `Env::set_knob` at the phase
+/// boundaries of its schedule.
+///
+/// A decision counts as post-warm-up when its reply does not carry the daemon's `warming_up`
+/// flag (U is no sign: it is > 0 in the calibration window); it falls in the phase of the
+/// tick that sent it.
 pub fn run_client(
     i: usize,
     instance: &str,
     a: &ClientPlan,
-    phase: Duration,
+    offset: Duration,
     stop: &AtomicBool,
+    start: &StartLine,
 ) -> ClientResult {
     let hist = || Histogram::new_with_bounds(1, 60_000_000, 3).ok();
     let mut r = ClientResult {
@@ -225,34 +546,38 @@ pub fn run_client(
         ..ClientResult::default()
     };
     let spec = cartpole_spec(i as u64, a);
-    let mut client = match connect_with_retry(
+    let mut cart = Cart::new(1000 + i as u64);
+    let connected = connect_with_retry(
         instance,
         &spec,
         a.wait,
         Instant::now() + Duration::from_secs(10),
-    ) {
+    )
+    .map_err(|e| e.to_string())
+    .and_then(|mut c| {
+        if a.warm_up_first {
+            warm_up(&mut c, &mut cart, a, stop, &mut r)?;
+        }
+        Ok(c)
+    });
+    // Everyone waits, connected and warmed up or not, so that no client is left at the barrier.
+    let t0 = start.wait();
+    let mut client = match connected {
         Ok(c) => c,
         Err(e) => {
-            r.error = Some(e.to_string());
+            r.error = Some(e);
             return r;
         }
     };
-    let mut env = CartPole::new();
-    let mut obs = [0.0f32; 4];
-    env.reset(Some(1000 + i as u64), &mut obs);
     let period = (a.rate > 0.0).then(|| Duration::from_secs_f64(1.0 / a.rate));
-    let t0 = Instant::now();
     let total = Duration::from_secs_f64(a.seconds);
-    let mut action = [0.0f32];
-    let mut ep_ret = 0.0;
     let mut tick = 0u64;
-    let mut pending_reset = true;
-    let mut last = (0.0f32, false, false);
+    let mut knob_on = false;
     while t0.elapsed() < total && !stop.load(Ordering::Relaxed) {
         if let Some(p) = period {
             // Sleep to the tick: with many clients on two cores a spin before each tick
             // would take the daemon's CPU (sleep lateness here: p99 ≈ 0.3–0.5 ms).
-            let due = t0 + phase + p * tick as u32;
+            let due = t0 + offset + p * tick as u32;
             let now = Instant::now();
             if due > now {
                 std::thread::sleep(due - now);
@@ -261,171 +586,71 @@ pub fn run_client(
             }
             tick += 1;
         }
-        // Gravity rises 9.8 → g_max over the first half and falls back over the second.
-        let phase = (t0.elapsed().as_secs_f64() / a.seconds).min(1.0);
-        let g = if a.fixed_g {
-            a.g_max
-        } else {
-            9.8 + (a.g_max - 9.8) * (1.0 - (2.0 * phase - 1.0).abs())
+        let phase = match a.schedule {
+            Schedule::Phases => Phase::at(t0.elapsed(), total),
+            Schedule::Held => Phase::Shifted,
         };
-        let _ = env.set_difficulty(g);
-        let sent = Instant::now();
-        let reply = if pending_reset {
-            client.reset(&obs, None)
-        } else {
-            client.step(&obs, last.0, last.1, last.2, None, Some(g as f32))
-        };
-        let reply = match reply {
+        // The step change: on at the start of the shifted phase, off at the next boundary.
+        let want_on = phase == Phase::Shifted;
+        if want_on != knob_on {
+            let m = if want_on { a.shift.multiplier } else { 1.0 };
+            if let Err(e) = cart.env.set_knob(a.shift.knob.name, m) {
+                r.error = Some(e.to_string());
+                break;
+            }
+            knob_on = want_on;
+        }
+        let (x, rtt) = match cart.exchange(&mut client) {
             Ok(x) => x,
             Err(e) => {
-                r.error = Some(e.to_string());
+                r.error = Some(e);
                 break;
             }
         };
-        let rtt = sent.elapsed().as_nanos() as u64;
         if let Some(h) = r.rtt.as_mut() {
-            let _ = h.record((rtt / 1000).clamp(1, 60_000_000));
+            let _ = h.record((rtt.as_micros() as u64).clamp(1, 60_000_000));
         }
-        if reply.is_done() {
-            r.episodes += 1;
-            r.returns += ep_ret;
-            ep_ret = 0.0;
-            env.reset(None, &mut obs);
-            pending_reset = true;
-            continue;
-        }
-        r.steps += 1;
-        r.slow += u64::from(reply.mode == Mode::Slow);
+        let d = match x {
+            Exchange::Done(ret) => {
+                r.episodes += 1;
+                r.returns += ret;
+                continue;
+            }
+            Exchange::Decision(d) => d,
+        };
+        r.count(phase, &d);
         let us = |x: f32| (x.max(0.0) as u64).clamp(1, 60_000_000);
         if let Some(h) = r.server.as_mut() {
-            let _ = h.record(us(reply.timings.total_us));
+            let _ = h.record(us(d.total_us));
         }
-        if reply.mode == Mode::Slow
+        if d.mode == Mode::Slow
             && let Some(h) = r.plan.as_mut()
         {
-            let _ = h.record(us(reply.timings.plan_us));
+            let _ = h.record(us(d.plan_us));
         }
-        r.alpha_sum += reply.alpha;
-        r.misses += u64::from(reply.deadline_missed);
-        action[0] = reply.action.first().copied().unwrap_or(0.0);
-        pending_reset = false;
-        match env.step(&action, &mut obs) {
-            Ok(o) => {
-                ep_ret += o.reward;
-                last = (o.reward as f32, o.terminated, o.truncated);
-            }
-            Err(e) => {
-                r.error = Some(e.to_string());
-                break;
-            }
-        }
+        r.misses += u64::from(d.deadline_missed);
     }
     let _ = client.close();
     r
 }
 
-/// Runs `n` clients, each in its own thread, until they finish.
+/// Runs `n` clients, each in its own thread, until they finish; they start together.
 pub fn run_clients(instance: &str, n: usize, plan: &ClientPlan) -> Vec<ClientResult> {
     let client_stop = AtomicBool::new(false);
+    let start = StartLine::new(n);
     std::thread::scope(|s| {
         let hs: Vec<_> = (0..n)
             .map(|i| {
-                let cs = &client_stop;
-                let phase = match (plan.stagger, plan.rate > 0.0) {
+                let (cs, st) = (&client_stop, &start);
+                let offset = match (plan.stagger, plan.rate > 0.0) {
                     (true, true) => Duration::from_secs_f64(i as f64 / (n as f64 * plan.rate)),
                     _ => Duration::ZERO,
                 };
-                s.spawn(move || run_client(i, instance, plan, phase, cs))
+                s.spawn(move || run_client(i, instance, plan, offset, cs, st))
             })
             .collect();
         hs.into_iter()
             .map(|h| h.join().unwrap_or_default())
             .collect()
     })
-}
-
-pub fn demo(a: &DemoArgs) -> Result<()> {
-    if a.clients == 0 || a.clients > 128 {
-        bail!("--clients must be in 1..=128");
-    }
-    let valid = a.seconds > 0.0 && a.seconds.is_finite() && a.rate >= 0.0 && a.rate.is_finite();
-    if !valid {
-        bail!("--seconds must be > 0 and --rate >= 0");
-    }
-    let gate = match a.gate.as_str() {
-        "rsca" => GateKind::Rsca,
-        "always-slow" => GateKind::AlwaysSlow,
-        "always-fast" => GateKind::AlwaysFast,
-        other => bail!("unknown --gate {other:?} (rsca, always-slow, always-fast)"),
-    };
-    let instance = a
-        .instance
-        .clone()
-        .unwrap_or_else(|| format!("demo-{}", std::process::id()));
-    let config = DaemonConfig {
-        instance: instance.clone(),
-        ..DaemonConfig::default()
-    };
-    let daemon = HostedDaemon::start(config)?;
-    println!(
-        "rsca demo: daemon on instance {instance:?}; {} CartPole clients at {} Hz for {} s, gravity 9.8 → {} → 9.8, gate {}",
-        a.clients, a.rate, a.seconds, a.g_max, a.gate
-    );
-    let plan = ClientPlan {
-        rate: a.rate,
-        seconds: a.seconds,
-        warmup: a.warmup,
-        g_max: a.g_max,
-        fixed_g: false,
-        deadline_us: a
-            .deadline_us
-            .or_else(|| (a.rate > 0.0).then(|| (0.5e6 / a.rate) as u32)),
-        gate,
-        wait: WaitStrategy::Hybrid { spin_us: 20 },
-        stagger: true,
-    };
-    let results = run_clients(&instance, a.clients, &plan);
-    let report = daemon.stop()?;
-    println!(
-        "\n{:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>9}",
-        "client",
-        "steps",
-        "slow%",
-        "mean α",
-        "rtt p50µs",
-        "rtt p99µs",
-        "rtt max",
-        "misses",
-        "late",
-        "ret/ep"
-    );
-    let mut failed = 0;
-    for (i, r) in results.iter().enumerate() {
-        let q = |p: f64| r.rtt.as_ref().map_or(0, |h| h.value_at_quantile(p));
-        println!(
-            "{:>6} {:>7} {:>7.1} {:>7.3} {:>9} {:>9} {:>9} {:>7} {:>6} {:>9.1}",
-            i,
-            r.steps,
-            100.0 * r.slow as f64 / r.steps.max(1) as f64,
-            r.alpha_sum / r.steps.max(1) as f64,
-            q(0.5),
-            q(0.99),
-            r.rtt.as_ref().map_or(0, |h| h.max()),
-            r.misses,
-            r.late_ticks,
-            r.returns / r.episodes.max(1) as f64
-        );
-        if let Some(e) = &r.error {
-            println!("       client {i} error: {e}");
-            failed += 1;
-        }
-    }
-    println!(
-        "\ndaemon: {} sessions, {} decisions, {} deadline misses, {} clients lost",
-        report.accepted, report.decisions, report.deadline_misses, report.dead_clients
-    );
-    if failed > 0 {
-        bail!("{failed} client(s) failed");
-    }
-    Ok(())
 }

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
+use rsca_core::uncertainty::{Calibration, Scales};
 use rsca_daemon::checkpoint::{Checkpoint, Source, Store};
 
 #[derive(Args)]
@@ -70,6 +71,35 @@ fn show(c: &Checkpoint, src: Source, bytes: u64) -> String {
         spec.gate.k,
         st.gate.alpha()
     );
+    let g = &spec.gate;
+    s += &format!(
+        "gate input      signal {} · calibration {} · q {}\n",
+        g.signal.name(),
+        g.calibration.name(),
+        g.quantile
+    );
+    match st.ensemble.reference() {
+        Some(r) => {
+            let q = g.quantile;
+            s += &format!(
+                "reference       {} held-out nominal transitions · D median {:.3e}, Q({q}) {:.3e} · S median {:.3}, Q({q}) {:.3} · nominal error {:.3e}\n",
+                r.transitions,
+                r.disagreement_quantile(0.5),
+                r.disagreement_quantile(q),
+                r.surprise_quantile(0.5),
+                r.surprise_quantile(q),
+                r.nominal_error(),
+            );
+            if g.calibration == Calibration::Nominal {
+                let sc = Scales::new(g, Some(r));
+                s += &format!(
+                    "scales          c_D {:.3e} · c_S {:.3e} (τ / Q({q}) of each signal)\n",
+                    sc.disagreement, sc.surprise
+                );
+            }
+        }
+        None => s += "reference       none (the ensemble has not been fitted and calibrated yet)\n",
+    }
     let c8 = &st.counters;
     s += &format!(
         "counters        {} steps · {} decisions · {} Slow-Mode · {} episodes · {} online updates · {} deadline misses\n",

@@ -11,12 +11,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use clap::Args;
 use hdrhistogram::Histogram;
-use rsca_core::gate::GateKind;
+use rsca_core::gate::GateConfig;
 use rsca_daemon::config::DaemonConfig;
+use rsca_envs::CartPole;
 use rsca_ipc::WaitStrategy;
 use serde_json::json;
 
-use crate::serve::{ClientPlan, HostedDaemon, run_client};
+use crate::serve::{ClientPlan, HostedDaemon, Schedule, Shift, StartLine, run_client};
 
 #[derive(Args)]
 pub struct SoakArgs {
@@ -94,6 +95,8 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
         );
         b
     });
+    // Each session: nominal, gravity 15 m/s² through its middle third, nominal again.
+    let shift = Shift::new("gravity", 15.0 / CartPole::NOMINAL_GRAVITY)?;
     let t0 = Instant::now();
     std::thread::scope(|s| {
         for i in 0..a.clients {
@@ -108,15 +111,18 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
                         rate: a.rate,
                         seconds: a.churn_s.min(left),
                         warmup: a.warmup,
-                        g_max: 15.0,
-                        fixed_g: false,
+                        calibration_steps: rsca_ipc::SessionSpec::default().calibration_steps,
+                        // Sessions come and go during the measured run, warm-ups included.
+                        warm_up_first: false,
+                        shift,
+                        schedule: Schedule::Phases,
                         deadline_us: Some((1e6 / a.rate) as u32),
-                        gate: GateKind::Rsca,
+                        gate: GateConfig::default(),
                         wait: WaitStrategy::Hybrid { spin_us: 20 },
                         stagger: true,
                     };
                     let phase = Duration::from_secs_f64(i as f64 / (a.clients as f64 * a.rate));
-                    let r = run_client(i, instance, &plan, phase, stop);
+                    let r = run_client(i, instance, &plan, phase, stop, &StartLine::new(1));
                     if let Ok(mut iv) = slot.lock() {
                         iv.steps += r.steps;
                         iv.misses += r.misses;

@@ -1,5 +1,14 @@
 //! `rsca top`: a live table of a daemon's sessions, from its telemetry service (rates, modes,
-//! latencies over the last interval) and its counters service (totals since each session began).
+//! the gate's signals, latencies over the last interval) and its counters service (totals since
+//! each session began).
+//!
+//! `fired` says which signal set the gate input of the interval's Slow-Mode decisions: the
+//! most frequent trigger and its share of them (`D` disagreement, `S` surprise, `H` the
+//! L-layer's entropy), `-` when the planner never acted; `Σ fired` is the same over the whole
+//! session, from the counters (exact, where telemetry may drop records under load).
+//! `state` is `warm-up` while the session's latest record carries the daemon's warming-up flag
+//! (warm-up transitions, the fit, the calibration window: the L-layer acts, the gate waits),
+//! else `gated`.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -7,7 +16,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use clap::Args;
 use hdrhistogram::Histogram;
-use rsca_ipc::protocol::MODE_SLOW;
+use rsca_ipc::protocol::{
+    ACT_FLAG_WARMING_UP, MODE_SLOW, TRIGGER_DISAGREEMENT, TRIGGER_ENTROPY, TRIGGER_NONE,
+    TRIGGER_SURPRISE,
+};
 use rsca_ipc::{
     CountersSubscriber, SessionCounters, SessionId, TelemetryRecord, TelemetrySubscriber,
 };
@@ -28,12 +40,58 @@ pub struct TopArgs {
 struct Row {
     steps: u64,
     slow: u64,
+    /// Slow-Mode decisions per trigger code (an unknown code counts as none).
+    slow_by_trigger: [u64; 4],
     alpha: f64,
     u: f64,
+    surprise: f64,
+    signal: f64,
     misses: u64,
     last_step: u64,
     difficulty: f32,
+    /// The latest record's session was still warming up.
+    warming_up: bool,
     lat: Option<Histogram<u64>>,
+}
+
+/// The `state` cell.
+fn state(warming_up: bool) -> &'static str {
+    if warming_up { "warm-up" } else { "gated" }
+}
+
+/// The `fired` cell from Slow-Mode decisions per trigger code: the most frequent trigger and
+/// its share (ties go to the lower code), or `-` when there were none.
+fn fired(slow_by_trigger: [u64; 4]) -> String {
+    let total: u64 = slow_by_trigger.iter().sum();
+    if total == 0 {
+        return "-".into();
+    }
+    let (code, n) = slow_by_trigger
+        .iter()
+        .enumerate()
+        .rev()
+        .max_by_key(|(_, n)| **n)
+        .map_or((0, 0), |(c, n)| (c as u32, *n));
+    let letter = match code {
+        TRIGGER_DISAGREEMENT => "D",
+        TRIGGER_SURPRISE => "S",
+        TRIGGER_ENTROPY => "H",
+        _ => "?",
+    };
+    format!("{letter} {:.0}%", 100.0 * n as f64 / total as f64)
+}
+
+/// A session's totals as trigger counts (the Slow-Mode decisions neither signal set are
+/// counted as none).
+fn total_triggers(c: &SessionCounters) -> [u64; 4] {
+    let mut t = [0u64; 4];
+    t[TRIGGER_DISAGREEMENT as usize] = c.slow_disagreement;
+    t[TRIGGER_SURPRISE as usize] = c.slow_surprise;
+    t[TRIGGER_NONE as usize] = c
+        .slow
+        .saturating_sub(c.slow_disagreement)
+        .saturating_sub(c.slow_surprise);
+    t
 }
 
 fn table(
@@ -42,42 +100,52 @@ fn table(
     secs: f64,
 ) -> String {
     let mut s = format!(
-        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>6} {:>6} {:>6}\n",
+        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>7} {:>6} {:>6} {:>6} {:>7}\n",
         "session",
         "steps/s",
         "slow%",
         "mean α",
         "mean U",
+        "mean S",
+        "mean x",
+        "fired",
         "lat p50µs",
         "lat p99µs",
         "misses",
         "step",
         "diff",
         "Σ misses",
+        "Σ fired",
         "errors",
         "swaps",
-        "eps"
+        "eps",
+        "state"
     );
     for (id, r) in rows {
         let n = r.steps.max(1) as f64;
         let q = |p| r.lat.as_ref().map_or(0, |h| h.value_at_quantile(p));
         let t = totals.get(id).copied().unwrap_or_default();
         s += &format!(
-            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>6} {:>6} {:>6}\n",
+            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9.2e} {:>9.2e} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>7} {:>6} {:>6} {:>6} {:>7}\n",
             id.to_string(),
             r.steps as f64 / secs,
             100.0 * r.slow as f64 / n,
             r.alpha / n,
             r.u / n,
+            r.surprise / n,
+            r.signal / n,
+            fired(r.slow_by_trigger),
             q(0.5),
             q(0.99),
             r.misses,
             r.last_step,
             r.difficulty,
             t.deadline_misses,
+            fired(total_triggers(&t)),
             t.errors,
             t.weight_swaps,
-            t.episodes
+            t.episodes,
+            state(r.warming_up)
         );
     }
     s
@@ -104,20 +172,35 @@ pub fn top(a: &TopArgs) -> Result<()> {
                 let e = rows.entry(r.session_id()).or_insert_with(|| Row {
                     steps: 0,
                     slow: 0,
+                    slow_by_trigger: [0; 4],
                     alpha: 0.0,
                     u: 0.0,
+                    surprise: 0.0,
+                    signal: 0.0,
                     misses: 0,
                     last_step: 0,
                     difficulty: f32::NAN,
+                    warming_up: false,
                     lat: Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
                 });
                 e.steps += 1;
-                e.slow += u64::from(r.mode == MODE_SLOW);
+                if r.mode == MODE_SLOW {
+                    e.slow += 1;
+                    let code = if r.trigger <= TRIGGER_ENTROPY {
+                        r.trigger
+                    } else {
+                        TRIGGER_NONE
+                    };
+                    e.slow_by_trigger[code as usize] += 1;
+                }
                 e.alpha += r.alpha;
                 e.u += r.uncertainty;
+                e.surprise += r.surprise;
+                e.signal += r.signal;
                 e.misses += u64::from(r.deadline_missed);
                 e.last_step = r.step;
                 e.difficulty = r.difficulty;
+                e.warming_up = r.flags & ACT_FLAG_WARMING_UP != 0;
                 if let Some(h) = e.lat.as_mut() {
                     let _ = h.record((r.latency_us as u64).max(1));
                 }
@@ -151,5 +234,66 @@ pub fn top(a: &TopArgs) -> Result<()> {
             "\x1b[2J\x1b[Hrsca top — instance {:?} (Ctrl-C to quit)\n\n{body}",
             a.instance
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fired_names_the_most_frequent_trigger_and_its_share() {
+        assert_eq!(fired([0, 0, 0, 0]), "-");
+        assert_eq!(fired([0, 8, 92, 0]), "S 92%");
+        assert_eq!(fired([0, 92, 8, 0]), "D 92%");
+        assert_eq!(fired([0, 0, 5, 0]), "S 100%");
+        assert_eq!(fired([0, 0, 0, 3]), "H 100%");
+        // A tie goes to disagreement (the lower code).
+        assert_eq!(fired([0, 5, 5, 0]), "D 50%");
+    }
+
+    #[test]
+    fn state_says_whether_the_session_still_warms_up() {
+        let row = |warming_up| Row {
+            steps: 10,
+            slow: 0,
+            slow_by_trigger: [0; 4],
+            alpha: 0.0,
+            u: 0.0,
+            surprise: 0.0,
+            signal: 0.0,
+            misses: 0,
+            last_step: 10,
+            difficulty: 9.8,
+            warming_up,
+            lat: None,
+        };
+        let warm = SessionId { hi: 1, lo: 1 };
+        let gated = SessionId { hi: 2, lo: 2 };
+        let rows = BTreeMap::from([(warm, row(true)), (gated, row(false))]);
+        let t = table(&rows, &BTreeMap::new(), 1.0);
+        let lines: Vec<&str> = t.lines().collect();
+        assert!(lines[0].ends_with("state"), "{t}");
+        let last = |id: SessionId| {
+            let l = lines
+                .iter()
+                .find(|l| l.starts_with(&id.to_string()))
+                .unwrap();
+            l.split_whitespace().last().unwrap().to_string()
+        };
+        assert_eq!(last(warm), "warm-up");
+        assert_eq!(last(gated), "gated");
+    }
+
+    #[test]
+    fn totals_split_the_slow_decisions_by_trigger() {
+        let c = SessionCounters {
+            slow: 10,
+            slow_disagreement: 3,
+            slow_surprise: 6,
+            ..SessionCounters::default()
+        };
+        assert_eq!(total_triggers(&c), [1, 3, 6, 0]);
+        assert_eq!(fired(total_triggers(&c)), "S 60%");
     }
 }

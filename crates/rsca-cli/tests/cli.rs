@@ -1,5 +1,6 @@
 //! The `rsca` binary end to end: `sweep --quick` writes its directory and prints the table;
-//! bad flags are clear errors; `bench --json` prints one JSON object of the documented shape.
+//! bad flags are clear errors; `bench --json` prints one JSON object of the documented shape;
+//! `demo` reports the gate per phase (nominal, shifted, back), as tables or one JSON object.
 
 use std::process::Command;
 
@@ -128,44 +129,265 @@ fn bench_json_has_the_documented_shape() {
     }
 }
 
-#[test]
-fn demo_runs_clients_through_the_daemon_and_reports_the_gate() {
-    let o = rsca()
-        .args([
-            "demo",
-            "--clients",
-            "3",
-            "--seconds",
-            "2",
-            "--rate",
-            "100",
-            "--warmup",
-            "50",
-        ])
+/// `rsca demo` with short phases (`--seconds 3`: one second each) and a short warm-up (which
+/// runs before them).
+fn demo(extra: &[&str]) -> std::process::Output {
+    rsca()
+        .args(["demo", "--rate", "100", "--warmup", "50"])
+        .args(extra)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn demo_runs_clients_through_the_daemon_and_reports_the_gate_per_phase() {
+    let o = demo(&["--clients", "3", "--seconds", "2"]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
         "{out}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    assert!(out.contains("slow%") && out.contains("rtt p99"), "{out}");
-    // Three client rows with ~200 paced steps each, and the daemon's summary.
-    let rows: Vec<&str> = out
-        .lines()
-        .filter(|l| {
-            l.split_whitespace()
-                .next()
-                .is_some_and(|w| w.parse::<u32>().is_ok())
-        })
-        .collect();
-    assert_eq!(rows.len(), 3, "{out}");
-    for r in rows {
-        let steps: u64 = r.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!((100..=220).contains(&steps), "{r}");
+    // Two tables: the gate per phase, then latency and misses (from its header line on).
+    let at = out.find("\nclient decisions").expect("the latency table");
+    let (gate, latency) = out.split_at(at);
+    assert!(gate.contains("the gate per phase"), "{out}");
+    for phase in ["nominal", "shifted", "back"] {
+        assert!(gate.contains(phase), "{out}");
+    }
+    assert!(gate.contains("slow%") && gate.contains("mean α"), "{out}");
+    let rows = |t: &str| -> Vec<Vec<String>> {
+        t.lines()
+            .map(|l| l.split_whitespace().map(String::from).collect::<Vec<_>>())
+            .filter(|w| w.first().is_some_and(|w| w.parse::<u32>().is_ok()))
+            .collect()
+    };
+    // Per phase: steps, slow% (or - without gated decisions), mean α; one row per client + total.
+    let g = rows(gate);
+    assert_eq!(g.len(), 3, "{out}");
+    assert!(g.iter().all(|r| r.len() == 10), "{out}");
+    assert!(
+        gate.lines().any(|l| l.trim_start().starts_with("total")),
+        "{out}"
+    );
+    assert!(
+        latency.contains("rtt p99") && latency.contains("misses"),
+        "{out}"
+    );
+    assert!(latency.contains("warm-up s"), "{out}");
+    // Three client rows: the warm-up's decisions (at least its 50 transitions) and seconds,
+    // then ~200 paced decisions, every one gated; and the daemon's summary.
+    let l = rows(latency);
+    assert_eq!(l.len(), 3, "{out}");
+    for (r, gr) in l.iter().zip(&g) {
+        let decisions: u64 = r[1].parse().unwrap();
+        let warmup: u64 = r[2].parse().unwrap();
+        let warmup_s: f64 = r[3].parse().unwrap();
+        assert!(warmup >= 45 && warmup_s > 0.0, "{r:?}");
+        assert!((100..=220).contains(&(decisions - warmup)), "{r:?}");
+        let gated: Vec<u64> = [1, 4, 7]
+            .iter()
+            .map(|&i| gr[i].parse::<u64>().unwrap())
+            .collect();
+        assert_eq!(gated.iter().sum::<u64>() + warmup, decisions, "{out}");
+        // The warm-up is over before the paced run: its nominal phase is gated too.
+        assert!(gated.iter().all(|&n| n > 0), "{out}");
     }
     assert!(out.contains("daemon: 3 sessions"), "{out}");
+}
+
+/// The phase shares and α of a `--json` phases object, checked for shape; returns the steps.
+fn check_phases(p: &serde_json::Value) -> [u64; 3] {
+    let mut steps = [0; 3];
+    for (i, name) in ["nominal", "shifted", "back"].into_iter().enumerate() {
+        let ph = &p[name];
+        steps[i] = ph["steps"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{name}: {p}"));
+        for k in ["slow_share", "mean_alpha"] {
+            if steps[i] == 0 {
+                assert!(ph[k].is_null(), "{name}.{k} without decisions: {p}");
+            } else {
+                let x = ph[k].as_f64().unwrap_or_else(|| panic!("{name}.{k}: {p}"));
+                assert!((0.0..=1.0).contains(&x), "{name}.{k}: {p}");
+            }
+        }
+    }
+    assert_eq!(p.as_object().unwrap().len(), 3, "{p}");
+    steps
+}
+
+#[test]
+fn demo_json_is_one_object_with_every_phase() {
+    let o = demo(&["--clients", "2", "--seconds", "3", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    // The banner went to stderr.
+    assert!(String::from_utf8_lossy(&o.stderr).contains("rsca demo: daemon on instance"));
+    let shift = &v["shift"];
+    assert!(shift["knob"].is_string() && shift["multiplier"].as_f64().unwrap() > 0.0);
+    assert!(
+        (shift["from_s"].as_f64().unwrap() - 1.0).abs() < 1e-9,
+        "{shift}"
+    );
+    assert!(
+        (shift["until_s"].as_f64().unwrap() - 2.0).abs() < 1e-9,
+        "{shift}"
+    );
+    // The gate flags default to GateConfig::default().
+    let d = rsca_core::gate::GateConfig::default();
+    assert_eq!(v["gate"]["signal"], d.signal.name(), "{}", v["gate"]);
+    assert_eq!(v["gate"]["calibration"], d.calibration.name());
+    assert_eq!(v["gate"]["quantile"].as_f64(), Some(d.quantile));
+    let clients = v["clients"].as_array().unwrap();
+    assert_eq!(clients.len(), 2);
+    let mut sum = [0; 3];
+    for (i, c) in clients.iter().enumerate() {
+        assert_eq!(c["client"], i);
+        let steps = check_phases(&c["phases"]);
+        let decisions = c["decisions"].as_u64().unwrap();
+        let warmup = c["warmup_decisions"].as_u64().unwrap();
+        // 50 warm-up transitions and the fit on the trainer thread, before the paced run.
+        assert!(warmup >= 45 && warmup < decisions, "{c}");
+        assert!(c["warmup_s"].as_f64().unwrap() > 0.0, "{c}");
+        assert_eq!(steps.iter().sum::<u64>(), decisions - warmup, "{c}");
+        // Every phase of the paced run is gated, the nominal one included (~100 decisions).
+        assert!(steps.iter().all(|&n| n > 50), "{c}");
+        for k in [
+            "rtt_p50_us",
+            "rtt_p99_us",
+            "rtt_max_us",
+            "deadline_misses",
+            "late_ticks",
+        ] {
+            assert!(c[k].is_u64(), "{k}: {c}");
+        }
+        assert!(c["error"].is_null(), "{c}");
+        for (s, x) in sum.iter_mut().zip(steps) {
+            *s += x;
+        }
+    }
+    assert_eq!(check_phases(&v["total"]["phases"]), sum);
+    assert_eq!(v["daemon"]["sessions"], 2);
+    let d = rsca_core::agent::AgentConfig::default();
+    assert_eq!(
+        v["calibration_steps"].as_u64(),
+        Some(d.calibration_steps as u64)
+    );
+    assert!(
+        v["total"]["warmup_s_max"].as_f64().unwrap() > 0.0,
+        "{}",
+        v["total"]
+    );
+}
+
+#[test]
+fn demo_runs_the_calibration_window_before_the_paced_run() {
+    // Nominal calibration: after the 50 warm-up transitions and the fit, 200 decisions of
+    // the calibration window (the L-layer acting, flagged warming up), all before the start
+    // line; the paced 1.5 s are gated from their first tick.
+    let o = demo(&[
+        "--clients",
+        "2",
+        "--seconds",
+        "1.5",
+        "--signal",
+        "surprise",
+        "--calibration",
+        "nominal",
+        "--calibration-steps",
+        "200",
+        "--json",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("then a calibration window of 200 decisions"),
+        "{err}"
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["calibration_steps"], 200);
+    assert_eq!(v["gate"]["calibration"], "nominal");
+    for c in v["clients"].as_array().unwrap() {
+        let steps = check_phases(&c["phases"]);
+        let decisions = c["decisions"].as_u64().unwrap();
+        let warmup = c["warmup_decisions"].as_u64().unwrap();
+        // At least the window's 200 recorded transitions and the warm-up's 50 (less one
+        // unrecorded decision per episode start).
+        assert!(warmup >= 240, "{c}");
+        assert_eq!(steps.iter().sum::<u64>(), decisions - warmup, "{c}");
+        assert!(steps.iter().all(|&n| n > 20), "{c}");
+        assert!(c["error"].is_null(), "{c}");
+    }
+}
+
+#[test]
+fn demo_counts_the_baseline_gates_modes_in_every_phase() {
+    // Deterministic gates: always-fast never plans; always-slow plans (unless a deadline
+    // leaves no room for one CEM iteration, hence > 0 rather than 1).
+    for (gate, fast) in [("always-fast", true), ("always-slow", false)] {
+        let o = demo(&[
+            "--clients",
+            "1",
+            "--seconds",
+            "1.5",
+            "--gate",
+            gate,
+            "--shift",
+            "force=2",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["shift"]["knob"], "force");
+        assert_eq!(v["shift"]["shifted"].as_f64(), Some(20.0));
+        let p = &v["total"]["phases"];
+        let steps = check_phases(p);
+        for (i, name) in ["nominal", "shifted", "back"].into_iter().enumerate() {
+            if steps[i] > 0 {
+                let share = p[name]["slow_share"].as_f64().unwrap();
+                assert!(if fast { share == 0.0 } else { share > 0.0 }, "{gate}: {p}");
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_demo_flags_are_clear_errors() {
+    for (args, needles) in [
+        (
+            vec!["--shift", "wind=2"],
+            vec!["unknown knob", "gravity, force"],
+        ),
+        (vec!["--shift", "gravity=0"], vec!["multiplier", "> 0"]),
+        (vec!["--shift", "gravity=fast"], vec!["bad multiplier"]),
+        (vec!["--shift", "gravity"], vec!["KNOB=MULTIPLIER"]),
+        (
+            vec!["--signal", "variance"],
+            vec!["variance", "disagreement, surprise, combined"],
+        ),
+        (vec!["--calibration", "global"], vec!["none, nominal"]),
+        (vec!["--quantile", "1.5"], vec!["quantile"]),
+        (vec!["--gate", "oracle"], vec!["unknown --gate"]),
+        (vec!["--g-max", "15"], vec!["--g-max"]),
+        (
+            vec!["--calibration-steps", "2000000"],
+            vec!["calibration_steps", "1000000"],
+        ),
+        (
+            vec!["--calibration-steps=-1"],
+            vec!["invalid value", "--calibration-steps"],
+        ),
+        (vec!["--warmup", "0"], vec!["--warmup must be >= 1"]),
+    ] {
+        let o = rsca().arg("demo").args(&args).output().unwrap();
+        assert!(!o.status.success(), "{args:?} should fail");
+        let err = String::from_utf8_lossy(&o.stderr);
+        for n in needles {
+            assert!(err.contains(n), "{args:?}: {err}");
+        }
+        assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    }
 }
 
 #[test]

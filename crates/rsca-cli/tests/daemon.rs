@@ -7,6 +7,8 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::*;
+use rsca_core::gate::GateKind;
+use rsca_core::uncertainty::{Calibration, Signal};
 use rsca_envs::{CartPole, Env};
 use rsca_ipc::{Client, ClientError, ClientOptions};
 
@@ -298,8 +300,20 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
         )
     );
     assert_eq!(
-        (a.last_u, a.lar_decays, a.pending, a.counters),
-        (b.last_u, b.lar_decays, b.pending, b.counters)
+        (
+            a.last_signal,
+            a.last_surprise,
+            a.lar_decays,
+            a.pending,
+            a.counters
+        ),
+        (
+            b.last_signal,
+            b.last_surprise,
+            b.lar_decays,
+            b.pending,
+            b.counters
+        )
     );
     assert_eq!(
         saved.state.counters.decisions,
@@ -330,6 +344,27 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
     );
     let (ok, show) = sessions(&["show", "pole-1"]);
     assert!(ok && show.contains("fitted true"), "{show}");
+    // The gate input it was opened with, and the nominal reference its warm-up fit measured.
+    let g = &sp.gate;
+    let input = format!(
+        "signal {} · calibration {} · q {}",
+        g.signal.name(),
+        g.calibration.name(),
+        g.quantile
+    );
+    assert!(show.contains(&input), "{input:?} not in:\n{show}");
+    let reference = saved
+        .state
+        .ensemble
+        .reference()
+        .expect("fitted, so calibrated");
+    assert!(
+        show.contains(&format!(
+            "reference       {} held-out nominal transitions",
+            reference.transitions
+        )),
+        "{show}"
+    );
     assert!(sessions(&["rm", "pole-1"]).0);
     let (ok, ls) = sessions(&["ls"]);
     assert!(ok && ls.contains("no checkpoints"), "{ls}");
@@ -340,32 +375,166 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
 fn top_once_lists_the_live_sessions_from_telemetry() {
     rsca_ipc::quiet_iceoryx2_log();
     let inst = instance();
-    let mut daemon = serve(&inst);
-    let mut client = connect(&inst, 21, Duration::from_secs(5));
-    let id = client.id().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    // Counters often enough that the totals of both sessions are in the 600 ms snapshot.
+    let mut daemon = serve_config(&inst, dir.path(), "counters_interval_ms = 50\n");
+    // One session whose planner acts at every step after the warm-up, its gate reading the
+    // surprise uncalibrated (so its gate input is S itself); one that never plans.
+    let mut slow_spec = spec(21);
+    slow_spec.gate.kind = GateKind::AlwaysSlow;
+    slow_spec.gate.signal = Signal::Surprise;
+    slow_spec.gate.calibration = Calibration::None;
+    // The warm-up fit inside the step: no wait for a trainer thread on a loaded machine.
+    slow_spec.inline_training = true;
+    let mut slow = connect_spec(&inst, &slow_spec, Duration::from_secs(5));
+    let mut fast_spec = spec(22);
+    fast_spec.gate.kind = GateKind::AlwaysFast;
+    // Never fitted: warming up all along.
+    fast_spec.warmup_steps = 1_000_000;
+    let mut fast = connect_spec(&inst, &fast_spec, Duration::from_secs(5));
+    let (slow_id, fast_id) = (slow.id().to_string(), fast.id().to_string());
+    // Past the warm-up fit: the planner has acted.
+    let mut env = CartPole::new();
+    env.reset(Some(21), &mut [0.0; 4]);
+    let t0 = Instant::now();
+    while run(&mut slow, &mut env, 50).unwrap().1 == 0 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no Slow Mode after the warm-up"
+        );
+    }
     let stop = std::sync::atomic::AtomicBool::new(false);
     let out = std::thread::scope(|s| {
         let _stop = StopOnDrop(&stop);
-        let stepper = s.spawn(|| {
-            let mut env = CartPole::new();
-            env.reset(Some(21), &mut [0.0; 4]);
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                run(&mut client, &mut env, 50).unwrap();
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        });
+        for (client, seed) in [(&mut slow, 21), (&mut fast, 22)] {
+            let stop = &stop;
+            s.spawn(move || {
+                let mut env = CartPole::new();
+                env.reset(Some(seed), &mut [0.0; 4]);
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    run(client, &mut env, 20).unwrap();
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            });
+        }
         let o = Command::new(env!("CARGO_BIN_EXE_rsca"))
             .args(["top", "--instance", &inst, "--once", "--interval-ms", "600"])
             .output()
             .unwrap();
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        stepper.join().unwrap();
         o
     });
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
-    assert!(text.contains(&id), "session {id} not in:\n{text}");
-    drop(client);
+    let header = text.lines().next().unwrap_or_default();
+    for col in ["mean U", "mean S", "mean x", "fired", "Σ fired", "state"] {
+        assert!(header.contains(col), "no column {col:?} in:\n{text}");
+    }
+    let row = |id: &str| -> Vec<String> {
+        let line = text.lines().find(|l| l.starts_with(id));
+        let line = line.unwrap_or_else(|| panic!("session {id} not in:\n{text}"));
+        line.split_whitespace().map(str::to_string).collect()
+    };
+    // session, steps/s, slow%, mean α, mean U, mean S, mean x, fired (2 tokens, or "-")…
+    let r = row(&slow_id);
+    let num = |i: usize| -> f64 { r[i].parse().unwrap_or_else(|_| panic!("{r:?}")) };
+    // Every decision but the DONE answers (episode ends) is the planner's.
+    assert!(num(2) > 50.0, "slow% {r:?}");
+    assert!(num(5) > 0.0 && num(5).is_finite(), "mean S {r:?}");
+    assert_eq!(
+        r[5], r[6],
+        "uncalibrated surprise: the gate input is S ({r:?})"
+    );
+    assert_ne!(r[4], r[5], "U and S are different signals ({r:?})");
+    assert_eq!((r[7].as_str(), r[8].as_str()), ("S", "100%"), "{r:?}");
+    // …lat p50, lat p99, misses, step, diff, Σ misses, Σ fired (from the counters).
+    assert_eq!((r[15].as_str(), r[16].as_str()), ("S", "100%"), "{r:?}");
+    assert_eq!(r.last().map(String::as_str), Some("gated"), "{r:?}");
+    let f = row(&fast_id);
+    assert_eq!(f[7], "-", "the planner never acted: {f:?}");
+    assert_eq!(f[14], "-", "nor in the totals: {f:?}");
+    assert_eq!(f.last().map(String::as_str), Some("warm-up"), "{f:?}");
+    drop((slow, fast));
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}
+
+#[test]
+fn replies_and_telemetry_say_warming_up_through_the_fit_and_the_calibration_window() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let mut daemon = serve(&inst);
+    let monitor = rsca_ipc::TelemetrySubscriber::new(&inst).unwrap();
+    let mut sp = spec(41);
+    sp.gate.signal = Signal::Surprise;
+    sp.gate.calibration = Calibration::Nominal;
+    sp.warmup_steps = 100;
+    sp.calibration_steps = 150;
+    // The fit inside the step: the window opens right after the 100th transition.
+    sp.inline_training = true;
+    let mut c = connect_spec(&inst, &sp, Duration::from_secs(10));
+    let id = c.id();
+    let mut env = CartPole::new();
+    let mut obs = [0.0f32; 4];
+    env.reset(Some(41), &mut obs);
+    // Per reply: (transitions sent before it, is a STEP's DECISION, warming_up, U > 0, done).
+    let mut seen = Vec::new();
+    let mut telemetry = Vec::new();
+    let mut transitions = 0;
+    let r = c.reset(&obs, None).unwrap();
+    seen.push((0, false, r.warming_up, r.uncertainty > 0.0, false));
+    let mut a = r.action[0];
+    while seen.len() < 400 {
+        let o = env.step(&[a], &mut obs).unwrap();
+        let r = c
+            .step(&obs, 1.0, o.terminated, o.truncated, None, None)
+            .unwrap();
+        transitions += 1;
+        seen.push((
+            transitions,
+            !r.is_done(),
+            r.warming_up,
+            r.uncertainty > 0.0,
+            r.is_done(),
+        ));
+        if r.is_done() {
+            env.reset(None, &mut obs);
+            let r = c.reset(&obs, None).unwrap();
+            seen.push((transitions, false, r.warming_up, r.uncertainty > 0.0, false));
+            a = r.action[0];
+        } else {
+            a = r.action[0];
+        }
+        // Drain as we go: the monitor's buffer is bounded.
+        monitor.drain_into(&mut telemetry).unwrap();
+    }
+    // Warming up is a prefix of the replies, DONE answers included.
+    let warm = seen.iter().take_while(|x| x.2).count();
+    assert!(warm > 0 && seen[warm..].iter().all(|x| !x.2), "{seen:?}");
+    // Before the fit U is 0; the first reply with U > 0 answers the 100th transition (or the
+    // RESET after it, when that transition ended an episode).
+    let first_u = seen.iter().position(|x| x.3).unwrap();
+    assert_eq!(seen[first_u].0, 100, "{seen:?}");
+    // The window: 150 STEP decisions (one recorded transition each), still flagged.
+    let window = seen[first_u..warm].iter().filter(|x| x.1).count();
+    assert_eq!(window, 150, "{seen:?}");
+    // Gated from then on, U measured at every decision.
+    assert!(seen[warm..].iter().all(|x| x.3 || x.4), "{seen:?}");
+    // The telemetry carries the same flag, record for record (the first answers the RESET).
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while telemetry.iter().filter(|t| t.session_id() == id).count() < seen.len()
+        && Instant::now() < deadline
+    {
+        monitor.drain_into(&mut telemetry).unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let flags: Vec<bool> = telemetry
+        .iter()
+        .filter(|t| t.session_id() == id)
+        .map(|t| t.flags & rsca_ipc::protocol::ACT_FLAG_WARMING_UP != 0)
+        .collect();
+    assert_eq!(flags, seen.iter().map(|x| x.2).collect::<Vec<_>>());
+    c.close().unwrap();
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
@@ -396,7 +565,7 @@ fn rsca_serve_passes_the_bad_input_conformance_suite() {
     });
     let hellos = hellos.unwrap();
     let messages = messages.unwrap();
-    assert_eq!((hellos.accepted, hellos.rejected), (1, 9));
+    assert_eq!((hellos.accepted, hellos.rejected), (1, 15));
     assert_eq!((messages.accepted, messages.errors), (2, 12));
     assert!(steps > 0);
     other.close().unwrap();

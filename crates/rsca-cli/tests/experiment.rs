@@ -1,6 +1,7 @@
 //! `rsca experiment all --quick` end to end: every protocol on reduced levels and seeds writes
 //! every result file with finite values, a protocol run alone writes the same bytes as inside
-//! `all` (where its runs were shared), and `rsca experiment report` produces every claim row.
+//! `all` (where its runs were shared), and `rsca experiment report` produces every claim row,
+//! for one configuration and for two side by side.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -68,6 +69,15 @@ const PROTOCOLS: [(&str, usize, &[&str]); 9] = [
         &["chatter_vs_noise.png", "failure_by_level.png"],
     ),
 ];
+
+/// A markdown table row's cells, trimmed: split at every `|` not escaped as `\|` (a cell may
+/// hold one, e.g. |buffer effect|).
+fn cells(line: &str) -> Vec<String> {
+    line.replace("\\|", "\u{1}")
+        .split('|')
+        .map(|c| c.trim().replace('\u{1}', "\\|"))
+        .collect()
+}
 
 #[test]
 fn experiment_all_quick_end_to_end() {
@@ -222,36 +232,38 @@ fn experiment_all_quick_end_to_end() {
     }
 
     // The report: every claim row, the MuJoCo rows marked as the Python client's.
-    let doc = base.0.join("docs").join("REPORT.md");
     let dev = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/deviations.md");
-    let o = rsca()
-        .args(["experiment", "report", "--results"])
-        .arg(&out)
-        .arg("--out")
-        .arg(&doc)
-        .arg("--deviations")
-        .arg(&dev)
-        .arg("--assets")
-        .arg(base.0.join("docs").join("report"))
-        .output()
-        .unwrap();
+    // `experiment report` with these configurations into `<base>/<docs>/REPORT.md`, the assets
+    // beside it.
+    let report = |configurations: &[String], docs: &str| {
+        let o = rsca()
+            .args(["experiment", "report"])
+            .args(configurations)
+            .arg("--out")
+            .arg(base.0.join(docs).join("REPORT.md"))
+            .arg("--deviations")
+            .arg(&dev)
+            .arg("--assets")
+            .arg(base.0.join(docs).join("report"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o
+    };
+    let doc = base.0.join("docs").join("REPORT.md");
+    let o = report(&["--results".into(), out.display().to_string()], "docs");
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let md = std::fs::read_to_string(&doc).unwrap();
     let rows: Vec<&str> = md
         .lines()
-        .filter(|l| {
-            l.split('|')
-                .nth(1)
-                .is_some_and(|c| c.trim().parse::<u32>().is_ok())
-        })
+        .filter(|l| cells(l).get(1).is_some_and(|c| c.parse::<u32>().is_ok()))
         .collect();
     assert_eq!(rows.len(), 27, "{md}");
     let mut not_run = 0;
     for r in &rows {
-        let cells: Vec<&str> = r.split('|').map(str::trim).collect();
+        let cs = cells(r);
         // | # | claim | paper | ours | test | verdict | why |
-        let (claim, ours, verdict) = (cells[2], cells[4], cells[6]);
+        let (claim, ours, verdict) = (cs[2].as_str(), cs[4].as_str(), cs[6].as_str());
         assert!(
             [
                 "**reproduced**",
@@ -287,6 +299,52 @@ fn experiment_all_quick_end_to_end() {
         assert!(l.starts_with("report/"), "{l}");
         assert!(doc.parent().unwrap().join(l).exists(), "broken link {l}");
     }
+
+    // Two configurations, one column each: the same root twice (a second `all --quick` would
+    // double the test), so both columns must agree, and each gets its own copy of the assets.
+    let doc2 = base.0.join("docs2").join("REPORT.md");
+    let column = |label: &str| ["--column".into(), format!("{label}={}", out.display())];
+    let o = report(&[column("paper"), column("default")].concat(), "docs2");
+    let stdout2 = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout2.starts_with("#    paper            default          claim\n"),
+        "{stdout2}"
+    );
+    let md2 = std::fs::read_to_string(&doc2).unwrap();
+    let claim_rows: Vec<Vec<String>> = md2
+        .lines()
+        .map(cells)
+        .filter(|c| c.len() == 9 && c[1].parse::<u32>().is_ok())
+        .collect();
+    assert_eq!(claim_rows.len(), 27, "{md2}");
+    for c in &claim_rows {
+        // | # | claim | paper | ours | verdict | ours | verdict |: the same root, the same cells.
+        assert_eq!((&c[4], &c[5]), (&c[6], &c[7]), "{c:?}");
+    }
+    let summary = md.lines().find(|l| l.starts_with("**27 claims: ")).unwrap();
+    let per = summary
+        .trim_start_matches("**27 claims: ")
+        .trim_end_matches(".**");
+    assert!(
+        md2.contains(&format!("**27 claims — paper: {per}; default: {per}.**")),
+        "{summary}"
+    );
+    let links2 = report::links(&md2);
+    for label in ["paper", "default"] {
+        let prefix = format!("report/{label}/");
+        let pngs = links2
+            .iter()
+            .filter(|l| l.starts_with(&prefix) && l.ends_with(".png"))
+            .count();
+        assert!(pngs > 20, "{label}: {pngs} figures");
+    }
+    for l in links2 {
+        assert!(
+            l.starts_with("report/paper/") || l.starts_with("report/default/"),
+            "{l}"
+        );
+        assert!(doc2.parent().unwrap().join(l).exists(), "broken link {l}");
+    }
     eprintln!(
         "experiment all --quick: {all_s:.1} s; whole test {:.1} s",
         t0.elapsed().as_secs_f64()
@@ -311,11 +369,161 @@ fn bad_experiment_arguments_are_clear_errors() {
             vec!["experiment", "noise", "--assets", "x"],
             "belong to `rsca experiment report`",
         ),
+        (
+            vec!["experiment", "noise", "--column", "a=x"],
+            "belong to `rsca experiment report`",
+        ),
+        (
+            vec!["experiment", "report", "--column", "results"],
+            "expected LABEL=DIR",
+        ),
+        (
+            vec!["experiment", "report", "--results", "x", "--column", "a=y"],
+            "not both",
+        ),
+        (
+            vec!["experiment", "report", "--column", "a=/nonexistent/rsca"],
+            "not a results directory",
+        ),
     ] {
         let o = rsca().args(&args).output().unwrap();
         assert!(!o.status.success(), "{args:?} should fail");
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(needle), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    }
+}
+
+/// `rsca experiment detection --quick`: one shift per environment, the Single Policy and every
+/// signal × calibration × selection at q = 0.99; the summary's rows, shifts, the rule's choice,
+/// a figure per environment, and the same bytes a second time.
+#[test]
+fn detection_quick_writes_every_row_and_the_rules_choice() {
+    let dir = Temp(std::env::temp_dir().join(format!("rsca-det-{}", std::process::id())));
+    let run = |out: &Path| {
+        let o = rsca()
+            .args([
+                "experiment",
+                "detection",
+                "--quick",
+                "--threads",
+                "2",
+                "--out",
+            ])
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let stdout = run(&dir.0.join("a"));
+    assert!(stdout.contains("chosen:"), "{stdout}");
+    let s = json(&dir.0.join("a/detection/summary.json"));
+    let shifts = s["shifts"].as_array().unwrap();
+    assert_eq!(shifts.len(), 5, "the top of each stress range");
+    let rows = s["rows"].as_array().unwrap();
+    // Single Policy + 3 signals × (none, nominal q = 0.99) × (sample, threshold).
+    assert_eq!(rows.len(), 5 * 13);
+    for r in rows {
+        let what = format!("{} {} {}", r["env"], r["shift"], r["variant"]);
+        let fa = finite(&r["false_alarm_rate"]["mean"], &what);
+        assert!((0.0..=1.0).contains(&fa), "{what}: {fa}");
+        finite(&r["shifted_return"]["mean"], &what);
+        let frac = finite(&r["detected_fraction"], &what);
+        assert_eq!(frac > 0.0, r["mean_delay"].is_number(), "{what}");
+        if r["variant"] == "single_policy" {
+            assert_eq!(fa, 0.0, "the Single Policy never plans");
+            assert!(r["detection_delay"][0].is_null());
+        }
+    }
+    for x in shifts {
+        let what = format!("{} {}", x["env"], x["shift"]);
+        assert!(finite(&x["oracle_shift"], &what) > 0.0, "{what}");
+        assert!(finite(&x["nominal_error"], &what) > 0.0, "{what}");
+        assert_eq!(
+            x["hurts"].as_bool().unwrap(),
+            finite(&x["single_policy_loss"], &what) >= 0.5
+        );
+    }
+    let cands = s["choice"]["candidates"].as_array().unwrap();
+    assert_eq!(cands.len(), 12);
+    assert_eq!(s["choice"]["chosen"], cands[0]["variant"]);
+    for env in [
+        "cartpole",
+        "acrobot",
+        "mountaincar",
+        "mountaincarcontinuous",
+        "pendulum",
+    ] {
+        let png = dir.0.join(format!("a/detection/{env}.png"));
+        assert!(png.is_file(), "{}", png.display());
+    }
+    // Deterministic for the seed.
+    run(&dir.0.join("b"));
+    for f in ["summary.json", "summary.csv"] {
+        assert_eq!(
+            std::fs::read(dir.0.join("a/detection").join(f)).unwrap(),
+            std::fs::read(dir.0.join("b/detection").join(f)).unwrap(),
+            "{f}"
+        );
+    }
+}
+
+/// `rsca experiment stress --quick`: per environment the four agents over the knob's range,
+/// their per-level returns and H-layer shares, and the findings the report reads.
+#[test]
+fn stress_quick_writes_the_four_agents_per_environment() {
+    let dir = Temp(std::env::temp_dir().join(format!("rsca-stress-{}", std::process::id())));
+    let o = rsca()
+        .args(["experiment", "stress", "--quick", "--threads", "2", "--out"])
+        .arg(&dir.0)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = json(&dir.0.join("stress/summary.json"));
+    let variants = s["variants"].as_array().unwrap();
+    assert_eq!(variants.len(), 5 * 4);
+    for env in [
+        "cartpole",
+        "acrobot",
+        "mountaincar",
+        "mountaincarcontinuous",
+        "pendulum",
+    ] {
+        for a in [
+            "single_policy",
+            "full_ensemble",
+            "rsca_paper",
+            "rsca_default",
+        ] {
+            let v = json(&dir.0.join(format!("stress/{env}-{a}/summary.json")));
+            assert!(v["knob"].is_string(), "{env}-{a}");
+            let levels = v["levels"].as_array().unwrap();
+            assert_eq!(levels.len(), 5);
+            assert_eq!(levels[0].as_f64(), Some(1.0));
+            for l in v["per_level"].as_array().unwrap() {
+                let what = format!("{env}-{a} {}", l["level"]);
+                finite(&l["mean_return"]["mean"], &what);
+                let h = finite(&l["h_rate"]["mean"], &what);
+                match a {
+                    "single_policy" => assert_eq!(h, 0.0, "{what}"),
+                    "full_ensemble" => assert_eq!(h, 1.0, "{what}"),
+                    _ => assert!((0.0..=1.0).contains(&h), "{what}"),
+                }
+            }
+            assert!(dir.0.join(format!("stress/{env}-{a}/levels.csv")).is_file());
+        }
+        for f in ["single_policy_loss", "rescue", "compute_share"] {
+            let names: Vec<&str> = s["findings"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter_map(|x| x["name"].as_str())
+                .filter(|n| n.starts_with(f) && n.contains(env))
+                .collect();
+            assert!(!names.is_empty(), "{f} {env}");
+        }
+        assert!(dir.0.join(format!("stress/{env}_return.png")).is_file());
+        assert!(dir.0.join(format!("stress/{env}_compute.png")).is_file());
     }
 }

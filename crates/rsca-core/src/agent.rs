@@ -2,10 +2,13 @@
 //!
 //! Per step: store the transition (s_{t−1}, a_{t−1}, s_t) tagged with the caller's difficulty →
 //! candidate actions from π_L (Discrete: all n; Box: M = 8 draws of π_L(s) + N(0, (0.1·range)²),
-//! clipped; SPEC §3) → U(s_t) (Eq. 6, on the observation plus the configured noise: the
-//! noise reaches the ensemble's inputs only, §5.6) → gate α_t (Eq. 2) and mode → the L-layer's
-//! action, or a CEM plan (Alg. 2) in Slow Mode → every `train_every` steps one online update
-//! of the ensemble (App. C.7).
+//! clipped; SPEC §3) → one batched forward pass gives U(s_t) (Eq. 6) and the surprise of the
+//! transition, both on the observations plus the configured noise (the noise reaches the
+//! ensemble's inputs only, §5.6) → the gate input (the configured signal, calibrated:
+//! [`crate::uncertainty`]) → gate α_t (Eq. 2) and mode → the L-layer's action, or a CEM plan
+//! (Alg. 2) in Slow Mode → every `train_every` steps one online update of the ensemble
+//! (App. C.7). When the warm-up fit ends, the agent measures the ensemble's nominal reference
+//! on the fit's validation split (the calibration).
 //!
 //! The agent owns four independent random streams (gate, planner, candidates, noise), all
 //! derived from `seed`, so the same config and seed give the same decisions.
@@ -26,6 +29,10 @@ use crate::policy::{LPolicy, PolicyScratch};
 use crate::replay::{Replay, ReplayError};
 use crate::spec::{ActionSpace, Mode, SpaceError, check_finite};
 use crate::task::{Task, TaskMismatch};
+use crate::uncertainty::{
+    Calibration, Calibrator, Candidates, Reference, SURPRISE_WINDOW, Scales, SurpriseWindow,
+    Trigger, surprise,
+};
 
 /// Largest action dimension a [`Decision`] carries inline.
 pub const MAX_ACTION_DIM: usize = 64;
@@ -56,6 +63,12 @@ pub struct AgentConfig {
     /// alone before the first fit (the session's own pre-training); 0 = the ensemble arrives
     /// pre-trained.
     pub warmup_steps: usize,
+    /// [project] With `warmup_steps` > 0 and `gate.calibration = "nominal"`: decisions after the
+    /// warm-up fit during which the L-layer keeps acting and the gate's signals are recorded;
+    /// the nominal reference is then measured on them (the states the gate will see, the model
+    /// as it learns online) instead of on the fit's validation split; 1,000. 0: the validation
+    /// split's reference is used at once.
+    pub calibration_steps: usize,
     /// Box candidates M for U(s); 8.
     pub box_candidates: usize,
     /// Box candidate noise std as a fraction of (high − low); 0.1.
@@ -80,10 +93,21 @@ impl Default for AgentConfig {
             train_every: 10,
             online_training: true,
             warmup_steps: 0,
+            calibration_steps: 5000,
             box_candidates: 8,
             candidate_noise: 0.1,
             lar_gamma_decay: 0.99,
             obs_noise: 0.0,
+        }
+    }
+}
+
+impl AgentConfig {
+    /// The candidate actions U(s) is measured over (SPEC §3).
+    pub fn candidates(&self) -> Candidates {
+        Candidates {
+            box_m: self.box_candidates,
+            noise: self.candidate_noise,
         }
     }
 }
@@ -131,6 +155,9 @@ pub struct TrainingJob {
     pub data: Replay,
     /// what to run
     pub kind: TrainingKind,
+    /// measures the nominal reference after a [`TrainingKind::Fit`] (the agent's L-layer and
+    /// candidates), so that calibration happens off the latency-critical path too
+    pub calibrator: Option<Calibrator>,
 }
 
 /// The two kinds of training.
@@ -158,6 +185,10 @@ impl TrainingJob {
         match self.kind {
             TrainingKind::Fit => {
                 e.fit_until(&self.data, stop)?;
+                if let Some(c) = &self.calibrator {
+                    let r = c.reference(&e, &self.data)?;
+                    e.set_reference(r)?;
+                }
             }
             TrainingKind::Online { t } => {
                 e.online_update_until(&self.data, t, stop)?;
@@ -195,15 +226,22 @@ pub struct Decision {
     pub alpha: f64,
     /// σ(k(x − τ)) of this step.
     pub alpha_raw: f64,
-    /// U(s_t) (Eq. 6, mean over candidates).
+    /// U(s_t) (Eq. 6, mean over candidates): the disagreement D_t.
     pub uncertainty: f64,
-    /// The gate's input if it is not U (entropy gating), else U.
+    /// S_t, the surprise of the transition that led here ([`crate::uncertainty`]); at the
+    /// first decision of an episode, the last transition's (0 before any).
+    pub surprise: f64,
+    /// The gate's input x_t: the configured signal after calibration (the L-layer's entropy
+    /// for entropy gating).
     pub signal: f64,
+    /// Which signal set x_t.
+    pub trigger: Trigger,
     /// CEM iterations run (0 in Fast Mode).
     pub plan_iterations: u32,
     /// Whether an online update (or the warm-up fit) ran during this step.
     pub trained: bool,
-    /// The ensemble is not fitted yet: the L-layer acted and the gate was not consulted.
+    /// The session's own pre-training is not over (the warm-up fit is pending, or the
+    /// calibration window is open): the L-layer acted and the gate was not consulted.
     pub warming_up: bool,
     /// The episode ended with this step: `action` is not meant to be applied.
     pub done: bool,
@@ -268,6 +306,9 @@ pub struct AgentState {
     pub action: ActionSpace,
     /// The ensemble (weights and standardisation).
     pub ensemble: Ensemble,
+    /// The nominal model S is measured against, where it is no longer the ensemble itself
+    /// (`None`: the ensemble, if it has a reference; see [`RscaAgent::nominal_model`]).
+    pub nominal_model: Option<Ensemble>,
     /// The replay buffer with its difficulty tags.
     pub replay: Replay,
     /// The gate (α and hysteresis state).
@@ -286,8 +327,22 @@ pub struct AgentState {
     pub in_episode: bool,
     /// The planner acted on the previous step.
     pub planned_last_step: bool,
-    /// U of the last decision's state.
-    pub last_u: f64,
+    /// The gate input of the last decision's state (Lag-Aware Replay's weight).
+    pub last_signal: f64,
+    /// S of the last transition measured.
+    pub last_surprise: f64,
+    /// The one-step surprises S is the median of.
+    pub surprise_window: SurpriseWindow,
+    /// A transition was stored since the last decision (its surprise can be measured).
+    pub transition_ready: bool,
+    /// s_{t−1} as the ensemble saw it (with the observation noise).
+    pub prev_signal_obs: Vec<f32>,
+    /// The reference the agent measured in its calibration window (`None`: the ensemble's).
+    pub reference: Option<Reference>,
+    /// The calibration window so far: D of each recorded transition…
+    pub calibration_disagreement: Vec<f32>,
+    /// … and its residual `r` then the members' variance `v` (2·obs_dim values each).
+    pub calibration_residuals: Vec<f64>,
     /// Lag-Aware Replay decay count.
     pub lar_decays: f64,
     /// Training due for the host.
@@ -312,6 +367,13 @@ pub struct RscaAgent {
     rng_cand: ChaCha8Rng,
     rng_noise: ChaCha8Rng,
     ens_scratch: EnsembleScratch,
+    /// The ensemble as it was when the reference in force was measured: S's model of the
+    /// nominal physics (see [`RscaAgent::nominal_model`]).
+    nominal: Option<Arc<Ensemble>>,
+    /// Scratch of the nominal model's forward pass.
+    nominal_scratch: EnsembleScratch,
+    /// The last surprise row ran through the nominal model (its scratch holds the residual).
+    residual_in_nominal: bool,
     pol_scratch: PolicyScratch,
     prev_obs: Vec<f32>,
     prev_action: Vec<f32>,
@@ -319,9 +381,28 @@ pub struct RscaAgent {
     planned_last_step: bool,
     candidates: Vec<f32>,
     noisy_obs: Vec<f32>,
+    /// s_{t−1} as the ensemble saw it (noise included): the surprise row's input.
+    prev_signal_obs: Vec<f32>,
     l_action: Vec<f32>,
-    /// U of the last decision's state (the next stored transition starts there).
-    last_u: f64,
+    /// The gate input of the last decision's state (the next stored transition starts there).
+    last_signal: f64,
+    /// S of the last transition measured (carried to an episode's first decision).
+    last_surprise: f64,
+    /// The last one-step surprises; S is their median (it spans episodes).
+    surprise_window: SurpriseWindow,
+    /// A transition was stored since the last decision.
+    transition_ready: bool,
+    /// c_D, c_S: derived from the gate config and the reference in force.
+    scales: Scales,
+    /// The reference measured in the agent's own calibration window, once it has ended.
+    reference: Option<Reference>,
+    /// The calibration window's records so far (see [`AgentState`]); capacity reserved when
+    /// the agent is built, so recording allocates nothing.
+    cal_disagreement: Vec<f32>,
+    cal_residuals: Vec<f64>,
+    /// r and v of the last transition (scratch for recording).
+    cal_r: Vec<f64>,
+    cal_v: Vec<f64>,
     /// Lag-Aware Replay: steps so far with U < τ (each decays older weights by γ).
     lar_decays: f64,
     /// Running mean wall time of one CEM iteration, µs (for time budgets; 0 = unknown).
@@ -332,6 +413,10 @@ pub struct RscaAgent {
     fit_handed_out: bool,
     counters: AgentCounters,
 }
+
+/// Why an agent refuses a fitted ensemble under `calibration = "nominal"`.
+const NO_REFERENCE: &str = "calibration = \"nominal\" needs the fitted ensemble's nominal \
+    reference (measure it with uncertainty::Calibrator after the fit), or set calibration = \"none\"";
 
 fn stream(seed: u64, id: u64) -> ChaCha8Rng {
     let mut r = ChaCha8Rng::seed_from_u64(seed);
@@ -407,10 +492,22 @@ impl RscaAgent {
         let gate = Gate::new(config.gate.clone())?;
         let planner = Planner::new(config.planner.clone(), action.clone(), config.task, obs_dim)?;
         let replay = Replay::new(config.replay_capacity, obs_dim, action.dim())?;
-        let m = if action.is_discrete() {
-            action.encoded_dim()
+        if config.gate.calibration == Calibration::Nominal
+            && ensemble.is_fitted()
+            && ensemble.reference().is_none()
+        {
+            return Err(AgentError::Config(NO_REFERENCE.into()));
+        }
+        let nominal = ensemble
+            .reference()
+            .is_some()
+            .then(|| Arc::clone(&ensemble));
+        let m = config.candidates().count(&action);
+        let scales = Scales::new(&config.gate, ensemble.reference());
+        let cal_n = if config.warmup_steps > 0 && config.gate.calibration == Calibration::Nominal {
+            config.calibration_steps
         } else {
-            config.box_candidates
+            0
         };
         let seed = config.seed;
         Ok(RscaAgent {
@@ -425,6 +522,9 @@ impl RscaAgent {
             rng_cand: stream(seed, 3),
             rng_noise: stream(seed, 4),
             ens_scratch: EnsembleScratch::new(),
+            nominal,
+            nominal_scratch: EnsembleScratch::new(),
+            residual_in_nominal: false,
             pol_scratch: PolicyScratch::new(),
             prev_obs: vec![0.0; obs_dim],
             prev_action: vec![0.0; action.dim()],
@@ -432,8 +532,18 @@ impl RscaAgent {
             planned_last_step: false,
             candidates: vec![0.0; m * action.dim()],
             noisy_obs: vec![0.0; obs_dim],
+            prev_signal_obs: vec![0.0; obs_dim],
             l_action: vec![0.0; action.dim()],
-            last_u: 0.0,
+            last_signal: 0.0,
+            last_surprise: 0.0,
+            surprise_window: SurpriseWindow::default(),
+            transition_ready: false,
+            scales,
+            reference: None,
+            cal_disagreement: Vec::with_capacity(cal_n),
+            cal_residuals: Vec::with_capacity(cal_n * 2 * obs_dim),
+            cal_r: vec![0.0; obs_dim],
+            cal_v: vec![0.0; obs_dim],
             lar_decays: 0.0,
             iter_us: 0.0,
             pending: None,
@@ -456,6 +566,11 @@ impl RscaAgent {
             obs_dim: self.obs_dim,
             action: self.action.clone(),
             ensemble: (*self.ensemble).clone(),
+            nominal_model: self
+                .nominal
+                .as_ref()
+                .filter(|n| !Arc::ptr_eq(n, &self.ensemble))
+                .map(|n| (**n).clone()),
             replay: self.replay.clone(),
             gate: self.gate.clone(),
             planner: self.planner.warm_start(),
@@ -470,7 +585,14 @@ impl RscaAgent {
             prev_action: self.prev_action.clone(),
             in_episode: self.in_episode,
             planned_last_step: self.planned_last_step,
-            last_u: self.last_u,
+            last_signal: self.last_signal,
+            last_surprise: self.last_surprise,
+            surprise_window: self.surprise_window,
+            transition_ready: self.transition_ready,
+            prev_signal_obs: self.prev_signal_obs.clone(),
+            reference: self.reference.clone(),
+            calibration_disagreement: self.cal_disagreement.clone(),
+            calibration_residuals: self.cal_residuals.clone(),
             lar_decays: self.lar_decays,
             pending: self.pending,
             counters: self.counters,
@@ -486,6 +608,7 @@ impl RscaAgent {
             obs_dim,
             action,
             ensemble,
+            nominal_model,
             replay,
             gate,
             planner,
@@ -495,7 +618,14 @@ impl RscaAgent {
             prev_action,
             in_episode,
             planned_last_step,
-            last_u,
+            last_signal,
+            last_surprise,
+            surprise_window,
+            transition_ready,
+            prev_signal_obs,
+            reference,
+            calibration_disagreement,
+            calibration_residuals,
             lar_decays,
             pending,
             counters,
@@ -512,12 +642,25 @@ impl RscaAgent {
         if gate.config() != &a.config.gate {
             return Err(AgentError::Config("gate state of another config".into()));
         }
-        if prev_obs.len() != obs_dim || prev_action.len() != ad {
+        if prev_obs.len() != obs_dim || prev_action.len() != ad || prev_signal_obs.len() != obs_dim
+        {
             return Err(AgentError::Config(
                 "previous transition shape differs".into(),
             ));
         }
         a.planner.set_warm_start(planner)?;
+        if let Some(n) = nominal_model {
+            if n.obs_dim() != obs_dim
+                || n.action_space() != &a.action
+                || n.has_learned_reward() != a.ensemble.has_learned_reward()
+                || n.reference().is_none()
+            {
+                return Err(AgentError::Config(
+                    "nominal model differs in shape or has no reference".into(),
+                ));
+            }
+            a.nominal = Some(Arc::new(n));
+        }
         let [g, p, c, n] = rngs;
         a.replay = replay;
         a.gate = gate;
@@ -529,7 +672,31 @@ impl RscaAgent {
         a.prev_action = prev_action;
         a.in_episode = in_episode;
         a.planned_last_step = planned_last_step;
-        a.last_u = last_u;
+        a.last_signal = last_signal;
+        a.last_surprise = last_surprise;
+        if !surprise_window.is_valid() {
+            return Err(AgentError::Config(
+                "surprise window state is malformed".into(),
+            ));
+        }
+        a.surprise_window = surprise_window;
+        a.transition_ready = transition_ready;
+        a.prev_signal_obs = prev_signal_obs;
+        if calibration_residuals.len() != 2 * obs_dim * calibration_disagreement.len()
+            || calibration_disagreement.len() > a.config.calibration_steps
+            || reference
+                .as_ref()
+                .is_some_and(|r| r.residual_var.len() != obs_dim)
+        {
+            return Err(AgentError::Config(
+                "calibration window state differs in shape".into(),
+            ));
+        }
+        a.cal_disagreement
+            .extend_from_slice(&calibration_disagreement);
+        a.cal_residuals.extend_from_slice(&calibration_residuals);
+        a.reference = reference;
+        a.scales = Scales::new(&a.config.gate, a.reference_in_force());
         a.lar_decays = lar_decays;
         a.pending = pending;
         a.counters = counters;
@@ -554,11 +721,57 @@ impl RscaAgent {
                 "replacement ensemble has different dimensions".into(),
             ));
         }
+        if self.config.gate.calibration == Calibration::Nominal
+            && ensemble.is_fitted()
+            && ensemble.reference().is_none()
+            && self.reference.is_none()
+        {
+            return Err(AgentError::Config(NO_REFERENCE.into()));
+        }
         if ensemble.online_updates() > self.ensemble.online_updates() {
             self.counters.online_updates += 1;
         }
+        // A new fit brings a new reference, and with it a new nominal model; an online update
+        // carries its base's reference along and leaves the nominal model as it was.
+        let nominal_reference = self.nominal.as_ref().and_then(|n| n.reference());
+        if ensemble.reference().is_some() && ensemble.reference() != nominal_reference {
+            self.nominal = Some(Arc::clone(&ensemble));
+        }
         self.ensemble = ensemble;
+        self.scales = Scales::new(&self.config.gate, self.reference_in_force());
         Ok(())
+    }
+
+    /// The model S is measured against: the ensemble as it was when its reference was
+    /// measured (the end of pre-training or of the warm-up fit), kept while the ensemble itself
+    /// learns online. Online learning fits a changed world within a few hundred steps, so a
+    /// surprise against the learning ensemble fades while the physics are still changed (and
+    /// returns, the other way, when they change back); against the nominal model S keeps
+    /// asking one question, "are these the physics the L-layer was calibrated for?", and its
+    /// nominal distribution stays the reference's. `None` before any fit. The planner and D
+    /// use the learning ensemble.
+    pub fn nominal_model(&self) -> Option<&Ensemble> {
+        self.nominal.as_deref()
+    }
+
+    /// The nominal reference the gate's calibration uses: the one this agent measured in its
+    /// calibration window, else its ensemble's.
+    pub fn reference_in_force(&self) -> Option<&Reference> {
+        self.reference.as_ref().or(self.ensemble.reference())
+    }
+
+    /// What measures this agent's nominal reference: its L-layer and candidates.
+    pub fn calibrator(&self) -> Calibrator {
+        Calibrator::new(
+            self.policy.clone(),
+            self.config.candidates(),
+            self.config.seed,
+        )
+    }
+
+    /// The scale factors the gate input uses now (1 without calibration or reference).
+    pub fn scales(&self) -> Scales {
+        self.scales
     }
     /// The training the host should run now, if any (only when `online_training` is false).
     /// Copies the data it needs, so call it off the latency-critical part of a step.
@@ -575,12 +788,31 @@ impl RscaAgent {
             base: Arc::clone(&self.ensemble),
             data: self.replay.recent_copy(n),
             kind,
+            calibrator: (kind == TrainingKind::Fit).then(|| self.calibrator()),
         })
     }
 
-    /// True while the session's own pre-training is pending (see `warmup_steps`).
+    /// True while the session's own pre-training is pending: its warm-up fit (see
+    /// `warmup_steps`) or its calibration window (`calibration_steps`). The L-layer acts and
+    /// the gate is not consulted meanwhile.
     pub fn is_warming_up(&self) -> bool {
+        self.fit_pending() || self.calibrating()
+    }
+
+    /// The warm-up fit has not happened yet.
+    fn fit_pending(&self) -> bool {
         self.config.warmup_steps > 0 && !self.ensemble.is_fitted()
+    }
+
+    /// The calibration window is open: fitted, nominal calibration of a gate that reads the
+    /// signal, reference not yet measured.
+    fn calibrating(&self) -> bool {
+        self.config.warmup_steps > 0
+            && self.config.calibration_steps > 0
+            && self.config.gate.calibration == Calibration::Nominal
+            && self.config.gate.kind.reads_signal()
+            && self.ensemble.is_fitted()
+            && self.reference.is_none()
     }
     /// The replay buffer.
     pub fn replay(&self) -> &Replay {
@@ -625,6 +857,7 @@ impl RscaAgent {
         self.counters.episodes += 1;
         self.in_episode = true;
         self.planned_last_step = false;
+        self.transition_ready = false;
         self.planner.reset();
         let t0 = Instant::now();
         let mut d = self.decide(obs, client_action, budget.map(|b| (t0, b)));
@@ -686,18 +919,24 @@ impl RscaAgent {
             // w_i = exp(k(U(s_i) − τ)) · γ^(decays since s_i), stored as a log-weight relative
             // to a common factor γ^(decays so far), which cancels when sampling.
             let g = &self.config.gate;
-            let lw =
-                g.k * (self.last_u - g.tau) - self.config.lar_gamma_decay.ln() * self.lar_decays;
+            let lw = g.k * (self.last_signal - g.tau)
+                - self.config.lar_gamma_decay.ln() * self.lar_decays;
             self.replay.set_last_log_weight(lw as f32);
         }
+        self.transition_ready = true;
         self.counters.steps += 1;
         let mut train_us = 0.0;
         let mut trained = false;
         if self.config.online_training {
             let tt = Instant::now();
-            if self.is_warming_up() {
+            if self.fit_pending() {
                 if self.replay.len() >= self.config.warmup_steps {
-                    Arc::make_mut(&mut self.ensemble).fit(&self.replay)?;
+                    let calibrator = self.calibrator();
+                    let e = Arc::make_mut(&mut self.ensemble);
+                    e.fit(&self.replay)?;
+                    e.set_reference(calibrator.reference(e, &self.replay)?)?;
+                    self.nominal = Some(Arc::clone(&self.ensemble));
+                    self.scales = Scales::new(&self.config.gate, self.reference_in_force());
                     trained = true;
                 }
             } else if self
@@ -714,7 +953,7 @@ impl RscaAgent {
             if trained {
                 train_us = tt.elapsed().as_secs_f32() * 1e6;
             }
-        } else if self.is_warming_up() {
+        } else if self.fit_pending() {
             if self.replay.len() >= self.config.warmup_steps && !self.fit_handed_out {
                 self.pending = Some(TrainingKind::Fit);
             }
@@ -738,7 +977,9 @@ impl RscaAgent {
                 alpha: self.gate.alpha(),
                 alpha_raw: 0.0,
                 uncertainty: 0.0,
+                surprise: 0.0,
                 signal: 0.0,
+                trigger: Trigger::None,
                 plan_iterations: 0,
                 trained,
                 warming_up: self.is_warming_up(),
@@ -753,6 +994,75 @@ impl RscaAgent {
         d.timings.train_us = train_us;
         d.timings.total_us = t0.elapsed().as_secs_f32() * 1e6;
         Ok(d)
+    }
+
+    /// The L-layer's action while the session's own pre-training runs (the warm-up or the
+    /// calibration window): the gate is not consulted; `measured` is (D, S, x, trigger).
+    fn l_layer_only(
+        &mut self,
+        obs: &[f32],
+        measured: (f64, f64, f64, Trigger),
+        timings: Timings,
+    ) -> Decision {
+        let ad = self.action.dim();
+        let mut action = [0.0f32; MAX_ACTION_DIM];
+        action[..ad].copy_from_slice(&self.l_action);
+        self.prev_obs.copy_from_slice(obs);
+        self.prev_action.copy_from_slice(&action[..ad]);
+        self.planned_last_step = false;
+        self.counters.decisions += 1;
+        let (uncertainty, surprise, signal, trigger) = measured;
+        Decision {
+            action,
+            action_len: ad,
+            mode: Mode::Fast,
+            proposed: Mode::Fast,
+            alpha: self.gate.alpha(),
+            alpha_raw: 0.0,
+            uncertainty,
+            surprise,
+            signal,
+            trigger,
+            plan_iterations: 0,
+            trained: false,
+            warming_up: true,
+            done: false,
+            deadline_missed: false,
+            timings,
+        }
+    }
+
+    /// Records the calibration window's transition just measured (D and the residual left in
+    /// the scratch), and ends the window with the reference once it holds `calibration_steps`.
+    fn record_calibration(&mut self, d: f64) {
+        let scratch = if self.residual_in_nominal {
+            &self.nominal_scratch
+        } else {
+            &self.ens_scratch
+        };
+        scratch.last_residual(&mut self.cal_r, &mut self.cal_v);
+        self.cal_disagreement.push(d as f32);
+        self.cal_residuals.extend_from_slice(&self.cal_r);
+        self.cal_residuals.extend_from_slice(&self.cal_v);
+        if self.cal_disagreement.len() >= self.config.calibration_steps {
+            let rows = std::mem::take(&mut self.cal_residuals);
+            let o = self.obs_dim;
+            let r = Reference::measure(o, std::mem::take(&mut self.cal_disagreement), &rows);
+            // The window was filled on the old scale (e_d): refill it with the last W
+            // transitions on the new one, so S continues as the reference measured it.
+            self.surprise_window.clear();
+            let n = rows.len() / (2 * o).max(1);
+            for c in rows
+                .chunks_exact(2 * o)
+                .skip(n.saturating_sub(SURPRISE_WINDOW))
+            {
+                self.last_surprise =
+                    self.surprise_window
+                        .push(surprise(&c[..o], &c[o..], &r.residual_var));
+            }
+            self.reference = Some(r);
+            self.scales = Scales::new(&self.config.gate, self.reference_in_force());
+        }
     }
 
     /// Alg. 1 on a validated observation.
@@ -773,57 +1083,25 @@ impl RscaAgent {
             (LPolicy::Client, _) => {} // unreachable: checked by the caller
         }
         let policy_us = t_pol.elapsed().as_secs_f32() * 1e6;
-        let mut action = [0.0f32; MAX_ACTION_DIM];
-        if self.is_warming_up() {
+        if self.fit_pending() {
             // Nothing to measure with yet: the L-layer acts and the data is collected.
-            action[..ad].copy_from_slice(&self.l_action);
-            self.prev_obs.copy_from_slice(obs);
-            self.prev_action.copy_from_slice(&action[..ad]);
-            self.planned_last_step = false;
-            self.counters.decisions += 1;
-            return Decision {
-                action,
-                action_len: ad,
-                mode: Mode::Fast,
-                proposed: Mode::Fast,
-                alpha: self.gate.alpha(),
-                alpha_raw: 0.0,
-                uncertainty: 0.0,
-                signal: 0.0,
-                plan_iterations: 0,
-                trained: false,
-                warming_up: true,
-                done: false,
-                deadline_missed: false,
-                timings: Timings {
-                    policy_us,
-                    ..Timings::default()
-                },
+            self.prev_signal_obs.copy_from_slice(obs);
+            self.transition_ready = false;
+            let timings = Timings {
+                policy_us,
+                ..Timings::default()
             };
+            return self.l_layer_only(obs, (0.0, 0.0, 0.0, Trigger::None), timings);
         }
 
         // Candidate actions a_i ~ π_L(s) (SPEC §3).
         let t_u = Instant::now();
-        let m = match &self.action {
-            &ActionSpace::Discrete { n } => {
-                for i in 0..n {
-                    self.candidates[i] = i as f32;
-                }
-                n
-            }
-            ActionSpace::Box { .. } => {
-                let m = self.config.box_candidates;
-                for i in 0..m {
-                    for d in 0..ad {
-                        let e: f32 = StandardNormal.sample(&mut self.rng_cand);
-                        self.candidates[i * ad + d] = self.l_action[d]
-                            + e * self.config.candidate_noise * self.action.range(d);
-                    }
-                    self.action.clip(&mut self.candidates[i * ad..(i + 1) * ad]);
-                }
-                m
-            }
-        };
+        let m = self.config.candidates().fill(
+            &self.action,
+            &self.l_action,
+            &mut self.rng_cand,
+            &mut self.candidates,
+        );
         let u_obs: &[f32] = if self.config.obs_noise > 0.0 {
             for (y, &x) in self.noisy_obs.iter_mut().zip(obs) {
                 let e: f32 = StandardNormal.sample(&mut self.rng_noise);
@@ -833,24 +1111,98 @@ impl RscaAgent {
         } else {
             obs
         };
-        let u = self
-            .ensemble
-            .uncertainty(u_obs, &self.candidates, m, &mut self.ens_scratch);
+        // D(s_t) and, after a stored transition, its surprise: one forward pass.
+        let last = self.transition_ready.then_some((
+            &self.prev_signal_obs[..],
+            &self.prev_action[..],
+            u_obs,
+        ));
+        // Once online learning has moved the ensemble away from the nominal model, the
+        // transition row runs through the nominal model instead (a second, one-row pass).
+        let residual_var = self.reference.as_ref().map(|r| &r.residual_var[..]);
+        let frozen = self
+            .nominal
+            .as_ref()
+            .filter(|n| !Arc::ptr_eq(n, &self.ensemble));
+        let (u, one_step) = match frozen {
+            Some(nominal) => {
+                let d = self
+                    .ensemble
+                    .signals_against(
+                        u_obs,
+                        &self.candidates[..m * ad],
+                        m,
+                        None,
+                        None,
+                        &mut self.ens_scratch,
+                    )
+                    .disagreement;
+                let s = last.and_then(|l| {
+                    nominal
+                        .signals_against(
+                            u_obs,
+                            &[],
+                            0,
+                            Some(l),
+                            residual_var,
+                            &mut self.nominal_scratch,
+                        )
+                        .surprise
+                });
+                (d, s)
+            }
+            None => {
+                let sig = self.ensemble.signals_against(
+                    u_obs,
+                    &self.candidates[..m * ad],
+                    m,
+                    last,
+                    residual_var,
+                    &mut self.ens_scratch,
+                );
+                (sig.disagreement, sig.surprise)
+            }
+        };
+        self.residual_in_nominal = frozen.is_some();
+        let sig_has_surprise = one_step.is_some();
+        if let Some(sv) = one_step {
+            self.last_surprise = self.surprise_window.push(sv);
+        }
+
+        let surprise = self.last_surprise;
+        self.prev_signal_obs.copy_from_slice(u_obs);
+        self.transition_ready = false;
+        let calibrating = self.calibrating();
+        if calibrating && sig_has_surprise {
+            self.record_calibration(u);
+        }
+        let (x_u, u_trigger) = self.scales.gate_input(self.config.gate.signal, u, surprise);
         let uncertainty_us = t_u.elapsed().as_secs_f32() * 1e6;
-        self.last_u = u;
-        if u < self.config.gate.tau {
+        self.last_signal = x_u;
+        if x_u < self.config.gate.tau {
             self.lar_decays += 1.0;
         }
 
-        let signal = if self.config.gate.kind == GateKind::Entropy {
-            match &self.policy {
+        let (signal, trigger) = if self.config.gate.kind == GateKind::Entropy {
+            let h = match &self.policy {
                 LPolicy::Mlp(p) => p.entropy(obs, &mut self.pol_scratch),
                 _ => 0.0,
-            }
+            };
+            (h, Trigger::Entropy)
         } else {
-            u
+            (x_u, u_trigger)
         };
+        if calibrating {
+            // The calibration window: the L-layer acts, the gate is not consulted.
+            let timings = Timings {
+                policy_us,
+                uncertainty_us,
+                ..Timings::default()
+            };
+            return self.l_layer_only(obs, (u, surprise, signal, trigger), timings);
+        }
         let g: GateStep = self.gate.step(signal, &mut self.rng_gate);
+        let mut action = [0.0f32; MAX_ACTION_DIM];
 
         let mut plan_us = 0.0;
         let mut plan_iterations = 0;
@@ -910,7 +1262,9 @@ impl RscaAgent {
             alpha: g.alpha,
             alpha_raw: g.alpha_raw,
             uncertainty: u,
+            surprise,
             signal,
+            trigger,
             plan_iterations,
             trained: false,
             warming_up: false,
@@ -1073,8 +1427,10 @@ mod tests {
         let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
         let w = vec![0.0, 0.0, -1.0, -0.3, 0.0, 0.0, 1.0, 0.3];
         let pol = LPolicy::Linear(LinearPolicy::new(w, vec![0.0; 2], 4, space.clone()).unwrap());
+        // The warm-up alone (the calibration window has its own tests).
         let cfg = AgentConfig {
             warmup_steps: 50,
+            calibration_steps: 0,
             ..AgentConfig::default()
         };
         let mut a = RscaAgent::new(cfg, 4, space, ens, pol).unwrap();
@@ -1121,8 +1477,10 @@ mod tests {
         };
         let ens = Ensemble::new(4, space.clone(), false, ecfg).unwrap();
         // No training: the same observation keeps the same U, isolating the decay.
+        // The paper's gate input: the weights are Eq. 6's U.
         let mut cfg = AgentConfig {
             online_training: false,
+            gate: GateConfig::paper(),
             ..AgentConfig::default()
         };
         cfg.gate.kind = GateKind::AlwaysFast;
@@ -1184,6 +1542,7 @@ mod tests {
         let cfg = AgentConfig {
             online_training: false,
             warmup_steps: 30,
+            calibration_steps: 0,
             ..AgentConfig::default()
         };
         let mut a = RscaAgent::new(cfg, 4, space, ens, LPolicy::Client).unwrap();

@@ -26,6 +26,7 @@ use thiserror::Error;
 use crate::nn::{self, Adam, AdamConfig, Gradients, Mlp, Scratch, Tape};
 use crate::replay::Replay;
 use crate::spec::ActionSpace;
+use crate::uncertainty::{self, Reference};
 
 /// Where U is measured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -146,6 +147,10 @@ pub enum EnsembleError {
     /// ensemble must be discarded.
     #[error("training stopped before it finished")]
     Cancelled,
+    /// A nominal reference of the wrong shape (one residual variance per Δs dimension, > 0;
+    /// as many samples of each signal as transitions, at least one).
+    #[error("nominal reference does not fit this ensemble")]
+    Reference,
 }
 
 impl EnsembleConfig {
@@ -266,6 +271,15 @@ pub struct EnsembleScratch {
     input: Vec<f32>,
     preds: Vec<f32>,
     nn: Scratch,
+    /// the observed Δs of the last transition, standardised
+    observed: Vec<f32>,
+    /// its residual r_d and the members' variance v_d (see [`crate::uncertainty`])
+    residual: Vec<f64>,
+    spread: Vec<f64>,
+    /// e_d = 1 for an ensemble without a reference
+    unit: Vec<f32>,
+    /// σ² of the Δs targets (raw-space U)
+    raw_var: Vec<f32>,
 }
 
 impl EnsembleScratch {
@@ -273,6 +287,22 @@ impl EnsembleScratch {
     pub fn new() -> Self {
         Self::default()
     }
+
+    /// The residual `r_d` and members' variance `v_d` of the transition row of the last
+    /// [`Ensemble::signals`] call that had one (see [`crate::uncertainty::residual`]).
+    pub fn last_residual(&self, r: &mut [f64], v: &mut [f64]) {
+        r.copy_from_slice(&self.residual[..r.len()]);
+        v.copy_from_slice(&self.spread[..v.len()]);
+    }
+}
+
+/// What one forward pass measured (see [`crate::uncertainty`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Signals {
+    /// D_t, Eq. 6 averaged over the candidates
+    pub disagreement: f64,
+    /// S_t of the transition given, if one was
+    pub surprise: Option<f64>,
 }
 
 /// Training buffers (owned by the ensemble; not part of its state).
@@ -309,6 +339,9 @@ pub struct Ensemble {
     /// derived from the normaliser, so the hot path multiplies instead of dividing.
     inv_in_std: Vec<f32>,
     onehot_std: Vec<f32>,
+    /// [project] The nominal reference measured on the validation split when the fit ended
+    /// ([`crate::uncertainty::Calibrator`]); fixed while the ensemble learns online.
+    reference: Option<Reference>,
     #[serde(skip)]
     train: TrainScratch,
 }
@@ -328,6 +361,7 @@ impl Clone for Ensemble {
             fitted: self.fitted,
             inv_in_std: self.inv_in_std.clone(),
             onehot_std: self.onehot_std.clone(),
+            reference: self.reference.clone(),
             train: TrainScratch::default(),
         }
     }
@@ -345,6 +379,7 @@ impl PartialEq for Ensemble {
             && self.rngs == o.rngs
             && self.online_updates == o.online_updates
             && self.fitted == o.fitted
+            && self.reference == o.reference
     }
 }
 
@@ -395,6 +430,7 @@ impl Ensemble {
             fitted: false,
             inv_in_std: vec![],
             onehot_std: vec![],
+            reference: None,
             train: TrainScratch::default(),
         }
         .with_input_table())
@@ -435,6 +471,27 @@ impl Ensemble {
     /// Whether pre-training ([`Ensemble::fit`]) has run.
     pub fn is_fitted(&self) -> bool {
         self.fitted
+    }
+    /// The nominal reference (set after a fit by [`crate::uncertainty::Calibrator`]).
+    pub fn reference(&self) -> Option<&Reference> {
+        self.reference.as_ref()
+    }
+    /// Sets the nominal reference; it must have one residual variance per Δs dimension.
+    pub fn set_reference(&mut self, reference: Reference) -> Result<(), EnsembleError> {
+        if reference.residual_var.len() != self.obs_dim
+            || reference
+                .residual_var
+                .iter()
+                .any(|e| !(e.is_finite() && *e > 0.0))
+            || reference.disagreement.len() != reference.transitions
+            || reference.surprise.is_empty()
+            || reference.surprise.len() > reference.transitions
+            || reference.transitions == 0
+        {
+            return Err(EnsembleError::Reference);
+        }
+        self.reference = Some(reference);
+        Ok(())
     }
     fn n_in(&self) -> usize {
         self.obs_dim + self.action.encoded_dim()
@@ -610,6 +667,29 @@ impl Ensemble {
         (sum / (rows.len() * n_out).max(1) as f64) as f32
     }
 
+    /// The validation and training rows [`Ensemble::fit`] uses for `n` transitions: one
+    /// shared split (a stream independent of the members'), `val_fraction` of the rows held out.
+    fn split(&self, n: usize) -> Result<(Vec<usize>, Vec<usize>), EnsembleError> {
+        let n_val = ((n as f64) * self.config.val_fraction).round() as usize;
+        if n_val < 1 || n - n_val < 1 {
+            return Err(EnsembleError::TooLittleData {
+                needed: (2.0 / self.config.val_fraction.min(0.5)).ceil() as usize,
+                got: n,
+            });
+        }
+        let mut split_rng = ChaCha8Rng::seed_from_u64(self.config.seed ^ 0x5eed_5911_7000);
+        let mut idx: Vec<usize> = (0..n).collect();
+        idx.shuffle(&mut split_rng);
+        let train = idx.split_off(n_val);
+        Ok((idx, train))
+    }
+
+    /// The rows a fit on `n` transitions holds out for validation (held-out nominal data for
+    /// the calibration reference), in the split's order.
+    pub fn validation_rows(&self, n: usize) -> Result<Vec<usize>, EnsembleError> {
+        Ok(self.split(n)?.0)
+    }
+
     /// Pre-training (App. C.7): fixes the normaliser from `data`, then trains every member with
     /// minibatches until the validation MSE has not improved for `patience` epochs (or
     /// `max_epochs`), keeping each member's best weights.
@@ -627,13 +707,8 @@ impl Ensemble {
     ) -> Result<FitReport, EnsembleError> {
         self.check_replay(data)?;
         let n = data.len();
-        let n_val = ((n as f64) * self.config.val_fraction).round() as usize;
-        if n_val < 1 || n - n_val < 1 {
-            return Err(EnsembleError::TooLittleData {
-                needed: (2.0 / self.config.val_fraction.min(0.5)).ceil() as usize,
-                got: n,
-            });
-        }
+        let (val, train) = self.split(n)?;
+        let n_val = val.len();
         self.gather_raw(data, 0..n);
         let (in_mean, in_std) = mean_std(&self.train.x, self.n_in());
         let (out_mean, out_std) = mean_std(&self.train.y, self.n_out());
@@ -645,12 +720,6 @@ impl Ensemble {
         };
         self.rebuild_input_table();
         self.standardise_train_buffers();
-        // One shared split (a split stream independent of the members'), members' own orders.
-        let mut split_rng = ChaCha8Rng::seed_from_u64(self.config.seed ^ 0x5eed_5911_7000);
-        let mut idx: Vec<usize> = (0..n).collect();
-        idx.shuffle(&mut split_rng);
-        let (val, train) = idx.split_at(n_val);
-        let (val, train) = (val.to_vec(), train.to_vec());
         let mut scratch = Scratch::new();
         let mut report = FitReport {
             epochs: vec![],
@@ -788,11 +857,42 @@ impl Ensemble {
         m: usize,
         scratch: &mut EnsembleScratch,
     ) -> f64 {
+        self.signals(obs, candidates, m, None, scratch).disagreement
+    }
+
+    /// D(s_t) over `m` candidates and, given the transition that just happened `(s_{t−1},
+    /// a_{t−1}, s_t)`, its surprise S_t, from one batched forward pass per member: the
+    /// candidate rows plus one row at (s_{t−1}, a_{t−1}). A row's output does not depend on
+    /// the rows beside it ([`crate::nn`]), so D is the same with or without the extra row.
+    /// Formulas: [`crate::uncertainty`].
+    pub fn signals(
+        &self,
+        obs: &[f32],
+        candidates: &[f32],
+        m: usize,
+        last: Option<(&[f32], &[f32], &[f32])>,
+        scratch: &mut EnsembleScratch,
+    ) -> Signals {
+        self.signals_against(obs, candidates, m, last, None, scratch)
+    }
+
+    /// [`Ensemble::signals`] with the surprise normalised by `residual_var` (e_d, one per Δs
+    /// dimension) instead of this ensemble's reference's (an agent that measured its own).
+    pub fn signals_against(
+        &self,
+        obs: &[f32],
+        candidates: &[f32],
+        m: usize,
+        last: Option<(&[f32], &[f32], &[f32])>,
+        residual_var: Option<&[f32]>,
+        scratch: &mut EnsembleScratch,
+    ) -> Signals {
         let (n_in, n_out, o) = (self.n_in(), self.n_out(), self.obs_dim);
         let ad = self.action.dim();
         let kk = self.members.len();
-        scratch.input.resize(m * n_in, 0.0);
-        scratch.preds.resize(kk * m * n_out, 0.0);
+        let rows = m + usize::from(last.is_some());
+        scratch.input.resize(rows * n_in, 0.0);
+        scratch.preds.resize(kk * rows * n_out, 0.0);
         for i in 0..m {
             let (inp, cand) = (
                 &mut scratch.input[i * n_in..(i + 1) * n_in],
@@ -800,34 +900,58 @@ impl Ensemble {
             );
             self.encode_input(obs, cand, inp);
         }
+        if let Some((prev, action, _)) = last {
+            self.encode_input(prev, action, &mut scratch.input[m * n_in..rows * n_in]);
+        }
         for (k, net) in self.members.iter().enumerate() {
-            let out = &mut scratch.preds[k * m * n_out..(k + 1) * m * n_out];
-            net.forward(&scratch.input, m, &mut scratch.nn, out);
+            let out = &mut scratch.preds[k * rows * n_out..(k + 1) * rows * n_out];
+            net.forward(&scratch.input, rows, &mut scratch.nn, out);
         }
-        let raw = self.config.uncertainty_space == UncertaintySpace::Raw;
-        let mut total = 0.0f64;
-        for i in 0..m {
-            let mut sq = 0.0f64;
-            for d in 0..o {
-                let mut mean = 0.0f64;
-                for k in 0..kk {
-                    mean += scratch.preds[(k * m + i) * n_out + d] as f64;
+        let raw_var = if self.config.uncertainty_space == UncertaintySpace::Raw {
+            scratch.raw_var.clear();
+            let std = &self.norm.out_std[..o];
+            scratch.raw_var.extend(std.iter().map(|s| s * s));
+            Some(&scratch.raw_var[..])
+        } else {
+            None
+        };
+        let disagreement =
+            uncertainty::disagreement(&scratch.preds, kk, rows, m, n_out, o, raw_var);
+        let surprise = last.map(|(prev, _, next)| {
+            scratch.observed.clear();
+            let norm = &self.norm;
+            scratch
+                .observed
+                .extend((0..o).map(|d| (next[d] - prev[d] - norm.out_mean[d]) / norm.out_std[d]));
+            scratch.residual.resize(o, 0.0);
+            scratch.spread.resize(o, 0.0);
+            uncertainty::residual(
+                &scratch.preds,
+                kk,
+                rows,
+                m,
+                n_out,
+                &scratch.observed,
+                &mut scratch.residual,
+                &mut scratch.spread,
+            );
+            let e = match (residual_var, &self.reference) {
+                (Some(e), _) if e.len() == o => e,
+                (_, Some(r)) => &r.residual_var[..],
+                _ => {
+                    if scratch.unit.len() != o {
+                        scratch.unit.clear();
+                        scratch.unit.resize(o, 1.0);
+                    }
+                    &scratch.unit[..]
                 }
-                mean /= kk as f64;
-                let mut var = 0.0f64;
-                for k in 0..kk {
-                    let e = scratch.preds[(k * m + i) * n_out + d] as f64 - mean;
-                    var += e * e;
-                }
-                var /= kk as f64;
-                if raw {
-                    var *= (self.norm.out_std[d] as f64).powi(2);
-                }
-                sq += var * var;
-            }
-            total += sq.sqrt();
+            };
+            uncertainty::surprise(&scratch.residual, &scratch.spread, e)
+        });
+        Signals {
+            disagreement,
+            surprise,
         }
-        total / m.max(1) as f64
     }
 
     /// Advances `n` states in place through member `k`: `s ← s + f_k(s, a)` in raw units

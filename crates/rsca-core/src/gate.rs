@@ -1,7 +1,8 @@
 //! The soft hysteresis gate (paper Eq. 2/3, Alg. 1) and the baselines' gates.
 //!
-//! Each step the gate takes a scalar signal `x_t` (the ensemble uncertainty U(s_t), or the
-//! L-layer's entropy for the entropy-gating baseline) and updates
+//! Each step the gate takes a scalar signal `x_t` (the gate input of [`crate::uncertainty`]:
+//! disagreement U(s_t), surprise or both, calibrated or not; or the L-layer's entropy for the
+//! entropy-gating baseline) and updates
 //!
 //! ```text
 //! α_raw = σ(k · (x_t − τ))
@@ -19,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::spec::Mode;
+use crate::uncertainty::{Calibration, Signal};
 
 /// Which gate decides the mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -41,6 +43,17 @@ pub enum GateKind {
     Frozen,
 }
 
+impl GateKind {
+    /// The gate compares the signal with τ, so that nominal calibration has something to
+    /// calibrate (a session opens its calibration window only for such a gate).
+    pub fn reads_signal(self) -> bool {
+        !matches!(
+            self,
+            GateKind::AlwaysFast | GateKind::AlwaysSlow | GateKind::Random | GateKind::Entropy
+        )
+    }
+}
+
 /// How α_t becomes a mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -61,7 +74,10 @@ pub enum SchmittSignal {
     Uncertainty,
 }
 
-/// Gate parameters; defaults are SPEC.md §1–2 (the paper's).
+/// Gate parameters; defaults are SPEC.md §1–2 (the paper's), except the gate's input and mode
+/// selection, the project's: surprise, nominal calibration at q = 0.999, threshold selection,
+/// chosen by `rsca experiment detection`'s stated rule (`rsca_lab::detection::RULE`; the table
+/// is in docs/REPORT.md). [`GateConfig::paper`] is the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GateConfig {
@@ -73,7 +89,7 @@ pub struct GateConfig {
     pub tau: f64,
     /// Sigmoid slope k > 0; 10.
     pub k: f64,
-    /// Mode selection rule; `sample`.
+    /// Mode selection rule; `threshold` [project] (the paper's: `sample`).
     pub selection: Selection,
     /// A-RSCA shock threshold θ_shock on U̇; ∞ (off), as in the paper's experiments.
     pub theta_shock: f64,
@@ -87,6 +103,15 @@ pub struct GateConfig {
     pub schmitt_signal: SchmittSignal,
     /// Random gating: probability of Slow Mode; 0.5.
     pub random_p: f64,
+    /// [project] The signal the gate reads ([`crate::uncertainty`]); `surprise` (`disagreement`
+    /// is Eq. 6, the paper's).
+    pub signal: Signal,
+    /// [project] How the signal is scaled before it meets τ; `nominal` (`none` is the paper's
+    /// absolute U).
+    pub calibration: Calibration,
+    /// [project] Reference quantile q ∈ (0, 1) of `nominal` calibration: the signal equals τ
+    /// at this quantile of held-out nominal transitions; 0.999.
+    pub quantile: f64,
 }
 
 impl Default for GateConfig {
@@ -96,13 +121,29 @@ impl Default for GateConfig {
             beta: 0.9,
             tau: 0.5,
             k: 10.0,
-            selection: Selection::Sample,
+            selection: Selection::Threshold,
             theta_shock: f64::INFINITY,
             k_adj: 5.0,
             schmitt_on: 0.6,
             schmitt_off: 0.4,
             schmitt_signal: SchmittSignal::Alpha,
             random_p: 0.5,
+            signal: Signal::Surprise,
+            calibration: Calibration::Nominal,
+            quantile: 0.999,
+        }
+    }
+}
+
+impl GateConfig {
+    /// The paper's gate input: Eq. 6's disagreement against the absolute τ, sampled selection
+    /// (q is the default's, unused without calibration).
+    pub fn paper() -> Self {
+        GateConfig {
+            signal: Signal::Disagreement,
+            calibration: Calibration::None,
+            selection: Selection::Sample,
+            ..GateConfig::default()
         }
     }
 }
@@ -130,6 +171,9 @@ pub enum GateError {
     /// random_p must lie in [0, 1].
     #[error("random_p must be in [0, 1], got {0}")]
     RandomP(f64),
+    /// The calibration quantile must lie strictly between 0 and 1.
+    #[error("gate quantile must be in (0, 1), got {0}")]
+    Quantile(f64),
     /// θ_shock must not be NaN; k_adj must be finite and ≥ 0.
     #[error(
         "adaptive beta needs theta_shock not NaN and k_adj >= 0 finite (theta_shock {theta}, k_adj {k_adj})"
@@ -164,6 +208,9 @@ impl GateConfig {
         }
         if !(0.0..=1.0).contains(&self.random_p) {
             return Err(GateError::RandomP(self.random_p));
+        }
+        if !(self.quantile > 0.0 && self.quantile < 1.0) {
+            return Err(GateError::Quantile(self.quantile));
         }
         if self.theta_shock.is_nan() || !(self.k_adj >= 0.0 && self.k_adj.is_finite()) {
             return Err(GateError::Adaptive {
@@ -484,5 +531,18 @@ mod tests {
             }),
             GateError::RandomP(2.0)
         );
+        for q in [0.0, 1.0, -0.5, 1.5] {
+            assert_eq!(
+                bad(GateConfig { quantile: q, ..d() }),
+                GateError::Quantile(q)
+            );
+        }
+        assert!(matches!(
+            bad(GateConfig {
+                quantile: f64::NAN,
+                ..d()
+            }),
+            GateError::Quantile(_)
+        ));
     }
 }

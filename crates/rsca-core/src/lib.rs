@@ -23,5 +23,6 @@ pub mod policy;
 pub mod replay;
 pub mod spec;
 pub mod task;
+pub mod uncertainty;
 
 pub use spec::{ActionSpace, Mode, SpaceError};

@@ -31,8 +31,13 @@ use tracing::warn;
 
 /// First bytes of every checkpoint file.
 pub const MAGIC: [u8; 8] = *b"RSCACKPT";
-/// Layout version of the file (header and payload schema).
-pub const FORMAT_VERSION: u32 = 1;
+/// Layout version of the file (header and payload schema). postcard is not self-describing, so
+/// any change of [`Checkpoint`]'s fields (here or in the rsca-core and rsca-ipc types it holds)
+/// needs a new number: an old file must be refused by its header, not misread. History: 1 first
+/// release; 2 the ensemble's nominal reference (calibration) and the agent's `last_signal`,
+/// `last_surprise`, `transition_ready` and `prev_signal_obs`, and the gate's `signal`,
+/// `calibration` and `quantile` in the spec.
+pub const FORMAT_VERSION: u32 = 2;
 /// Header bytes before the payload.
 pub const HEADER_LEN: usize = 32;
 /// Largest payload a reader accepts (a replay buffer of 1,000,000 transitions fits).

@@ -1,5 +1,12 @@
 //! `rsca.toml`: the daemon's configuration. Every field has a default; CLI flags override the
 //! file; a client's session spec sets per-session values within the limits set here.
+//!
+//! There is deliberately no gate setting (no default signal, calibration or quantile, no list
+//! of allowed signals): every spec carries a complete `GateConfig` (postcard has no "unset"
+//! field), so a daemon-side default could never take effect; which signal suits a simulator
+//! is the client's knowledge; and every signal costs the same forward pass, so a daemon has no
+//! resource to protect by forbidding one. What must hold for any spec (a quantile in (0, 1),
+//! a known signal) is the protocol's rule, checked for every hello.
 
 use std::path::PathBuf;
 

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use rsca_core::agent::{AgentConfig, StepInput};
 use rsca_core::ensemble::EnsembleConfig;
 use rsca_core::policy::{LPolicy, LinearPolicy};
-use rsca_ipc::protocol::{ObsKind, mode_to_u32};
+use rsca_ipc::protocol::{ObsKind, act_flags, mode_to_u32, trigger_to_u32};
 use rsca_ipc::{
     CountersPublisher, ErrorCode, LLayerSpec, Server, ServerOptions, SessionCounters,
     SessionEndpoint, SessionId, SessionSpec, TelemetryPublisher, TelemetryRecord, WaitStrategy,
@@ -261,6 +261,7 @@ pub fn settings_from_spec(
         train_every: spec.train_every.max(1) as usize,
         online_training: spec.inline_training,
         warmup_steps: spec.warmup_steps as usize,
+        calibration_steps: spec.calibration_steps as usize,
         obs_noise: spec.obs_noise,
         ..AgentConfig::default()
     };
@@ -341,6 +342,8 @@ impl Tally {
             age_s: self.started.elapsed().as_secs_f32(),
             closed: u32::from(closed),
             reserved: 0,
+            slow_disagreement: s.slow_disagreement,
+            slow_surprise: s.slow_surprise,
         }
     }
 
@@ -458,6 +461,10 @@ fn serve_session(
                                     latency_us: t_recv.elapsed().as_secs_f32() * 1e6,
                                     difficulty: difficulty.unwrap_or(f32::NAN),
                                     deadline_missed: u32::from(d.deadline_missed),
+                                    surprise: d.surprise,
+                                    signal: d.signal,
+                                    trigger: trigger_to_u32(d.trigger),
+                                    flags: act_flags(&d),
                                 });
                             }
                             r

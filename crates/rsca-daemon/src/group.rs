@@ -13,6 +13,7 @@ use rsca_core::ActionSpace;
 use rsca_core::agent::{TrainingJob, TrainingKind};
 use rsca_core::ensemble::Ensemble;
 use rsca_core::replay::{Replay, TransitionRef};
+use rsca_core::uncertainty::Calibrator;
 
 use crate::SessionError;
 use crate::trainer::{Trainer, WeightsSlot};
@@ -30,6 +31,8 @@ pub struct Group {
     train_every: u64,
     slot: Arc<WeightsSlot>,
     members: AtomicU64,
+    /// measures the nominal reference after the group's fit (its first member's L-layer)
+    calibrator: Calibrator,
 }
 
 impl Group {
@@ -93,12 +96,14 @@ impl Group {
                     data: r.recent_copy(r.len()),
                     base: current,
                     kind: TrainingKind::Fit,
+                    calibrator: Some(self.calibrator.clone()),
                 })
             } else if steps.is_multiple_of(self.train_every) {
                 Some(TrainingJob {
                     data: r.recent_copy(current.config().online_window),
                     base: current,
                     kind: TrainingKind::Online { t: steps },
+                    calibrator: None,
                 })
             } else {
                 None
@@ -127,7 +132,8 @@ impl Groups {
     }
 
     /// Joins (or creates, with `ensemble` as its initial weights) the group `name`. Sessions of
-    /// one group must agree on the observation and action spaces.
+    /// one group must agree on the observation and action spaces. The creating session's
+    /// `calibrator` measures the group's nominal reference when its fit ends.
     #[allow(clippy::too_many_arguments)]
     pub fn join(
         &self,
@@ -136,6 +142,7 @@ impl Groups {
         replay_capacity: usize,
         warmup_steps: usize,
         train_every: usize,
+        calibrator: Calibrator,
     ) -> Result<Arc<Group>, SessionError> {
         let mut map = self
             .by_name
@@ -166,6 +173,7 @@ impl Groups {
             train_every: train_every.max(1) as u64,
             slot: WeightsSlot::new(),
             members: AtomicU64::new(1),
+            calibrator,
         });
         map.insert(name.to_string(), Arc::clone(&g));
         Ok(g)

@@ -18,6 +18,7 @@ use rsca_core::policy::LPolicy;
 use crate::SessionError;
 use crate::group::{Group, Groups};
 use crate::trainer::{Trainer, WeightsSlot};
+use rsca_core::uncertainty::{Calibrator, Trigger};
 
 /// Everything a session is built from (decoded and validated from the client's spec).
 #[derive(Debug, Clone)]
@@ -62,6 +63,10 @@ pub struct SessionStats {
     pub errors: u64,
     /// Slow-Mode decisions
     pub slow: u64,
+    /// Slow-Mode decisions whose gate input the disagreement D set
+    pub slow_disagreement: u64,
+    /// Slow-Mode decisions whose gate input the surprise S set
+    pub slow_surprise: u64,
     /// decisions whose budget cut the plan
     pub deadline_misses: u64,
     /// weight swaps received from the trainer
@@ -106,6 +111,7 @@ impl Session {
                 cfg.replay_capacity,
                 cfg.warmup_steps,
                 cfg.train_every,
+                Calibrator::new(settings.l_layer.clone(), cfg.candidates(), cfg.seed),
             )?),
             None => None,
         };
@@ -223,7 +229,14 @@ impl Session {
         match &out {
             Ok(d) => {
                 self.stats.decisions += 1;
-                self.stats.slow += u64::from(d.mode == rsca_core::Mode::Slow);
+                if d.mode == rsca_core::Mode::Slow {
+                    self.stats.slow += 1;
+                    match d.trigger {
+                        Trigger::Disagreement => self.stats.slow_disagreement += 1,
+                        Trigger::Surprise => self.stats.slow_surprise += 1,
+                        Trigger::None | Trigger::Entropy => {}
+                    }
+                }
                 self.stats.deadline_misses += u64::from(d.deadline_missed);
             }
             Err(_) => self.stats.errors += 1,

@@ -5,7 +5,9 @@ use proptest::prelude::*;
 use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, RscaAgent, StepInput};
 use rsca_core::ensemble::{Ensemble, EnsembleConfig};
+use rsca_core::gate::GateConfig;
 use rsca_core::policy::{LPolicy, LinearPolicy};
+use rsca_core::uncertainty::{Calibration, Scales, Signal};
 use rsca_daemon::checkpoint::{
     Checkpoint, CheckpointError, FORMAT_VERSION, HEADER_LEN, Source, Store, decode, encode,
 };
@@ -14,12 +16,18 @@ use rsca_ipc::SessionSpec;
 /// An agent with `steps` transitions in its buffer (inline training on, so the ensemble is
 /// fitted after 30).
 fn agent(steps: usize) -> RscaAgent {
+    agent_with(steps, GateConfig::default())
+}
+
+/// [`agent`] with this gate.
+fn agent_with(steps: usize, gate: GateConfig) -> RscaAgent {
     let space = ActionSpace::Discrete { n: 2 };
     let w = vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5];
     let config = AgentConfig {
         warmup_steps: 30,
         online_training: true,
         replay_capacity: 500,
+        gate,
         ..AgentConfig::default()
     };
     let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
@@ -70,6 +78,83 @@ fn a_checkpoint_round_trips_bit_for_bit_and_restores_an_equal_agent() {
     assert!(back == c);
     let restored = RscaAgent::restore(back.state).unwrap();
     assert!(restored.snapshot() == c.state);
+}
+
+#[test]
+fn a_round_trip_keeps_the_ensembles_nominal_reference_and_the_calibrated_scales() {
+    let gate = GateConfig {
+        signal: Signal::Combined,
+        calibration: Calibration::Nominal,
+        quantile: 0.9,
+        ..GateConfig::default()
+    };
+    // Past the warm-up fit (30 transitions), which measured the reference.
+    let a = agent_with(45, gate.clone());
+    let reference = a
+        .ensemble()
+        .reference()
+        .cloned()
+        .expect("fitted, so calibrated");
+    assert!(reference.transitions > 0 && !reference.surprise.is_empty());
+    assert_ne!(a.scales(), Scales::ONE);
+    let spec = SessionSpec {
+        gate,
+        ..SessionSpec::default()
+    };
+    let c = Checkpoint::now("calibrated", &spec, a.snapshot());
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    store.save(&c).unwrap();
+    let (back, _) = store.load("calibrated").unwrap();
+    assert_eq!(back.state.ensemble.reference(), Some(&reference));
+    assert_eq!(back.spec.gate, spec.gate);
+    assert_eq!(
+        (back.state.last_signal, back.state.last_surprise),
+        (c.state.last_signal, c.state.last_surprise)
+    );
+    assert_eq!(back.state.prev_signal_obs, c.state.prev_signal_obs);
+    assert_eq!(back.state.transition_ready, c.state.transition_ready);
+    // The restored agent gates with the same scales (derived from the reference, not stored).
+    let restored = RscaAgent::restore(back.state).unwrap();
+    assert_eq!(restored.ensemble().reference(), Some(&reference));
+    assert_eq!(restored.scales(), a.scales());
+}
+
+#[test]
+fn a_file_of_the_previous_format_is_refused_naming_both_versions() {
+    assert_eq!(FORMAT_VERSION, 2);
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    let path = store.path("old");
+    // A well-formed version-1 file: right magic, length and checksum; only the version (and
+    // so the payload schema, which had no nominal reference) is old.
+    let payload = b"a version-1 payload: AgentState without the reference or last_signal";
+    let mut file = Vec::new();
+    file.extend_from_slice(b"RSCACKPT");
+    file.extend_from_slice(&1u32.to_le_bytes());
+    file.extend_from_slice(&0u32.to_le_bytes());
+    file.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    file.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    file.extend_from_slice(&0u32.to_le_bytes());
+    assert_eq!(file.len(), HEADER_LEN);
+    file.extend_from_slice(payload);
+    std::fs::write(&path, &file).unwrap();
+    let err = decode(&file, &path).unwrap_err();
+    assert!(
+        matches!(err, CheckpointError::Version { found: 1, .. }),
+        "{err:?}"
+    );
+    let msg = err.to_string();
+    assert!(
+        msg.contains("format 1") && msg.contains(&format!("reads {FORMAT_VERSION}")),
+        "{msg}"
+    );
+    // Through the store, with no previous file to fall back to: the same typed error, not
+    // "not found" (the file is there; this build cannot read it).
+    match store.load("old") {
+        Err(CheckpointError::Version { found: 1, .. }) => {}
+        other => panic!("{:?}", other.map(|(_, s)| s)),
+    }
 }
 
 #[test]

@@ -17,8 +17,10 @@ fn settings(group: Option<&str>, warmup: usize) -> SessionSettings {
     let space = ActionSpace::Discrete { n: 2 };
     // A hand-made balancing controller: push toward where the pole falls.
     let w = vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5];
+    // The warm-up fit and the swaps; the calibration window has its own test below.
     let agent = AgentConfig {
         warmup_steps: warmup,
+        calibration_steps: 0,
         online_training: false,
         ..AgentConfig::default()
     };
@@ -256,6 +258,7 @@ fn fit_job(epochs: usize) -> rsca_core::agent::TrainingJob {
         base: ens,
         data,
         kind: rsca_core::agent::TrainingKind::Fit,
+        calibrator: None,
     }
 }
 
@@ -325,4 +328,77 @@ fn a_running_fit_stops_when_its_session_goes_or_the_trainer_stops() {
     );
     assert!(!alive.busy());
     assert!(alive.take().is_none());
+}
+
+#[test]
+fn a_spec_s_calibration_window_reaches_the_agent_and_flags_its_decisions() {
+    use rsca_core::task::Task;
+    use rsca_core::uncertainty::{Calibration, Signal};
+    use rsca_daemon::config::DaemonConfig;
+    use rsca_daemon::daemon::settings_from_spec;
+    use rsca_ipc::{LLayerSpec, SessionSpec};
+
+    let mut spec = SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole);
+    spec.l_layer = LLayerSpec::Linear {
+        weights: vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5],
+        bias: vec![0.0; 2],
+    };
+    spec.gate.signal = Signal::Surprise;
+    spec.gate.calibration = Calibration::Nominal;
+    spec.warmup_steps = 60;
+    spec.calibration_steps = 80;
+    // The fit inside the step: the window opens at a known transition.
+    spec.inline_training = true;
+    let settings = settings_from_spec(&spec, &DaemonConfig::default()).unwrap();
+    assert_eq!(settings.agent.calibration_steps, 80);
+    assert_eq!(settings.agent.warmup_steps, 60);
+    let trainer = Trainer::start(1, 4).unwrap();
+    let mut s = Session::new(settings, &Groups::new()).unwrap();
+    let mut env = CartPole::new();
+    let mut obs = [0.0f32; 4];
+    env.reset(Some(3), &mut obs);
+    let reset = |s: &mut Session, obs: &[f32]| {
+        s.handle(
+            Request::Reset {
+                obs,
+                client_action: None,
+            },
+            &trainer,
+        )
+        .unwrap()
+    };
+    let mut d = reset(&mut s, &obs);
+    // (a STEP's decision, warming up, U > 0) of every decision.
+    let mut seen = vec![(false, d.warming_up, d.uncertainty > 0.0)];
+    for _ in 0..300 {
+        let out = env.step(d.action(), &mut obs).unwrap();
+        let input = StepInput {
+            obs: &obs,
+            reward: out.reward as f32,
+            terminated: out.terminated,
+            truncated: out.truncated,
+            difficulty: 9.8,
+            client_action: None,
+        };
+        d = s.handle(Request::Step { input }, &trainer).unwrap();
+        if d.done {
+            env.reset(None, &mut obs);
+            d = reset(&mut s, &obs);
+            seen.push((false, d.warming_up, d.uncertainty > 0.0));
+        } else {
+            seen.push((true, d.warming_up, d.uncertainty > 0.0));
+        }
+    }
+    // Warming up is a prefix: the warm-up (U = 0), then the window (U > 0), then gated.
+    let warm = seen.iter().take_while(|x| x.1).count();
+    assert!(seen[warm..].iter().all(|x| !x.1 && x.2), "{seen:?}");
+    let window: Vec<_> = seen[..warm].iter().filter(|x| x.2).collect();
+    // The window records one transition per STEP decision, 80 of them (RESET decisions inside
+    // it record none and are flagged too).
+    assert_eq!(window.iter().filter(|x| x.0).count(), 80, "{seen:?}");
+    assert!(!s.agent().is_warming_up());
+    // The gate's reference is the window's, not the fit's validation split's.
+    let window_ref = s.agent().reference_in_force().unwrap();
+    assert_eq!(window_ref.transitions, 80);
+    assert_ne!(Some(window_ref), s.agent().ensemble().reference());
 }

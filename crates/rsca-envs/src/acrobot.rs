@@ -5,6 +5,10 @@
 //! `AVAIL_TORQUE[a] = [-1, 0, +1]` without noise (`torque_noise_max = 0`); reward -1 per step,
 //! 0 on the terminating one; termination when `-cos θ1 - cos(θ2 + θ1) > 1`; `gym.make`'s
 //! time limit of 500 steps.
+//!
+//! Knobs ([`Acrobot::KNOBS`]): `links` (the δ of the difficulty level), `link_mass` (both
+//! masses, on top of δ), `torque` (the magnitude of `AVAIL_TORQUE`) and `gravity` (the
+//! `g = 9.8` that gymnasium hard-codes as a local of `_dsdt`, a field here).
 
 use std::f64::consts::PI;
 
@@ -14,9 +18,16 @@ use crate::episode::{
     Episode, ResetRng, check_level, check_state, discrete_index, py_cube, py_square as sq,
     write_obs,
 };
+use crate::knob::{self, KnobInfo};
 use crate::{Env, EnvError, StepOutcome};
 
 const ID: &str = "Acrobot-v1";
+
+// Positions in `Acrobot::KNOBS` (and in the `multipliers` array).
+const LINKS: usize = 0;
+const LINK_MASS: usize = 1;
+const TORQUE: usize = 2;
+const GRAVITY: usize = 3;
 
 /// Acrobot-v1 with gymnasium's exact dynamics. State `[θ1, θ2, θ̇1, θ̇2]` in f64; observation
 /// `[cos θ1, sin θ1, cos θ2, sin θ2, θ̇1, θ̇2]` computed in f64 and cast to f32 (gymnasium's
@@ -28,9 +39,15 @@ const ID: &str = "Acrobot-v1";
 /// with δ³ because a rod's inertia goes as m·l² and both m and l scale by δ (project choice;
 /// gymnasium has no such knob). Two gymnasium facts carry over unchanged: `LINK_LENGTH_2` does
 /// not enter `_dsdt`, and `_terminal` tests `-cos θ1 - cos(θ1 + θ2) > 1` whatever the lengths.
+///
+/// The `link_mass` knob multiplies both masses on top of δ (`LINK_MASS_i = 1.0 · δ · k`), so
+/// `links` and `link_mass` compose; `torque` scales the applied torque `AVAIL_TORQUE[a]`;
+/// `gravity` scales `g`. The velocity bounds `MAX_VEL_1`, `MAX_VEL_2` stay as they are.
 #[derive(Debug, Clone)]
 pub struct Acrobot {
-    level: f64,
+    /// The knobs' multipliers, in `KNOBS` order (`[LINKS]` is the difficulty level δ).
+    multipliers: [f64; 4],
+    gravity: f64,
     link_length_1: f64,
     link_length_2: f64,
     link_mass_1: f64,
@@ -47,23 +64,59 @@ pub struct Acrobot {
 impl Acrobot {
     /// Integration time step, s (gymnasium's `dt`).
     pub const DT: f64 = 0.2;
-    /// Gravity, hard-coded as a local `g = 9.8` in gymnasium's `_dsdt`.
+    /// Nominal gravity, m/s², hard-coded as a local `g = 9.8` in gymnasium's `_dsdt` (the
+    /// `gravity` knob scales it, see [`Acrobot::gravity`]).
     pub const GRAVITY: f64 = 9.8;
     /// Velocity bound of joint 1 (`MAX_VEL_1 = 4 * pi`).
     pub const MAX_VEL_1: f64 = 4.0 * PI;
     /// Velocity bound of joint 2 (`MAX_VEL_2 = 9 * pi`).
     pub const MAX_VEL_2: f64 = 9.0 * PI;
-    /// Torque of each action (`AVAIL_TORQUE`).
+    /// Nominal torque of each action, N·m (`AVAIL_TORQUE`; the `torque` knob scales it).
     pub const AVAIL_TORQUE: [f64; 3] = [-1.0, 0.0, 1.0];
     /// `gym.make("Acrobot-v1")`'s `max_episode_steps`.
     pub const MAX_EPISODE_STEPS: usize = 500;
     /// Nominal δ.
     pub const NOMINAL_LEVEL: f64 = 1.0;
+    /// The knobs, in this order: `links` (δ, the difficulty level), `link_mass`, `torque`,
+    /// `gravity`.
+    pub const KNOBS: &'static [KnobInfo] = &[
+        KnobInfo {
+            name: "links",
+            parameter: "LINK_LENGTH_1, LINK_LENGTH_2, LINK_MASS_1, LINK_MASS_2, \
+                        LINK_COM_POS_1, LINK_COM_POS_2, LINK_MOI",
+            nominal: 1.0,
+            unit: "m",
+            description: "δ, the difficulty level: link lengths, masses and centre-of-mass \
+                          positions ×δ, moment of inertia ×δ³",
+        },
+        KnobInfo {
+            name: "link_mass",
+            parameter: "LINK_MASS_1, LINK_MASS_2",
+            nominal: 1.0,
+            unit: "kg",
+            description: "both link masses, on top of δ (inertia unchanged)",
+        },
+        KnobInfo {
+            name: "torque",
+            parameter: "AVAIL_TORQUE",
+            nominal: 1.0,
+            unit: "N·m",
+            description: "magnitude of the torque actions 0 and 2 apply (−1, +1 nominal)",
+        },
+        KnobInfo {
+            name: "gravity",
+            parameter: "g",
+            nominal: Self::GRAVITY,
+            unit: "m/s²",
+            description: "gravity (a local 9.8 in gymnasium's _dsdt)",
+        },
+    ];
 
     /// The environment `gym.make("Acrobot-v1")` builds, not yet reset.
     pub fn new() -> Self {
         let mut env = Acrobot {
-            level: Self::NOMINAL_LEVEL,
+            multipliers: [1.0; 4],
+            gravity: Self::GRAVITY,
             link_length_1: 1.0,
             link_length_2: 1.0,
             link_mass_1: 1.0,
@@ -76,7 +129,7 @@ impl Acrobot {
             rng: ResetRng::new(),
             space: ActionSpace::Discrete { n: 3 },
         };
-        env.apply_level(Self::NOMINAL_LEVEL);
+        env.apply_links();
         env
     }
 
@@ -86,17 +139,28 @@ impl Acrobot {
         self
     }
 
-    fn apply_level(&mut self, delta: f64) {
-        self.level = delta;
+    /// Sets the `LINK_*` parameters from the `links` (δ) and `link_mass` multipliers. At
+    /// `link_mass` 1 the masses are `1.0 * δ` exactly as before the knob existed.
+    fn apply_links(&mut self) {
+        let delta = self.multipliers[LINKS];
+        let mass = self.multipliers[LINK_MASS];
         self.link_length_1 = 1.0 * delta;
         self.link_length_2 = 1.0 * delta;
-        self.link_mass_1 = 1.0 * delta;
-        self.link_mass_2 = 1.0 * delta;
+        self.link_mass_1 = 1.0 * delta * mass;
+        self.link_mass_2 = 1.0 * delta * mass;
         self.link_com_pos_1 = 0.5 * delta;
         self.link_com_pos_2 = 0.5 * delta;
         self.link_moi = 1.0 * py_cube(delta);
     }
 
+    /// Gravity `g`, m/s² (9.8 × the `gravity` knob).
+    pub fn gravity(&self) -> f64 {
+        self.gravity
+    }
+    /// The torque of `AVAIL_TORQUE`'s +1 action, N·m (1 × the `torque` knob).
+    pub fn torque(&self) -> f64 {
+        Self::AVAIL_TORQUE[2] * self.multipliers[TORQUE]
+    }
     /// `LINK_LENGTH_1`, m.
     pub fn link_length_1(&self) -> f64 {
         self.link_length_1
@@ -140,7 +204,7 @@ impl Acrobot {
         let lc2 = self.link_com_pos_2;
         let i1 = self.link_moi;
         let i2 = self.link_moi;
-        let g = Self::GRAVITY;
+        let g = self.gravity;
         let a = s[4];
         let [theta1, theta2, dtheta1, dtheta2, _] = *s;
         let d1 = m1 * sq(lc1) + m2 * (sq(l1) + sq(lc2) + 2.0 * l1 * lc2 * theta2.cos()) + i1 + i2;
@@ -252,7 +316,7 @@ impl Env for Acrobot {
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
         self.space.check(action)?;
         self.episode.ensure_active(ID)?;
-        let torque = Self::AVAIL_TORQUE[discrete_index(action)];
+        let torque = Self::AVAIL_TORQUE[discrete_index(action)] * self.multipliers[TORQUE];
         let s = self.state;
         let ns = self.rk4([s[0], s[1], s[2], s[3], torque]);
         self.state = [
@@ -285,16 +349,35 @@ impl Env for Acrobot {
     }
 
     /// `level` is δ: lengths, masses and centre-of-mass positions ×δ, inertia ×δ³.
+    /// The `links` knob reads the same δ.
     fn set_difficulty(&mut self, level: f64) -> Result<(), EnvError> {
         let delta = check_level(level, ID)?;
-        self.apply_level(delta);
+        self.multipliers[LINKS] = delta;
+        self.apply_links();
         Ok(())
     }
     fn difficulty(&self) -> f64 {
-        self.level
+        self.multipliers[LINKS]
     }
     fn nominal_difficulty(&self) -> f64 {
         Self::NOMINAL_LEVEL
+    }
+    fn knobs(&self) -> &'static [KnobInfo] {
+        Self::KNOBS
+    }
+    fn set_knob(&mut self, name: &str, multiplier: f64) -> Result<(), EnvError> {
+        let (i, m) = knob::resolve(Self::KNOBS, ID, name, multiplier)?;
+        self.multipliers[i] = m;
+        match i {
+            LINKS | LINK_MASS => self.apply_links(),
+            GRAVITY => self.gravity = Self::GRAVITY * m,
+            // TORQUE: read from `multipliers` in `step`.
+            _ => {}
+        }
+        Ok(())
+    }
+    fn knob(&self, name: &str) -> Result<f64, EnvError> {
+        Ok(self.multipliers[knob::find(Self::KNOBS, ID, name)?])
     }
     fn boxed_clone(&self) -> Box<dyn Env> {
         Box::new(self.clone())

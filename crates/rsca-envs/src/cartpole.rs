@@ -3,28 +3,45 @@
 //! Explicit Euler (`kinematics_integrator = "euler"`) with `tau = 0.02`, force ±10 N,
 //! termination at `|x| > 2.4` or `|θ| > 12°`, reward 1.0 on every step *including* the
 //! terminating one, `gym.make`'s time limit of 500 steps.
+//!
+//! Knobs ([`CartPole::KNOBS`]): `gravity`, `force`, `pole_length`, `pole_mass`, `cart_mass`,
+//! each a multiplier of gymnasium's nominal `gravity`, `force_mag`, `length`, `masspole`,
+//! `masscart`; `total_mass` and `polemass_length` are recomputed after every change, as
+//! gymnasium (which computes them once in `__init__`) would need by hand.
 
 use rsca_core::ActionSpace;
 
 use crate::episode::{Episode, ResetRng, check_level, check_state, discrete_index, write_obs};
+use crate::knob::{self, KnobInfo};
 use crate::{Env, EnvError, StepOutcome};
 
 const ID: &str = "CartPole-v1";
+
+// Positions in `CartPole::KNOBS` (and in the `multipliers` array).
+const GRAVITY: usize = 0;
+const FORCE: usize = 1;
+const POLE_LENGTH: usize = 2;
+const POLE_MASS: usize = 3;
+const CART_MASS: usize = 4;
 
 /// CartPole-v1 with gymnasium's exact dynamics. State `[x, ẋ, θ, θ̇]` in f64 (gymnasium's
 /// `self.state` is a float64 array), observation the same four values cast to f32.
 ///
 /// Difficulty knob (SPEC §6): the level *is* `gravity` in m/s² (nominal 9.8), read on every
-/// step as in gymnasium. The other physical parameters have setters that recompute
-/// `total_mass` and `polemass_length`, which gymnasium computes once in `__init__`.
+/// step as in gymnasium. The other physical parameters have knobs ([`CartPole::KNOBS`]) and
+/// setters that recompute `total_mass` and `polemass_length`, which gymnasium computes once
+/// in `__init__`.
 #[derive(Debug, Clone)]
 pub struct CartPole {
     gravity: f64,
+    force_mag: f64,
     masscart: f64,
     masspole: f64,
     total_mass: f64,
     length: f64,
     polemass_length: f64,
+    /// The knobs' multipliers, in `KNOBS` order.
+    multipliers: [f64; 5],
     state: [f64; 4],
     steps_beyond_terminated: Option<u32>,
     episode: Episode,
@@ -33,7 +50,8 @@ pub struct CartPole {
 }
 
 impl CartPole {
-    /// Magnitude of the push (gymnasium's `force_mag`).
+    /// Nominal magnitude of the push, N (gymnasium's `force_mag`; the `force` knob scales it,
+    /// see [`CartPole::force_mag`]).
     pub const FORCE_MAG: f64 = 10.0;
     /// Seconds between state updates (gymnasium's `tau`).
     pub const TAU: f64 = 0.02;
@@ -44,21 +62,68 @@ impl CartPole {
     pub const THETA_THRESHOLD_RADIANS: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
     /// Nominal gravity, m/s².
     pub const NOMINAL_GRAVITY: f64 = 9.8;
+    /// Nominal cart mass, kg (`masscart`).
+    pub const NOMINAL_MASSCART: f64 = 1.0;
+    /// Nominal pole mass, kg (`masspole`).
+    pub const NOMINAL_MASSPOLE: f64 = 0.1;
+    /// Nominal half pole length, m (`length`).
+    pub const NOMINAL_LENGTH: f64 = 0.5;
+    /// The knobs, in this order: `gravity` (the difficulty level's), `force`, `pole_length`,
+    /// `pole_mass`, `cart_mass`.
+    pub const KNOBS: &'static [KnobInfo] = &[
+        KnobInfo {
+            name: "gravity",
+            parameter: "gravity",
+            nominal: Self::NOMINAL_GRAVITY,
+            unit: "m/s²",
+            description: "gravity; the difficulty level is gravity itself (9.8 × multiplier)",
+        },
+        KnobInfo {
+            name: "force",
+            parameter: "force_mag",
+            nominal: Self::FORCE_MAG,
+            unit: "N",
+            description: "magnitude of the push of either action",
+        },
+        KnobInfo {
+            name: "pole_length",
+            parameter: "length",
+            nominal: Self::NOMINAL_LENGTH,
+            unit: "m",
+            description: "half the pole's length; polemass_length recomputed",
+        },
+        KnobInfo {
+            name: "pole_mass",
+            parameter: "masspole",
+            nominal: Self::NOMINAL_MASSPOLE,
+            unit: "kg",
+            description: "pole mass; total_mass and polemass_length recomputed",
+        },
+        KnobInfo {
+            name: "cart_mass",
+            parameter: "masscart",
+            nominal: Self::NOMINAL_MASSCART,
+            unit: "kg",
+            description: "cart mass; total_mass recomputed",
+        },
+    ];
     /// `gym.make("CartPole-v1")`'s `max_episode_steps`.
     pub const MAX_EPISODE_STEPS: usize = 500;
 
     /// The environment `gym.make("CartPole-v1")` builds, not yet reset.
     pub fn new() -> Self {
-        let masscart = 1.0;
-        let masspole = 0.1;
-        let length = 0.5;
+        let masscart = Self::NOMINAL_MASSCART;
+        let masspole = Self::NOMINAL_MASSPOLE;
+        let length = Self::NOMINAL_LENGTH;
         CartPole {
             gravity: Self::NOMINAL_GRAVITY,
+            force_mag: Self::FORCE_MAG,
             masscart,
             masspole,
             total_mass: masspole + masscart,
             length,
             polemass_length: masspole * length,
+            multipliers: [1.0; 5],
             state: [0.0; 4],
             steps_beyond_terminated: None,
             episode: Episode::new(Self::MAX_EPISODE_STEPS),
@@ -76,6 +141,10 @@ impl CartPole {
     /// Gravity, m/s² (the difficulty level).
     pub fn gravity(&self) -> f64 {
         self.gravity
+    }
+    /// Magnitude of the push, N (`force_mag`: 10 × the `force` knob).
+    pub fn force_mag(&self) -> f64 {
+        self.force_mag
     }
     /// Cart mass, kg.
     pub fn masscart(&self) -> f64 {
@@ -113,24 +182,30 @@ impl CartPole {
         self.polemass_length = self.masspole * self.length;
     }
 
-    /// Sets the cart mass and recomputes `total_mass`; effective from the next step.
+    /// Sets the cart mass and recomputes `total_mass`; effective from the next step. The
+    /// `cart_mass` knob then reads `kg / 1.0`.
     /// Rejects non-finite or non-positive values with [`EnvError::BadDifficulty`].
     pub fn set_masscart(&mut self, kg: f64) -> Result<(), EnvError> {
         self.masscart = check_level(kg, ID)?;
+        self.multipliers[CART_MASS] = kg / Self::NOMINAL_MASSCART;
         self.recompute_derived();
         Ok(())
     }
-    /// Sets the pole mass and recomputes `total_mass` and `polemass_length`.
+    /// Sets the pole mass and recomputes `total_mass` and `polemass_length`. The
+    /// `pole_mass` knob then reads `kg / 0.1`.
     /// Rejects non-finite or non-positive values with [`EnvError::BadDifficulty`].
     pub fn set_masspole(&mut self, kg: f64) -> Result<(), EnvError> {
         self.masspole = check_level(kg, ID)?;
+        self.multipliers[POLE_MASS] = kg / Self::NOMINAL_MASSPOLE;
         self.recompute_derived();
         Ok(())
     }
-    /// Sets the (half) pole length and recomputes `polemass_length`.
+    /// Sets the (half) pole length and recomputes `polemass_length`. The `pole_length` knob
+    /// then reads `m / 0.5`.
     /// Rejects non-finite or non-positive values with [`EnvError::BadDifficulty`].
     pub fn set_length(&mut self, m: f64) -> Result<(), EnvError> {
         self.length = check_level(m, ID)?;
+        self.multipliers[POLE_LENGTH] = m / Self::NOMINAL_LENGTH;
         self.recompute_derived();
         Ok(())
     }
@@ -177,9 +252,9 @@ impl Env for CartPole {
         self.episode.ensure_active(ID)?;
         let [x, x_dot, theta, theta_dot] = self.state;
         let force = if discrete_index(action) == 1 {
-            Self::FORCE_MAG
+            self.force_mag
         } else {
-            -Self::FORCE_MAG
+            -self.force_mag
         };
         let costheta = theta.cos();
         let sintheta = theta.sin();
@@ -235,9 +310,10 @@ impl Env for CartPole {
         Ok(())
     }
 
-    /// `level` is the gravity in m/s².
+    /// `level` is the gravity in m/s²; the `gravity` knob then reads `level / 9.8`.
     fn set_difficulty(&mut self, level: f64) -> Result<(), EnvError> {
         self.gravity = check_level(level, ID)?;
+        self.multipliers[GRAVITY] = level / Self::NOMINAL_GRAVITY;
         Ok(())
     }
     fn difficulty(&self) -> f64 {
@@ -245,6 +321,26 @@ impl Env for CartPole {
     }
     fn nominal_difficulty(&self) -> f64 {
         Self::NOMINAL_GRAVITY
+    }
+    fn knobs(&self) -> &'static [KnobInfo] {
+        Self::KNOBS
+    }
+    fn set_knob(&mut self, name: &str, multiplier: f64) -> Result<(), EnvError> {
+        let (i, m) = knob::resolve(Self::KNOBS, ID, name, multiplier)?;
+        self.multipliers[i] = m;
+        match i {
+            GRAVITY => self.gravity = Self::NOMINAL_GRAVITY * m,
+            FORCE => self.force_mag = Self::FORCE_MAG * m,
+            POLE_LENGTH => self.length = Self::NOMINAL_LENGTH * m,
+            POLE_MASS => self.masspole = Self::NOMINAL_MASSPOLE * m,
+            // CART_MASS, the last one (`resolve` returned a valid position).
+            _ => self.masscart = Self::NOMINAL_MASSCART * m,
+        }
+        self.recompute_derived();
+        Ok(())
+    }
+    fn knob(&self, name: &str) -> Result<f64, EnvError> {
+        Ok(self.multipliers[knob::find(Self::KNOBS, ID, name)?])
     }
     fn boxed_clone(&self) -> Box<dyn Env> {
         Box::new(self.clone())

@@ -16,7 +16,8 @@
 //! Differences from `gym.make`, all deliberate: `step` after the end of an episode returns
 //! [`EnvError::NeedsReset`] (gymnasium warns and goes on); reset draws come from `ChaCha8Rng`,
 //! not NumPy's PCG64 (same distributions, different numbers), and an env never reset with a
-//! seed starts from seed 0 rather than OS entropy; the difficulty level survives `reset`.
+//! seed starts from seed 0 rather than OS entropy; the difficulty level and the knobs survive
+//! `reset`.
 //!
 //! | env | difficulty level | nominal → max |
 //! |---|---|---|
@@ -24,17 +25,48 @@
 //! | [`Acrobot`] | δ on link lengths, masses, COM positions (inertia δ³) | 1 → 2 |
 //! | [`MountainCar`], [`MountainCarContinuous`] | δ on gravity 0.0025 | 1 → 3 |
 //! | [`Pendulum`] | g, m/s² | 10 → 15 |
+//!
+//! ## Knobs
+//!
+//! Besides the difficulty level, every env has named knobs ([`Env::knobs`], [`knob_names`]),
+//! each a multiplier of a nominal physical parameter ([`Env::set_knob`], [`Env::knob`]):
+//! the parameter becomes nominal × multiplier from the next step on, and stays through
+//! `reset`. The first knob of each env is the one the difficulty level moves, and the two
+//! agree (CartPole `set_knob("gravity", m)` ⇔ `set_difficulty(9.8·m)`). Multiplier 1 gives
+//! back gymnasium's dynamics bit for bit.
+//!
+//! | env | knob | multiplies (gymnasium name) | nominal |
+//! |---|---|---|---|
+//! | [`CartPole`] | `gravity` | `gravity` | 9.8 m/s² |
+//! | | `force` | `force_mag` | 10 N |
+//! | | `pole_length` | `length` (half the pole), `polemass_length` recomputed | 0.5 m |
+//! | | `pole_mass` | `masspole`, `total_mass` and `polemass_length` recomputed | 0.1 kg |
+//! | | `cart_mass` | `masscart`, `total_mass` recomputed | 1 kg |
+//! | [`Acrobot`] | `links` | δ: `LINK_LENGTH_*`, `LINK_MASS_*`, `LINK_COM_POS_*` ×δ, `LINK_MOI` ×δ³ | 1 |
+//! | | `link_mass` | `LINK_MASS_1`, `LINK_MASS_2` (on top of δ) | 1 kg |
+//! | | `torque` | `AVAIL_TORQUE` (the applied ±1 N·m) | 1 N·m |
+//! | | `gravity` | `g` (a local `9.8` in gymnasium's `_dsdt`) | 9.8 m/s² |
+//! | [`MountainCar`] | `gravity` | `gravity` (δ) | 0.0025 |
+//! | | `force` | `force` | 0.001 |
+//! | [`MountainCarContinuous`] | `gravity` | the `0.0025` hard-coded in `step` (δ) | 0.0025 |
+//! | | `power` | `power` | 0.0015 |
+//! | [`Pendulum`] | `gravity` | `g` | 10 m/s² |
+//! | | `mass` | `m` | 1 kg |
+//! | | `length` | `l` | 1 m |
+//! | | `torque` | gain on `u` after the ±2 clip (`max_torque` and the action space stay) | 1 |
 #![deny(missing_docs)]
 
 mod acrobot;
 mod cartpole;
 mod episode;
+mod knob;
 mod mountain_car;
 mod mountain_car_continuous;
 mod pendulum;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
+pub use knob::KnobInfo;
 pub use mountain_car::MountainCar;
 pub use mountain_car_continuous::MountainCarContinuous;
 pub use pendulum::{Pendulum, angle_normalize};
@@ -67,6 +99,26 @@ pub enum EnvError {
     /// `step` called before `reset` or after the episode ended.
     #[error("step called on {0} without a reset after the episode ended")]
     NeedsReset(&'static str),
+    /// [`Env::set_knob`] or [`Env::knob`] with a name the environment has no knob for.
+    #[error("unknown knob {name:?} for {env} (known: {known})", known = known.join(", "))]
+    UnknownKnob {
+        /// environment id
+        env: &'static str,
+        /// the name asked for
+        name: String,
+        /// the env's knob names, in [`Env::knobs`] order
+        known: Vec<&'static str>,
+    },
+    /// A knob multiplier that is not finite and positive.
+    #[error("invalid multiplier {multiplier} for knob {name} of {env} (must be finite and > 0)")]
+    BadKnob {
+        /// environment id
+        env: &'static str,
+        /// the knob
+        name: &'static str,
+        /// the rejected multiplier
+        multiplier: f64,
+    },
 }
 
 /// The ids [`make`] accepts (gymnasium's names).
@@ -90,7 +142,8 @@ pub struct StepOutcome {
     pub truncated: bool,
 }
 
-/// A simulator as `gym.make(id)` gives it (the time limit included), plus a difficulty knob.
+/// A simulator as `gym.make(id)` gives it (the time limit included), plus the SPEC §6
+/// difficulty level and named knobs on its physical parameters.
 pub trait Env: Send {
     /// gymnasium id, e.g. `"CartPole-v1"`.
     fn id(&self) -> &'static str;
@@ -115,8 +168,33 @@ pub trait Env: Send {
     fn difficulty(&self) -> f64;
     /// The nominal (pre-training) difficulty level.
     fn nominal_difficulty(&self) -> f64;
+    /// The env's knobs (see [`KnobInfo`]); the first is the one [`Env::set_difficulty`]
+    /// moves. The same table as [`knob_names`] gives for [`Env::id`].
+    fn knobs(&self) -> &'static [KnobInfo];
+    /// Sets the knob `name` (one of [`Env::knobs`]) to `multiplier`: its parameter becomes
+    /// nominal × `multiplier`, effective from the next step, kept through `reset`;
+    /// derived quantities are recomputed. 1 restores the nominal value exactly. An unknown
+    /// name is [`EnvError::UnknownKnob`], a non-finite or non-positive multiplier
+    /// [`EnvError::BadKnob`]; either way nothing changes.
+    fn set_knob(&mut self, name: &str, multiplier: f64) -> Result<(), EnvError>;
+    /// The current multiplier of the knob `name` (1 until changed; for the first knob, the
+    /// difficulty level relative to its nominal), or [`EnvError::UnknownKnob`].
+    fn knob(&self, name: &str) -> Result<f64, EnvError>;
     /// A boxed copy (for planning with the true model in tests).
     fn boxed_clone(&self) -> Box<dyn Env>;
+}
+
+/// The knobs of `id` (gymnasium id or short name), as [`Env::knobs`] lists them, for callers
+/// without an env instance; [`EnvError::UnknownEnv`] for an unknown id.
+pub fn knob_names(id: &str) -> Result<&'static [KnobInfo], EnvError> {
+    match canonical_id(id) {
+        Some("CartPole-v1") => Ok(CartPole::KNOBS),
+        Some("Acrobot-v1") => Ok(Acrobot::KNOBS),
+        Some("MountainCar-v0") => Ok(MountainCar::KNOBS),
+        Some("MountainCarContinuous-v0") => Ok(MountainCarContinuous::KNOBS),
+        Some("Pendulum-v1") => Ok(Pendulum::KNOBS),
+        _ => Err(EnvError::UnknownEnv(id.to_string())),
+    }
 }
 
 /// The lower-case short names [`make`] also accepts, in the order of [`KNOWN_IDS`].

@@ -4,13 +4,20 @@
 //! `v += (a - 1)·force + cos(3p)·(-gravity)`, `v` clipped to ±0.07, `p += v` clipped to
 //! [-1.2, 0.6], velocity reset to 0 against the left wall, termination at `p ≥ 0.5` with
 //! `v ≥ 0`, reward -1 per step, `gym.make`'s time limit of 200 steps.
+//!
+//! Knobs ([`MountainCar::KNOBS`]): `gravity` (the δ of the difficulty level) and `force`,
+//! multipliers of gymnasium's `gravity = 0.0025` and `force = 0.001`.
 
 use rsca_core::ActionSpace;
 
 use crate::episode::{Episode, ResetRng, check_level, check_state, discrete_index, write_obs};
+use crate::knob::{self, KnobInfo};
 use crate::{Env, EnvError, StepOutcome};
 
 const ID: &str = "MountainCar-v0";
+
+// Positions in `MountainCar::KNOBS`.
+const GRAVITY: usize = 0;
 
 /// MountainCar-v0 with gymnasium's exact dynamics. State `[position, velocity]` in f64 (the
 /// values gymnasium keeps are float64 throughout for this env); observation cast to f32.
@@ -21,6 +28,9 @@ const ID: &str = "MountainCar-v0";
 pub struct MountainCar {
     level: f64,
     gravity: f64,
+    /// The `force` knob's multiplier.
+    force_multiplier: f64,
+    force: f64,
     state: [f64; 2],
     episode: Episode,
     rng: ResetRng,
@@ -38,7 +48,8 @@ impl MountainCar {
     pub const GOAL_POSITION: f64 = 0.5;
     /// Minimum velocity at the flag (gymnasium's default `goal_velocity=0`).
     pub const GOAL_VELOCITY: f64 = 0.0;
-    /// Engine force per unit action.
+    /// Nominal engine force per unit action (gymnasium's `force`; the `force` knob scales
+    /// it, see [`MountainCar::force`]).
     pub const FORCE: f64 = 0.001;
     /// gymnasium's `gravity` at δ = 1.
     pub const NOMINAL_GRAVITY: f64 = 0.0025;
@@ -46,12 +57,31 @@ impl MountainCar {
     pub const MAX_EPISODE_STEPS: usize = 200;
     /// Nominal δ.
     pub const NOMINAL_LEVEL: f64 = 1.0;
+    /// The knobs, in this order: `gravity` (δ, the difficulty level), `force`.
+    pub const KNOBS: &'static [KnobInfo] = &[
+        KnobInfo {
+            name: "gravity",
+            parameter: "gravity",
+            nominal: Self::NOMINAL_GRAVITY,
+            unit: "",
+            description: "δ, the difficulty level: the gravity coefficient 0.0025 × δ",
+        },
+        KnobInfo {
+            name: "force",
+            parameter: "force",
+            nominal: Self::FORCE,
+            unit: "",
+            description: "engine force per unit action",
+        },
+    ];
 
     /// The environment `gym.make("MountainCar-v0")` builds, not yet reset.
     pub fn new() -> Self {
         MountainCar {
             level: Self::NOMINAL_LEVEL,
             gravity: Self::NOMINAL_GRAVITY * Self::NOMINAL_LEVEL,
+            force_multiplier: 1.0,
+            force: Self::FORCE,
             state: [0.0; 2],
             episode: Episode::new(Self::MAX_EPISODE_STEPS),
             rng: ResetRng::new(),
@@ -69,9 +99,9 @@ impl MountainCar {
     pub fn gravity(&self) -> f64 {
         self.gravity
     }
-    /// Engine force per unit action (`force`).
+    /// Engine force per unit action (`force`: 0.001 × the `force` knob).
     pub fn force(&self) -> f64 {
-        Self::FORCE
+        self.force
     }
     /// Steps taken since the last reset (`TimeLimit`'s `_elapsed_steps`).
     pub fn elapsed_steps(&self) -> usize {
@@ -116,7 +146,7 @@ impl Env for MountainCar {
         self.episode.ensure_active(ID)?;
         let a = discrete_index(action) as f64;
         let [mut position, mut velocity] = self.state;
-        velocity += (a - 1.0) * Self::FORCE + (3.0 * position).cos() * (-self.gravity);
+        velocity += (a - 1.0) * self.force + (3.0 * position).cos() * (-self.gravity);
         velocity = velocity.clamp(-Self::MAX_SPEED, Self::MAX_SPEED);
         position += velocity;
         position = position.clamp(Self::MIN_POSITION, Self::MAX_POSITION);
@@ -159,6 +189,28 @@ impl Env for MountainCar {
     }
     fn nominal_difficulty(&self) -> f64 {
         Self::NOMINAL_LEVEL
+    }
+    fn knobs(&self) -> &'static [KnobInfo] {
+        Self::KNOBS
+    }
+    /// `gravity` is the difficulty level δ itself ([`Env::set_difficulty`] with the same
+    /// value).
+    fn set_knob(&mut self, name: &str, multiplier: f64) -> Result<(), EnvError> {
+        let (i, m) = knob::resolve(Self::KNOBS, ID, name, multiplier)?;
+        if i == GRAVITY {
+            self.set_difficulty(m)
+        } else {
+            self.force_multiplier = m;
+            self.force = Self::FORCE * m;
+            Ok(())
+        }
+    }
+    fn knob(&self, name: &str) -> Result<f64, EnvError> {
+        if knob::find(Self::KNOBS, ID, name)? == GRAVITY {
+            Ok(self.level)
+        } else {
+            Ok(self.force_multiplier)
+        }
     }
     fn boxed_clone(&self) -> Box<dyn Env> {
         Box::new(self.clone())

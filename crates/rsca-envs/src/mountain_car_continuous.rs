@@ -6,6 +6,11 @@
 //! `p ≥ 0.45` with `v ≥ 0`, reward `100·[terminated] - 0.1·a²` with the *unclipped* action,
 //! `gym.make`'s time limit of 999 steps.
 //!
+//! Knobs ([`MountainCarContinuous::KNOBS`]): `gravity` (the δ of the difficulty level, on
+//! the `0.0025` gymnasium hard-codes) and `power`, a multiplier of gymnasium's `power =
+//! 0.0015`. A scaled `power` enters the float32 arithmetic as gymnasium's attribute would
+//! (rounded to float32 next to a float32 action).
+//!
 //! Precision, mirrored on purpose: gymnasium stores this env's state as a float32 array
 //! after every step (`self.state = np.array([position, velocity], dtype=np.float32)`) while
 //! `reset` leaves a float64 one, and NumPy 2's promotion rules (NEP 50: a Python float next to
@@ -18,9 +23,13 @@
 use rsca_core::ActionSpace;
 
 use crate::episode::{Episode, ResetRng, check_level, check_state, write_obs};
+use crate::knob::{self, KnobInfo};
 use crate::{Env, EnvError, StepOutcome};
 
 const ID: &str = "MountainCarContinuous-v0";
+
+// Positions in `MountainCarContinuous::KNOBS`.
+const GRAVITY: usize = 0;
 
 /// MountainCarContinuous-v0 with gymnasium's exact dynamics. State `[position, velocity]`,
 /// held as f64 values that are float32-representable after the first step (see the module
@@ -34,6 +43,9 @@ const ID: &str = "MountainCarContinuous-v0";
 pub struct MountainCarContinuous {
     level: f64,
     gravity: f64,
+    /// The `power` knob's multiplier.
+    power_multiplier: f64,
+    power: f64,
     state: [f64; 2],
     float32_state: bool,
     episode: Episode,
@@ -56,7 +68,8 @@ impl MountainCarContinuous {
     pub const GOAL_POSITION: f64 = 0.45;
     /// Minimum velocity at the flag (gymnasium's default `goal_velocity=0`).
     pub const GOAL_VELOCITY: f64 = 0.0;
-    /// Engine power per unit action (`power`).
+    /// Nominal engine power per unit action (gymnasium's `power`; the `power` knob scales
+    /// it, see [`MountainCarContinuous::power`]).
     pub const POWER: f64 = 0.0015;
     /// The gravity coefficient gymnasium hard-codes.
     pub const NOMINAL_GRAVITY: f64 = 0.0025;
@@ -64,12 +77,32 @@ impl MountainCarContinuous {
     pub const MAX_EPISODE_STEPS: usize = 999;
     /// Nominal δ.
     pub const NOMINAL_LEVEL: f64 = 1.0;
+    /// The knobs, in this order: `gravity` (δ, the difficulty level), `power`.
+    pub const KNOBS: &'static [KnobInfo] = &[
+        KnobInfo {
+            name: "gravity",
+            parameter: "gravity",
+            nominal: Self::NOMINAL_GRAVITY,
+            unit: "",
+            description: "δ, the difficulty level: the gravity coefficient 0.0025 × δ \
+                          (a literal in gymnasium's step, no attribute)",
+        },
+        KnobInfo {
+            name: "power",
+            parameter: "power",
+            nominal: Self::POWER,
+            unit: "",
+            description: "engine power per unit action",
+        },
+    ];
 
     /// The environment `gym.make("MountainCarContinuous-v0")` builds, not yet reset.
     pub fn new() -> Self {
         MountainCarContinuous {
             level: Self::NOMINAL_LEVEL,
             gravity: Self::NOMINAL_GRAVITY * Self::NOMINAL_LEVEL,
+            power_multiplier: 1.0,
+            power: Self::POWER,
             state: [0.0; 2],
             float32_state: false,
             episode: Episode::new(Self::MAX_EPISODE_STEPS),
@@ -88,9 +121,9 @@ impl MountainCarContinuous {
     pub fn gravity(&self) -> f64 {
         self.gravity
     }
-    /// Engine power per unit action (`power`).
+    /// Engine power per unit action (`power`: 0.0015 × the `power` knob).
     pub fn power(&self) -> f64 {
-        Self::POWER
+        self.power
     }
     /// Whether gymnasium would hold the current state as float32 (true after any step,
     /// false after `reset` or [`Env::set_state`]).
@@ -121,7 +154,7 @@ impl MountainCarContinuous {
     fn advance_f64(&self, a: f32) -> (f64, f64, bool) {
         let [mut position, mut velocity] = self.state;
         let gterm = self.gravity * (3.0 * position).cos();
-        velocity += accel(a, gterm);
+        velocity += accel(a, self.power, gterm);
         velocity = velocity.clamp(-Self::MAX_SPEED, Self::MAX_SPEED);
         position += velocity;
         position = position.clamp(Self::MIN_POSITION, Self::MAX_POSITION);
@@ -138,7 +171,7 @@ impl MountainCarContinuous {
         let mut position = self.state[0] as f32;
         let mut velocity = self.state[1] as f32;
         let gterm = self.gravity * ((3.0f32 * position) as f64).cos();
-        velocity += accel(a, gterm) as f32;
+        velocity += accel(a, self.power, gterm) as f32;
         let max_speed = Self::MAX_SPEED as f32;
         velocity = velocity.clamp(-max_speed, max_speed);
         position += velocity;
@@ -156,13 +189,13 @@ impl MountainCarContinuous {
 /// `force * self.power - gterm`. Unclipped, `force` is the action's NumPy float32, so the
 /// product and the difference are float32; clipped, it is the Python float ±1.0 and the
 /// whole expression is double.
-fn accel(a: f32, gterm: f64) -> f64 {
+fn accel(a: f32, power: f64, gterm: f64) -> f64 {
     if (a as f64) < MountainCarContinuous::MIN_ACTION {
-        MountainCarContinuous::MIN_ACTION * MountainCarContinuous::POWER - gterm
+        MountainCarContinuous::MIN_ACTION * power - gterm
     } else if (a as f64) > MountainCarContinuous::MAX_ACTION {
-        MountainCarContinuous::MAX_ACTION * MountainCarContinuous::POWER - gterm
+        MountainCarContinuous::MAX_ACTION * power - gterm
     } else {
-        (a * MountainCarContinuous::POWER as f32 - gterm as f32) as f64
+        (a * power as f32 - gterm as f32) as f64
     }
 }
 
@@ -247,6 +280,28 @@ impl Env for MountainCarContinuous {
     }
     fn nominal_difficulty(&self) -> f64 {
         Self::NOMINAL_LEVEL
+    }
+    fn knobs(&self) -> &'static [KnobInfo] {
+        Self::KNOBS
+    }
+    /// `gravity` is the difficulty level δ itself ([`Env::set_difficulty`] with the same
+    /// value).
+    fn set_knob(&mut self, name: &str, multiplier: f64) -> Result<(), EnvError> {
+        let (i, m) = knob::resolve(Self::KNOBS, ID, name, multiplier)?;
+        if i == GRAVITY {
+            self.set_difficulty(m)
+        } else {
+            self.power_multiplier = m;
+            self.power = Self::POWER * m;
+            Ok(())
+        }
+    }
+    fn knob(&self, name: &str) -> Result<f64, EnvError> {
+        if knob::find(Self::KNOBS, ID, name)? == GRAVITY {
+            Ok(self.level)
+        } else {
+            Ok(self.power_multiplier)
+        }
     }
     fn boxed_clone(&self) -> Box<dyn Env> {
         Box::new(self.clone())

@@ -4,15 +4,26 @@
 //! the state *before* the step), semi-implicit Euler with `dt = 0.05`:
 //! `θ̇' = clip(θ̇ + (3g/(2l)·sin θ + 3/(m l²)·u)·dt, ±8)`, `θ' = θ + θ̇'·dt` (θ not wrapped).
 //! Never terminates; `gym.make`'s time limit of 200 steps truncates.
+//!
+//! Knobs ([`Pendulum::KNOBS`]): `gravity`, `mass`, `length`, multipliers of gymnasium's `g`,
+//! `m`, `l`, and `torque`, a gain on the applied torque after the ±2 clip (see
+//! [`Pendulum`]).
 
 use std::f64::consts::PI;
 
 use rsca_core::ActionSpace;
 
 use crate::episode::{Episode, ResetRng, check_level, check_state, py_square, write_obs};
+use crate::knob::{self, KnobInfo};
 use crate::{Env, EnvError, StepOutcome};
 
 const ID: &str = "Pendulum-v1";
+
+// Positions in `Pendulum::KNOBS` (and in the `multipliers` array).
+const GRAVITY: usize = 0;
+const MASS: usize = 1;
+const LENGTH: usize = 2;
+const TORQUE: usize = 3;
 
 /// Pendulum-v1 with gymnasium's exact dynamics. State `[θ, θ̇]` in f64; observation
 /// `[cos θ, sin θ, θ̇]` computed in f64 and cast to f32 (gymnasium's `_get_obs`).
@@ -26,11 +37,21 @@ const ID: &str = "Pendulum-v1";
 /// Difficulty knob (SPEC §6): the level *is* `g` in m/s² (nominal 10.0, gymnasium's default;
 /// read every step). The sweep range 10 → 15 is a project choice (see
 /// [`crate::difficulty_range`]).
+///
+/// The `torque` knob is a *gain* `k` on the torque the dynamics receive: the action is still
+/// clipped to ±2 (gymnasium's `max_torque`, the action space `Box(-2, 2)` unchanged), and
+/// then `3/(m l²)·u` becomes `k·3/(m l²)·u`. The cost keeps the commanded `u` (so the reward
+/// function is the same at every gain) and so does [`Pendulum::last_u`]. A gain is the shift
+/// a controller cannot see in its own actions: every action has a different effect. Scaling
+/// `max_torque` instead would act only on the actions beyond the new bound below ×1, and
+/// above ×1 would need a wider action space than `Box(-2, 2)`.
 #[derive(Debug, Clone)]
 pub struct Pendulum {
     g: f64,
     m: f64,
     l: f64,
+    /// The knobs' multipliers, in `KNOBS` order (`[TORQUE]` is the torque gain itself).
+    multipliers: [f64; 4],
     state: [f64; 2],
     last_u: Option<f32>,
     episode: Episode,
@@ -47,6 +68,43 @@ impl Pendulum {
     pub const DT: f64 = 0.05;
     /// gymnasium's default `g`.
     pub const NOMINAL_G: f64 = 10.0;
+    /// Nominal mass `m`, kg.
+    pub const NOMINAL_M: f64 = 1.0;
+    /// Nominal length `l`, m.
+    pub const NOMINAL_L: f64 = 1.0;
+    /// The knobs, in this order: `gravity` (the difficulty level's), `mass`, `length`,
+    /// `torque`.
+    pub const KNOBS: &'static [KnobInfo] = &[
+        KnobInfo {
+            name: "gravity",
+            parameter: "g",
+            nominal: Self::NOMINAL_G,
+            unit: "m/s²",
+            description: "gravity; the difficulty level is g itself (10 × multiplier)",
+        },
+        KnobInfo {
+            name: "mass",
+            parameter: "m",
+            nominal: Self::NOMINAL_M,
+            unit: "kg",
+            description: "pendulum mass (enters the torque term 3/(m l²)·u only)",
+        },
+        KnobInfo {
+            name: "length",
+            parameter: "l",
+            nominal: Self::NOMINAL_L,
+            unit: "m",
+            description: "pendulum length (3g/(2l)·sin θ and 3/(m l²)·u)",
+        },
+        KnobInfo {
+            name: "torque",
+            parameter: "u",
+            nominal: 1.0,
+            unit: "",
+            description: "gain on the applied torque after the ±2 clip; max_torque, the \
+                          action space and the cost's u unchanged",
+        },
+    ];
     /// `gym.make("Pendulum-v1")`'s `max_episode_steps`.
     pub const MAX_EPISODE_STEPS: usize = 200;
 
@@ -54,8 +112,9 @@ impl Pendulum {
     pub fn new() -> Self {
         Pendulum {
             g: Self::NOMINAL_G,
-            m: 1.0,
-            l: 1.0,
+            m: Self::NOMINAL_M,
+            l: Self::NOMINAL_L,
+            multipliers: [1.0; 4],
             state: [0.0; 2],
             last_u: None,
             episode: Episode::new(Self::MAX_EPISODE_STEPS),
@@ -81,6 +140,10 @@ impl Pendulum {
     /// Length `l`, m.
     pub fn l(&self) -> f64 {
         self.l
+    }
+    /// The gain on the applied torque (the `torque` knob, 1 nominal).
+    pub fn torque_gain(&self) -> f64 {
+        self.multipliers[TORQUE]
     }
     /// The clipped torque of the last step (gymnasium's `last_u`); `None` after `reset`.
     pub fn last_u(&self) -> Option<f32> {
@@ -144,7 +207,7 @@ impl Env for Pendulum {
     }
 
     /// Out-of-range torques are clipped to ±2 before use, cost included (gymnasium clips `u`
-    /// first).
+    /// first); the `torque` gain applies after the clip, to the dynamics only.
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
         self.space.check(action)?;
         self.episode.ensure_active(ID)?;
@@ -156,7 +219,8 @@ impl Env for Pendulum {
         // `** 2` on float64 is libm's pow (see `py_square`); on the float32 `u` it is exact.
         let costs =
             py_square(angle_normalize(th)) + 0.1 * py_square(thdot) + (0.001f32 * (u * u)) as f64;
-        let torque_term = ((3.0 / (m * (l * l))) as f32 * u) as f64;
+        // The gain multiplies the float32 term in f64: at gain 1 the term is gymnasium's.
+        let torque_term = ((3.0 / (m * (l * l))) as f32 * u) as f64 * self.multipliers[TORQUE];
         let newthdot = thdot + (3.0 * g / (2.0 * l) * th.sin() + torque_term) * dt;
         let newthdot = newthdot.clamp(-Self::MAX_SPEED, Self::MAX_SPEED);
         let newth = th + newthdot * dt;
@@ -182,9 +246,10 @@ impl Env for Pendulum {
         Ok(())
     }
 
-    /// `level` is `g` in m/s².
+    /// `level` is `g` in m/s²; the `gravity` knob then reads `level / 10`.
     fn set_difficulty(&mut self, level: f64) -> Result<(), EnvError> {
         self.g = check_level(level, ID)?;
+        self.multipliers[GRAVITY] = level / Self::NOMINAL_G;
         Ok(())
     }
     fn difficulty(&self) -> f64 {
@@ -192,6 +257,24 @@ impl Env for Pendulum {
     }
     fn nominal_difficulty(&self) -> f64 {
         Self::NOMINAL_G
+    }
+    fn knobs(&self) -> &'static [KnobInfo] {
+        Self::KNOBS
+    }
+    fn set_knob(&mut self, name: &str, multiplier: f64) -> Result<(), EnvError> {
+        let (i, k) = knob::resolve(Self::KNOBS, ID, name, multiplier)?;
+        self.multipliers[i] = k;
+        match i {
+            GRAVITY => self.g = Self::NOMINAL_G * k,
+            MASS => self.m = Self::NOMINAL_M * k,
+            LENGTH => self.l = Self::NOMINAL_L * k,
+            // TORQUE: read from `multipliers` in `step`.
+            _ => {}
+        }
+        Ok(())
+    }
+    fn knob(&self, name: &str) -> Result<f64, EnvError> {
+        Ok(self.multipliers[knob::find(Self::KNOBS, ID, name)?])
     }
     fn boxed_clone(&self) -> Box<dyn Env> {
         Box::new(self.clone())

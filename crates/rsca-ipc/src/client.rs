@@ -17,14 +17,16 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{AllocationStrategy, PortFactory};
 use rsca_core::agent::Timings;
 use rsca_core::spec::Mode;
+use rsca_core::uncertainty::Trigger;
 use thiserror::Error;
 
 use crate::Ipc;
 use crate::protocol::{
-    ACT_FLAG_TRAINED, ActHeader, ErrorCode, FLAG_HAS_CLIENT_ACTION, FLAG_HAS_DIFFICULTY,
-    FLAG_TERMINATED, FLAG_TRUNCATED, HelloHeader, InstanceNameError, KIND_CLOSE, KIND_RESET,
-    KIND_STEP, MAX_REPLY_ACTION, MAX_SPEC_BYTES, ObsHeader, SESSION_BUFFER, SessionId, Status,
-    act_service_name, hello_service_name, mode_from_u32, obs_service_name, validate_instance,
+    ACT_FLAG_TRAINED, ACT_FLAG_WARMING_UP, ActHeader, ErrorCode, FLAG_HAS_CLIENT_ACTION,
+    FLAG_HAS_DIFFICULTY, FLAG_TERMINATED, FLAG_TRUNCATED, HelloHeader, InstanceNameError,
+    KIND_CLOSE, KIND_RESET, KIND_STEP, MAX_REPLY_ACTION, MAX_SPEC_BYTES, ObsHeader, SESSION_BUFFER,
+    SessionId, Status, act_service_name, hello_service_name, mode_from_u32, obs_service_name,
+    trigger_from_u32, validate_instance,
 };
 use crate::services::{
     ActService, EventService, HelloService, ObsService, create_node, ipc_err, service_name,
@@ -107,14 +109,24 @@ pub struct Reply<'a> {
     pub alpha: f64,
     /// σ(k(x − τ)) of this step.
     pub alpha_raw: f64,
-    /// U(s_t).
+    /// U(s_t), the disagreement D_t.
     pub uncertainty: f64,
+    /// S_t, the surprise of the transition that led here.
+    pub surprise: f64,
+    /// x_t, the gate's input (the session's signal after calibration).
+    pub signal: f64,
+    /// Which signal set x_t.
+    pub trigger: Trigger,
     /// CEM iterations run.
     pub plan_iterations: u32,
     /// The step overran the session's deadline.
     pub deadline_missed: bool,
-    /// An online update ran during this step.
+    /// An online update ran inside this step ([`ACT_FLAG_TRAINED`]).
     pub trained: bool,
+    /// The session is still warming up ([`ACT_FLAG_WARMING_UP`]): collecting its warm-up
+    /// transitions, waiting for its warm-up fit, or in its calibration window; the L-layer
+    /// acted and the gate was not consulted. False from the first gated decision on.
+    pub warming_up: bool,
     /// Where the daemon's time went, µs.
     pub timings: Timings,
     /// The action to apply (empty for DONE).
@@ -135,9 +147,13 @@ impl Reply<'_> {
             alpha: h.alpha,
             alpha_raw: h.alpha_raw,
             uncertainty: h.uncertainty,
+            surprise: h.surprise,
+            signal: h.signal,
+            trigger: trigger_from_u32(h.trigger),
             plan_iterations: h.plan_iterations,
             deadline_missed: h.deadline_missed != 0,
             trained: h.flags & ACT_FLAG_TRAINED != 0,
+            warming_up: h.flags & ACT_FLAG_WARMING_UP != 0,
             timings: Timings {
                 uncertainty_us: h.uncertainty_us,
                 policy_us: h.policy_us,

@@ -9,14 +9,16 @@
 use std::time::Duration;
 
 use rsca_core::ActionSpace;
+use rsca_core::gate::GateError;
 use rsca_core::task::Task;
+use rsca_core::uncertainty::{Calibration, Signal};
 
 use crate::client::{Client, ClientError, ClientOptions, RawHello};
 use crate::protocol::{
     ErrorCode, FLAG_HAS_CLIENT_ACTION, HelloHeader, KIND_CLOSE, KIND_STEP, MAX_SPEC_BYTES,
     PROTOCOL_VERSION, SessionId, Status,
 };
-use crate::spec::{LLayerSpec, SessionSpec, SpecError};
+use crate::spec::{LLayerSpec, Limits, SessionSpec, SpecError};
 use crate::wait::WaitStrategy;
 
 /// What the suite sent, for comparing with the daemon's own counts.
@@ -121,9 +123,41 @@ fn healthy(c: &mut Client, i: usize, after: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// Bad hellos: wrong protocol version, bad magic, undecodable and oversized specs, inconsistent
-/// spaces, out-of-range parameters, a duplicate session id. Each must be REJECTED with its code
-/// while a session opened first keeps stepping; the healthy session is closed at the end.
+/// Where the suite spec's `gate.signal` byte sits in its encoding (the fields before it have
+/// fixed sizes for its shapes; `docs/protocol.md` §6 shows the same layout); `gate.calibration`
+/// follows, then the 8 bytes of `gate.quantile`.
+const SUITE_SIGNAL_AT: usize = 71;
+
+/// Where the suite spec's `calibration_steps` varint (the default window: two bytes) starts:
+/// the first byte at which its encoding differs from the same spec's with one-byte
+/// `calibration_steps = 0`.
+fn calibration_steps_at() -> Result<usize, String> {
+    let a = suite_spec().encode().map_err(|e| e.to_string())?;
+    let mut zero = suite_spec();
+    zero.calibration_steps = 0;
+    let b = zero.encode().map_err(|e| e.to_string())?;
+    let at = a.iter().zip(&b).position(|(x, y)| x != y);
+    let steps = u64::from(suite_spec().calibration_steps);
+    let two_byte_varint = |v: &[u8]| {
+        v.len() == 2 && v[0] & 0x80 != 0 && v[1] & 0x80 == 0 && {
+            u64::from(v[0] & 0x7f) | (u64::from(v[1]) << 7)
+        } == steps
+    };
+    match at {
+        Some(at) if a.len() == b.len() + 1 && a.get(at..at + 2).is_some_and(two_byte_varint) => {
+            Ok(at)
+        }
+        _ => Err(format!(
+            "the suite spec's calibration_steps ({steps}) is not a two-byte varint"
+        )),
+    }
+}
+
+/// Bad hellos: a previous and a future protocol version, bad magic, undecodable specs (garbage,
+/// a gate signal or calibration index past the last variant) and oversized ones, inconsistent
+/// spaces, out-of-range parameters (β, the calibration quantile, a calibration window past the
+/// limit, the horizon), a duplicate session id. Each must be REJECTED with its code while a session opened first keeps
+/// stepping; the healthy session is closed at the end.
 pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport, String> {
     let mut rep = ConformanceReport::default();
     let o = opts(timeout);
@@ -131,6 +165,13 @@ pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport
     rep.accepted += 1;
     good.reset(&[0.0; 4], None).map_err(|e| e.to_string())?;
     let bytes = suite_spec().encode().map_err(|e| e.to_string())?;
+    let mut probe = suite_spec();
+    probe.gate.signal = Signal::Combined;
+    probe.gate.calibration = Calibration::Nominal;
+    let probe = probe.encode().map_err(|e| e.to_string())?;
+    if probe.get(SUITE_SIGNAL_AT..SUITE_SIGNAL_AT + 2) != Some(&[2, 1][..]) {
+        return Err("the suite spec's layout moved: update SUITE_SIGNAL_AT".into());
+    }
     let mut reject = |what: &str, h: HelloHeader, b: Vec<u8>, code, needle: &str| {
         expect_rejected(
             what,
@@ -152,6 +193,26 @@ pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport
         ErrorCode::WrongProtocolVersion,
         &wrong,
     )?;
+    // What a client of the previous version sends: its version, and its spec encoding, which
+    // had no gate signal, calibration or quantile (protocol 2 ended the gate at random_p) and
+    // no calibration_steps (after warmup_steps).
+    let mut h = fresh()?;
+    h.protocol_version = PROTOCOL_VERSION - 1;
+    let mut old = bytes.clone();
+    let steps_at = calibration_steps_at()?;
+    old.drain(steps_at..steps_at + 2);
+    old.drain(SUITE_SIGNAL_AT..SUITE_SIGNAL_AT + 10);
+    let wrong = format!(
+        "protocol version {}, this daemon speaks {PROTOCOL_VERSION}",
+        PROTOCOL_VERSION - 1
+    );
+    reject(
+        "the previous protocol version",
+        h,
+        old,
+        ErrorCode::WrongProtocolVersion,
+        &wrong,
+    )?;
     healthy(&mut good, 1, "a wrong protocol version")?;
 
     let mut h = fresh()?;
@@ -167,6 +228,16 @@ pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport
         ErrorCode::SpecUndecodable,
         "",
     )?;
+    // A signal or calibration the daemon does not know can only be an index past the last
+    // variant (postcard carries no names): undecodable, not a default.
+    for (what, at, index) in [
+        ("gate signal index 3", SUITE_SIGNAL_AT, 3u8),
+        ("gate calibration index 2", SUITE_SIGNAL_AT + 1, 2u8),
+    ] {
+        let mut b = bytes.clone();
+        b[at] = index;
+        reject(what, fresh()?, b, ErrorCode::SpecUndecodable, "undecodable")?;
+    }
     healthy(&mut good, 3, "an undecodable spec")?;
 
     reject(
@@ -205,6 +276,29 @@ pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport
     bad.gate.beta = 1.5;
     let b = bad.encode().map_err(|e| e.to_string())?;
     reject("beta 1.5", fresh()?, b, ErrorCode::SpecInvalid, "beta")?;
+    for q in [1.0, f64::NAN] {
+        let mut bad = suite_spec();
+        bad.gate.quantile = q;
+        let b = bad.encode().map_err(|e| e.to_string())?;
+        reject(
+            &format!("gate quantile {q}"),
+            fresh()?,
+            b,
+            ErrorCode::SpecInvalid,
+            "quantile",
+        )?;
+    }
+    // A calibration window past the limit: refused before any memory is reserved for it.
+    let mut bad = suite_spec();
+    bad.calibration_steps = Limits::default().max_calibration_steps + 1;
+    let b = bad.encode().map_err(|e| e.to_string())?;
+    reject(
+        "calibration_steps past the limit",
+        fresh()?,
+        b,
+        ErrorCode::SpecInvalid,
+        "calibration_steps",
+    )?;
     let mut bad = suite_spec();
     bad.planner.horizon = 100_000;
     let b = bad.encode().map_err(|e| e.to_string())?;
@@ -219,6 +313,16 @@ pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport
         other => {
             return Err(format!(
                 "k = -1 through connect: expected a local SpecError, got {other:?}"
+            ));
+        }
+    }
+    let mut bad = suite_spec();
+    bad.gate.quantile = 0.0;
+    match Client::connect(instance, &bad, o) {
+        Err(ClientError::Spec(SpecError::Gate(GateError::Quantile(0.0)))) => {}
+        other => {
+            return Err(format!(
+                "quantile 0 through connect: expected a local SpecError, got {other:?}"
             ));
         }
     }

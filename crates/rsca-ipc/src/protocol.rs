@@ -11,13 +11,17 @@ use core::str::FromStr;
 use iceoryx2::prelude::ZeroCopySend;
 use rsca_core::agent::{Decision, MAX_ACTION_DIM};
 use rsca_core::spec::Mode;
+use rsca_core::uncertainty::Trigger;
 use thiserror::Error;
 
 use crate::spec::{LLayerSpec, SessionSpec};
 
 /// Version of this protocol; a hello with another version is rejected with
-/// [`ErrorCode::WrongProtocolVersion`].
-pub const PROTOCOL_VERSION: u32 = 2;
+/// [`ErrorCode::WrongProtocolVersion`]. History: 1 first release; 2 `SessionSpec::resume`;
+/// 3 the gate's `signal`, `calibration` and `quantile` in the spec, surprise, gate input and
+/// trigger in [`ActHeader`], [`TelemetryRecord`] (v2) and per-trigger Slow-Mode counts in
+/// [`SessionCounters`] (v2).
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
@@ -25,8 +29,10 @@ pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
 /// Largest encoded [`SessionSpec`] a hello may carry, in bytes.
 pub const MAX_SPEC_BYTES: usize = 8192;
 
-/// Length of [`ActHeader::message`], in bytes.
-pub const MESSAGE_LEN: usize = 96;
+/// Length of [`ActHeader::message`], in bytes (96 up to protocol version 2: the last 16 bytes
+/// now carry [`ActHeader::surprise`] and [`ActHeader::signal`], which are 0 in a REJECTED, so
+/// a version-2 client still reads a NUL-terminated message there).
+pub const MESSAGE_LEN: usize = 80;
 
 /// Instance name used when none is given.
 pub const DEFAULT_INSTANCE: &str = "default";
@@ -292,8 +298,29 @@ pub const FLAG_HAS_DIFFICULTY: u32 = 8;
 pub const KNOWN_OBS_FLAGS: u32 =
     FLAG_TERMINATED | FLAG_TRUNCATED | FLAG_HAS_CLIENT_ACTION | FLAG_HAS_DIFFICULTY;
 
-/// [`ActHeader::flags`]: an online ensemble update ran during this step.
+/// [`ActHeader::flags`] / [`TelemetryRecord::flags`]: an online ensemble update (or the
+/// warm-up fit) ran inside this step (sessions with `inline_training`; the daemon's trainer
+/// threads train outside the step).
 pub const ACT_FLAG_TRAINED: u32 = 1;
+/// [`ActHeader::flags`] / [`TelemetryRecord::flags`]: the session is still warming up, i.e.
+/// collecting its warm-up transitions, waiting for its warm-up fit, or in its calibration
+/// window (`SessionSpec::calibration_steps`): the L-layer acted and the gate was not
+/// consulted. Clear from the first gated decision on.
+pub const ACT_FLAG_WARMING_UP: u32 = 2;
+/// Every defined [`ActHeader::flags`] bit.
+pub const KNOWN_ACT_FLAGS: u32 = ACT_FLAG_TRAINED | ACT_FLAG_WARMING_UP;
+
+/// The [`ActHeader::flags`] of a decision.
+pub fn act_flags(d: &Decision) -> u32 {
+    let mut f = 0;
+    if d.trained {
+        f |= ACT_FLAG_TRAINED;
+    }
+    if d.warming_up {
+        f |= ACT_FLAG_WARMING_UP;
+    }
+    f
+}
 
 /// [`ActHeader::mode`] / [`TelemetryRecord::mode`]: the L-layer acted (Fast Mode).
 pub const MODE_FAST: u32 = 0;
@@ -315,6 +342,26 @@ pub fn mode_from_u32(v: u32) -> Mode {
     } else {
         Mode::Fast
     }
+}
+
+/// [`ActHeader::trigger`] / [`TelemetryRecord::trigger`]: no signal was measured (warm-up).
+pub const TRIGGER_NONE: u32 = 0;
+/// [`ActHeader::trigger`] / [`TelemetryRecord::trigger`]: the disagreement D set the gate input.
+pub const TRIGGER_DISAGREEMENT: u32 = 1;
+/// [`ActHeader::trigger`] / [`TelemetryRecord::trigger`]: the surprise S set the gate input.
+pub const TRIGGER_SURPRISE: u32 = 2;
+/// [`ActHeader::trigger`] / [`TelemetryRecord::trigger`]: the L-layer's entropy (entropy
+/// gating; a session spec cannot ask for it, but the code is reserved with rsca-core's).
+pub const TRIGGER_ENTROPY: u32 = 3;
+
+/// Encodes a trigger as it travels (rsca-core's [`Trigger::code`], widened).
+pub fn trigger_to_u32(t: Trigger) -> u32 {
+    u32::from(t.code())
+}
+
+/// Decodes a travelling trigger; a code this build does not know is [`Trigger::None`].
+pub fn trigger_from_u32(v: u32) -> Trigger {
+    u8::try_from(v).map_or(Trigger::None, Trigger::from_code)
 }
 
 /// [`ActHeader::status`]: what a reply is.
@@ -420,6 +467,12 @@ pub struct ObsHeader {
 }
 
 /// User header of an `act` sample (payload: the action, `[f32]`). 176 bytes, align 8.
+///
+/// Its iceoryx2 type name and size, and the offsets of `seq`, `status`, `error_code` and
+/// `message`, are the same in every protocol version: the `act` service is created by the
+/// client, and a daemon must be able to open it to answer a hello of *another* version with a
+/// readable REJECTED (WRONG_PROTOCOL_VERSION). The fields in between are guarded by the
+/// hello's protocol version: no DECISION is ever exchanged across versions.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("rsca_act_header_v1")]
 #[repr(C)]
@@ -436,7 +489,7 @@ pub struct ActHeader {
     pub plan_iterations: u32,
     /// 1 if the step overran the session's deadline, else 0.
     pub deadline_missed: u32,
-    /// Bits of [`ACT_FLAG_TRAINED`].
+    /// Bits of [`ACT_FLAG_TRAINED`] and [`ACT_FLAG_WARMING_UP`] (DECISION/DONE; 0 otherwise).
     pub flags: u32,
     /// α_t after this step.
     pub alpha: f64,
@@ -454,10 +507,16 @@ pub struct ActHeader {
     pub train_us: f32,
     /// Whole step inside the daemon, µs.
     pub total_us: f32,
-    /// Zero.
-    pub reserved: u32,
+    /// Which signal set the gate input: [`TRIGGER_NONE`], [`TRIGGER_DISAGREEMENT`],
+    /// [`TRIGGER_SURPRISE`] or [`TRIGGER_ENTROPY`] (DECISION/DONE; 0 otherwise).
+    pub trigger: u32,
     /// REJECTED/ERROR: UTF-8 explanation, NUL-padded (may be empty).
     pub message: [u8; MESSAGE_LEN],
+    /// S_t, the surprise of the transition that led to this step (rsca-core's
+    /// `uncertainty` module); 0 before the first fit.
+    pub surprise: f64,
+    /// x_t, the gate's input: the session's signal after calibration.
+    pub signal: f64,
 }
 
 impl Default for ActHeader {
@@ -478,8 +537,10 @@ impl Default for ActHeader {
             plan_us: 0.0,
             train_us: 0.0,
             total_us: 0.0,
-            reserved: 0,
+            trigger: TRIGGER_NONE,
             message: [0; MESSAGE_LEN],
+            surprise: 0.0,
+            signal: 0.0,
         }
     }
 }
@@ -523,9 +584,13 @@ pub fn decode_message(bytes: &[u8; MESSAGE_LEN]) -> String {
     String::from_utf8_lossy(&bytes[..end]).into_owned()
 }
 
-/// One step of one session as the daemon reports it on `telemetry`. 56 bytes, align 8.
+/// One step of one session as the daemon reports it on `telemetry`. 80 bytes, align 8.
+///
+/// Version 2 (protocol 3) appended `surprise`, `signal`, `trigger` and `flags`; the type name
+/// carries the version, so a monitor built for version 1 cannot open the service and misread
+/// records.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rsca_telemetry_v1")]
+#[type_name("rsca_telemetry_v2")]
 #[repr(C)]
 pub struct TelemetryRecord {
     /// [`SessionId::hi`].
@@ -546,6 +611,14 @@ pub struct TelemetryRecord {
     pub difficulty: f32,
     /// 1 if the step overran the session's deadline, else 0.
     pub deadline_missed: u32,
+    /// S_t, the surprise of the transition that led here.
+    pub surprise: f64,
+    /// x_t, the gate's input (the session's signal after calibration).
+    pub signal: f64,
+    /// Which signal set x_t ([`TRIGGER_NONE`] … [`TRIGGER_ENTROPY`]).
+    pub trigger: u32,
+    /// The reply's [`ActHeader::flags`]: [`ACT_FLAG_TRAINED`], [`ACT_FLAG_WARMING_UP`].
+    pub flags: u32,
 }
 
 impl TelemetryRecord {
@@ -560,9 +633,12 @@ impl TelemetryRecord {
 
 /// A session's running totals as the daemon reports them on `counters`: published every
 /// counters period (1 s by default) while the session lives and once more, with `closed = 1`,
-/// when it ends. 88 bytes, align 8.
+/// when it ends. 104 bytes, align 8.
+///
+/// Version 2 (protocol 3) appended the Slow-Mode decisions per trigger; the type name carries
+/// the version.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rsca_counters_v1")]
+#[type_name("rsca_counters_v2")]
 #[repr(C)]
 pub struct SessionCounters {
     /// [`SessionId::hi`].
@@ -593,6 +669,10 @@ pub struct SessionCounters {
     pub closed: u32,
     /// Always 0.
     pub reserved: u32,
+    /// Slow-Mode decisions whose gate input the disagreement D set.
+    pub slow_disagreement: u64,
+    /// Slow-Mode decisions whose gate input the surprise S set.
+    pub slow_surprise: u64,
 }
 
 impl SessionCounters {
@@ -766,7 +846,7 @@ pub fn decision_header(seq: u64, d: &Decision, deadline_missed: bool) -> ActHead
         mode: mode_to_u32(d.mode),
         plan_iterations: d.plan_iterations,
         deadline_missed: u32::from(deadline_missed),
-        flags: if d.trained { ACT_FLAG_TRAINED } else { 0 },
+        flags: act_flags(d),
         alpha: d.alpha,
         alpha_raw: d.alpha_raw,
         uncertainty: d.uncertainty,
@@ -775,8 +855,10 @@ pub fn decision_header(seq: u64, d: &Decision, deadline_missed: bool) -> ActHead
         plan_us: d.timings.plan_us,
         train_us: d.timings.train_us,
         total_us: d.timings.total_us,
-        reserved: 0,
+        trigger: trigger_to_u32(d.trigger),
         message: [0; MESSAGE_LEN],
+        surprise: d.surprise,
+        signal: d.signal,
     }
 }
 
@@ -799,15 +881,56 @@ mod tests {
         assert_eq!(offset_of!(ActHeader, alpha), 32);
         assert_eq!(offset_of!(ActHeader, policy_us), 56);
         assert_eq!(offset_of!(ActHeader, total_us), 72);
+        assert_eq!(offset_of!(ActHeader, trigger), 76);
+        // The frozen prefix every version's client reads a REJECTED with.
+        assert_eq!(offset_of!(ActHeader, error_code), 12);
         assert_eq!(offset_of!(ActHeader, message), 80);
-        assert_eq!(size_of::<TelemetryRecord>(), 56);
+        assert_eq!(offset_of!(ActHeader, surprise), 160);
+        assert_eq!(offset_of!(ActHeader, signal), 168);
+        assert_eq!(size_of::<TelemetryRecord>(), 80);
         assert_eq!(offset_of!(TelemetryRecord, mode), 40);
         assert_eq!(offset_of!(TelemetryRecord, deadline_missed), 52);
-        assert_eq!(size_of::<SessionCounters>(), 88);
+        assert_eq!(offset_of!(TelemetryRecord, surprise), 56);
+        assert_eq!(offset_of!(TelemetryRecord, signal), 64);
+        assert_eq!(offset_of!(TelemetryRecord, trigger), 72);
+        assert_eq!(size_of::<SessionCounters>(), 104);
         assert_eq!(align_of::<SessionCounters>(), 8);
         assert_eq!(offset_of!(SessionCounters, latency_p50_us), 64);
         assert_eq!(offset_of!(SessionCounters, closed), 80);
+        assert_eq!(offset_of!(SessionCounters, slow_disagreement), 88);
+        assert_eq!(offset_of!(SessionCounters, slow_surprise), 96);
         assert_eq!(HELLO_MAGIC, 0x4f4c_4548_4143_5352);
+    }
+
+    #[test]
+    fn a_decision_s_flags_say_whether_the_session_warms_up() {
+        use rsca_core::ActionSpace;
+        use rsca_core::agent::{AgentConfig, RscaAgent};
+        use rsca_core::ensemble::{Ensemble, EnsembleConfig};
+        use rsca_core::policy::{LPolicy, LinearPolicy};
+        let space = ActionSpace::Discrete { n: 2 };
+        let agent = |warmup_steps| {
+            let e = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
+            let l = LinearPolicy::new(vec![0.0; 8], vec![0.0; 2], 4, space.clone()).unwrap();
+            let cfg = AgentConfig {
+                warmup_steps,
+                ..AgentConfig::default()
+            };
+            RscaAgent::new(cfg, 4, space.clone(), e, LPolicy::Linear(l)).unwrap()
+        };
+        // Its warm-up fit pending: the L-layer acts, WARMING_UP is set.
+        let d = agent(100).reset(&[0.0; 4], None).unwrap();
+        assert!(d.warming_up && !d.trained);
+        let h = decision_header(7, &d, false);
+        assert_eq!(h.flags, ACT_FLAG_WARMING_UP);
+        assert_eq!(h.flags & !KNOWN_ACT_FLAGS, 0);
+        // An agent with nothing to warm up: a gated decision, no flag.
+        let d = agent(0).reset(&[0.0; 4], None).unwrap();
+        assert!(!d.warming_up);
+        assert_eq!(decision_header(7, &d, false).flags, 0);
+        assert_eq!(act_flags(&d), 0);
+        // The two bits are distinct, and TRAINED keeps bit 0.
+        assert_eq!((ACT_FLAG_TRAINED, ACT_FLAG_WARMING_UP), (1, 2));
     }
 
     #[test]
@@ -856,7 +979,7 @@ mod tests {
         let long = "é".repeat(60); // 120 bytes
         let m = encode_message(&long);
         let back = decode_message(&m);
-        assert_eq!(back.len(), 96);
+        assert_eq!(back.len(), MESSAGE_LEN);
         assert!(back.chars().all(|c| c == 'é'));
         assert_eq!(decode_message(&encode_message("hi")), "hi");
     }

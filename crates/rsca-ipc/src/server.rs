@@ -520,7 +520,8 @@ impl Server {
         })
     }
 
-    /// Refuses a pending hello with REJECTED (`message` is cut to 96 bytes).
+    /// Refuses a pending hello with REJECTED (`message` is cut to
+    /// [`MESSAGE_LEN`](crate::protocol::MESSAGE_LEN) = 80 bytes, at a character boundary).
     pub fn reject(
         &mut self,
         id: SessionId,
@@ -835,7 +836,8 @@ impl SessionEndpoint {
         self.answer(header, action)
     }
 
-    /// Answers the pending message with ERROR (`message` is cut to 96 bytes).
+    /// Answers the pending message with ERROR (`message` is cut to
+    /// [`MESSAGE_LEN`](crate::protocol::MESSAGE_LEN) = 80 bytes, at a character boundary).
     pub fn reply_error(&mut self, code: ErrorCode, message: &str) -> Result<(), ServerError> {
         let mut h = ActHeader::status(0, Status::Error, Some(code));
         h.set_message(message);

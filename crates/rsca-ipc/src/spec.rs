@@ -10,6 +10,7 @@ use rsca_core::gate::{GateConfig, GateError, GateKind};
 use rsca_core::planner::{CemConfig, PlannerError};
 use rsca_core::spec::SpaceError;
 use rsca_core::task::{Task, TaskMismatch};
+use rsca_core::uncertainty::Calibration;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -56,6 +57,13 @@ pub struct SessionSpec {
     pub deadline_us: Option<u32>,
     /// Transitions collected before the session's ensemble is first fitted; 1000.
     pub warmup_steps: u32,
+    /// With `gate.calibration = "nominal"`: decisions after the warm-up fit in which the
+    /// L-layer keeps acting while the gate's signals are recorded; the nominal reference is
+    /// then measured on them (rsca-core's `AgentConfig::calibration_steps`: the states the gate
+    /// will see, the model as it learns online), and only then does the gate start. 0: the
+    /// reference of the fit's validation split, at once. Ignored under `calibration = "none"`;
+    /// 1000.
+    pub calibration_steps: u32,
     /// Online ensemble update every this many steps; 10.
     pub train_every: u32,
     /// Replay buffer capacity; 10,000.
@@ -92,6 +100,7 @@ impl SessionSpec {
             model_group: None,
             deadline_us: None,
             warmup_steps: 1000,
+            calibration_steps: 5000,
             train_every: 10,
             replay_capacity: 10_000,
             obs_noise: 0.0,
@@ -198,6 +207,11 @@ impl SessionSpec {
             u64::from(self.warmup_steps),
             u64::from(limits.max_warmup_steps),
         )?;
+        limit(
+            "calibration_steps",
+            u64::from(self.calibration_steps),
+            u64::from(limits.max_calibration_steps),
+        )?;
         let ad = self.action.dim() as u64;
         let replay = u64::from(self.replay_capacity) * (2 * obs_dim as u64 + ad + 4);
         let planner = (self.planner.samples as u64)
@@ -205,7 +219,9 @@ impl SessionSpec {
             .saturating_mul(obs_dim as u64 + ad);
         limit(
             "session memory (floats)",
-            replay.saturating_add(planner),
+            replay
+                .saturating_add(planner)
+                .saturating_add(self.calibration_floats()),
             limits.max_session_floats,
         )?;
         if !(self.obs_noise.is_finite() && self.obs_noise >= 0.0) {
@@ -215,6 +231,19 @@ impl SessionSpec {
             });
         }
         Ok(())
+    }
+
+    /// Floats the agent reserves for its calibration window when it is built: per recorded
+    /// transition its disagreement (an `f32`) and, per observation dimension, its residual
+    /// and the members' variance (two `f64`, two floats each). Only a session that opens a
+    /// window reserves it: nominal calibration and a warm-up fit of its own (`warmup_steps`
+    /// > 0, which a daemon requires anyway).
+    pub fn calibration_floats(&self) -> u64 {
+        let opens_window = self.gate.calibration == Calibration::Nominal && self.warmup_steps > 0;
+        if !opens_window {
+            return 0;
+        }
+        u64::from(self.calibration_steps).saturating_mul(1 + 4 * u64::from(self.obs_dim))
     }
 
     /// The postcard encoding, at most [`MAX_SPEC_BYTES`] long.
@@ -258,6 +287,8 @@ pub struct Limits {
     pub max_replay_capacity: u32,
     /// Largest `warmup_steps`; 1,000,000.
     pub max_warmup_steps: u32,
+    /// Largest `calibration_steps`; 1,000,000.
+    pub max_calibration_steps: u32,
     /// Largest `deadline_us`; 10 s.
     pub max_deadline_us: u32,
     /// Largest CEM sample count N; 4096.
@@ -266,9 +297,10 @@ pub struct Limits {
     pub max_cem_iterations: u64,
     /// Largest CEM horizon H; 256.
     pub max_cem_horizon: u64,
-    /// Largest memory of one session's replay buffer plus planner buffers, in floats
-    /// (replay: capacity × (2·obs_dim + action_dim + 4); planner: N × H × (obs_dim + action
-    /// dimension)); 2^26 (256 MiB). The per-field maxima alone would allow gigabytes.
+    /// Largest memory of one session's replay buffer, planner buffers and calibration window,
+    /// in floats (replay: capacity × (2·obs_dim + action_dim + 4); planner: N × H × (obs_dim +
+    /// action dimension); window: [`SessionSpec::calibration_floats`]); 2^26 (256 MiB). The
+    /// per-field maxima alone would allow gigabytes.
     pub max_session_floats: u64,
 }
 
@@ -280,6 +312,7 @@ impl Default for Limits {
             max_string_bytes: 64,
             max_replay_capacity: 1_000_000,
             max_warmup_steps: 1_000_000,
+            max_calibration_steps: 1_000_000,
             max_deadline_us: 10_000_000,
             max_cem_samples: 4096,
             max_cem_iterations: 64,
@@ -410,6 +443,31 @@ mod tests {
     }
 
     #[test]
+    fn the_session_defaults_are_the_agent_s() {
+        // A spec's warm-up and calibration window default to rsca-core's, so that a client
+        // that leaves them out gets what an in-process agent would.
+        let (s, a) = (
+            SessionSpec::default(),
+            rsca_core::agent::AgentConfig::default(),
+        );
+        assert_eq!(s.calibration_steps as usize, a.calibration_steps);
+        assert_eq!(s.train_every as usize, a.train_every);
+        assert_eq!(s.replay_capacity as usize, a.replay_capacity);
+        // JSON without the field (a client of this protocol that leaves it out) gets it too.
+        let mut j = serde_json::to_value(pendulum_finite()).unwrap();
+        j.as_object_mut().unwrap().remove("calibration_steps");
+        let back: SessionSpec = serde_json::from_value(j).unwrap();
+        assert_eq!(back.calibration_steps, 5000);
+    }
+
+    /// [`pendulum`] with a finite shock threshold (JSON has no infinity).
+    fn pendulum_finite() -> SessionSpec {
+        let mut s = pendulum();
+        s.gate.theta_shock = 1e9;
+        s
+    }
+
+    #[test]
     fn json_keeps_core_shape() {
         let mut s = pendulum();
         // JSON has no infinity (serde_json writes null): use a finite shock threshold.
@@ -439,6 +497,8 @@ mod tests {
         assert!(matches!(s.validate(&l), Err(SpecError::Limit { .. })));
         // Each size within its own maximum, together 8 GiB of replay: refused.
         let mut s = SessionSpec::new(1024, ActionSpace::Discrete { n: 2 }, Task::Learned);
+        // Without a calibration window (counted by its own test below).
+        s.gate.calibration = Calibration::None;
         s.replay_capacity = 1_000_000;
         assert!(matches!(
             s.validate(&l),
@@ -488,20 +548,271 @@ mod tests {
 #[cfg(test)]
 mod golden {
     use super::*;
+    use rsca_core::uncertainty::{Calibration, Signal};
 
-    /// The bytes `docs/protocol.md` shows for `SessionSpec::default()`.
-    const DEFAULT_SPEC: &str = "04 00 02 00 00 cd cc cc cc cc cc ec 3f 00 00 00 00 00 00 e0 3f \
+    /// The bytes `docs/protocol.md` shows: [`documented`].
+    const DOCUMENTED_SPEC: &str = "04 00 02 00 00 cd cc cc cc cc cc ec 3f 00 00 00 00 00 00 e0 3f \
         00 00 00 00 00 00 24 40 00 00 00 00 00 00 00 f0 7f 00 00 00 00 00 00 14 40 33 33 33 \
-        33 33 33 e3 3f 9a 99 99 99 99 99 d9 3f 00 00 00 00 00 00 00 e0 3f 32 0a 03 0a 00 00 \
-        80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 0a 90 4e 00 00 00 00 00 00";
+        33 33 33 e3 3f 9a 99 99 99 99 99 d9 3f 00 00 00 00 00 00 00 e0 3f 00 00 ae 47 e1 7a \
+        14 ae ef 3f 32 0a 03 0a 00 00 80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 e8 \
+        07 0a 90 4e 00 00 00 00 00 00";
 
-    #[test]
-    fn default_spec_encoding_is_the_documented_one() {
-        let want: Vec<u8> = DEFAULT_SPEC
+    /// Where `gate.selection` sits (after obs_dim, the action space, the task, the gate kind,
+    /// β, τ and k).
+    const SELECTION_AT: usize = 29;
+    /// Where `gate.signal`, `gate.calibration` and `gate.quantile` sit in a spec with the
+    /// documented shapes (obs 4, Discrete(2), cartpole): after 71 bytes of fixed-size fields.
+    const SIGNAL_AT: usize = 71;
+    const CALIBRATION_AT: usize = 72;
+    const QUANTILE_AT: usize = 73;
+    /// Where `warmup_steps` and `calibration_steps` (each 1000: the varint `e8 07`) sit in it.
+    const WARMUP_AT: usize = 102;
+    const CALIBRATION_STEPS_AT: usize = 104;
+
+    /// The documented example: `SessionSpec::default()` with the paper's gate input spelled
+    /// out (disagreement, no calibration, q = 0.99, sampled selection) and a calibration
+    /// window of 1000, so that the example stays true when the project changes its defaults.
+    fn documented() -> SessionSpec {
+        let mut s = SessionSpec::default();
+        s.gate.signal = Signal::Disagreement;
+        s.gate.calibration = Calibration::None;
+        s.gate.quantile = 0.99;
+        s.gate.selection = rsca_core::gate::Selection::Sample;
+        s.calibration_steps = 1000;
+        s
+    }
+
+    fn documented_bytes() -> Vec<u8> {
+        DOCUMENTED_SPEC
             .split_whitespace()
             .map(|h| u8::from_str_radix(h, 16).unwrap())
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn the_documented_spec_encoding_is_true() {
+        let want = documented_bytes();
+        assert_eq!(documented().encode().unwrap(), want);
+        assert_eq!(want.len(), 115);
+        assert_eq!(SessionSpec::decode(&want).unwrap(), documented());
+    }
+
+    #[test]
+    fn the_default_spec_differs_from_the_example_only_in_the_default_gate_and_window() {
+        // Whatever GateConfig::default() says: the example's bytes with its three values.
+        let g = GateConfig::default();
+        let mut want = documented_bytes();
+        want[SIGNAL_AT] = Signal::ALL.iter().position(|&s| s == g.signal).unwrap() as u8;
+        want[CALIBRATION_AT] = Calibration::ALL
+            .iter()
+            .position(|&c| c == g.calibration)
+            .unwrap() as u8;
+        want[QUANTILE_AT..QUANTILE_AT + 8].copy_from_slice(&g.quantile.to_le_bytes());
+        want[SELECTION_AT] = match g.selection {
+            rsca_core::gate::Selection::Sample => 0,
+            rsca_core::gate::Selection::Threshold => 1,
+        };
+        // The default window as a two-byte varint (any value in 128..16384 is two bytes).
+        let c = SessionSpec::default().calibration_steps;
+        assert!((128..16384).contains(&c), "{c}");
+        want[CALIBRATION_STEPS_AT] = (c & 0x7f) as u8 | 0x80;
+        want[CALIBRATION_STEPS_AT + 1] = (c >> 7) as u8;
         assert_eq!(SessionSpec::default().encode().unwrap(), want);
-        assert_eq!(want.len(), 103);
+    }
+
+    #[test]
+    fn signal_and_calibration_travel_as_their_variant_index() {
+        for (i, signal) in Signal::ALL.into_iter().enumerate() {
+            for (j, calibration) in Calibration::ALL.into_iter().enumerate() {
+                let mut s = documented();
+                s.gate.signal = signal;
+                s.gate.calibration = calibration;
+                s.gate.quantile = 0.95;
+                let b = s.encode().unwrap();
+                assert_eq!((b[SIGNAL_AT], b[CALIBRATION_AT]), (i as u8, j as u8));
+                assert_eq!(b[QUANTILE_AT..QUANTILE_AT + 8], 0.95f64.to_le_bytes());
+                assert_eq!(SessionSpec::decode(&b).unwrap(), s);
+            }
+        }
+        // The names of the human-readable encodings (JSON, TOML) are rsca-core's.
+        let mut s = documented();
+        s.gate.signal = Signal::Combined;
+        s.gate.calibration = Calibration::Nominal;
+        s.gate.theta_shock = 1e9;
+        let j = serde_json::to_string(&s).unwrap();
+        assert!(
+            j.contains("\"signal\":\"combined\"") && j.contains("\"calibration\":\"nominal\""),
+            "{j}"
+        );
+    }
+
+    #[test]
+    fn an_unknown_signal_or_calibration_index_is_undecodable() {
+        // A name that is not a signal cannot be written in postcard: only an index can, and
+        // an index past the last variant must be a typed error, not a panic or a default.
+        for (at, index) in [(SIGNAL_AT, 3u8), (SIGNAL_AT, 0x7f), (CALIBRATION_AT, 2)] {
+            let mut b = documented_bytes();
+            b[at] = index;
+            assert!(
+                matches!(SessionSpec::decode(&b), Err(SpecError::Undecodable(_))),
+                "index {index} at {at}"
+            );
+            assert_eq!(
+                SessionSpec::decode(&b).unwrap_err().code(),
+                ErrorCode::SpecUndecodable
+            );
+        }
+    }
+
+    #[test]
+    fn a_quantile_outside_the_open_unit_interval_is_invalid() {
+        for q in [0.0, 1.0, -0.5, 1.5, f64::NAN, f64::INFINITY] {
+            let mut s = documented();
+            s.gate.quantile = q;
+            // It encodes (any f64 does) and decodes, and validation refuses it.
+            let back = SessionSpec::decode(&s.encode().unwrap()).unwrap();
+            match back.validate(&Limits::default()) {
+                Err(e @ SpecError::Gate(GateError::Quantile(got))) => {
+                    assert!(got.to_bits() == q.to_bits(), "{got} vs {q}");
+                    assert_eq!(e.code(), ErrorCode::SpecInvalid);
+                    assert!(e.to_string().contains("quantile"), "{e}");
+                }
+                other => panic!("q = {q}: {other:?}"),
+            }
+        }
+        let mut s = documented();
+        s.gate.quantile = 0.5;
+        assert!(s.validate(&Limits::default()).is_ok());
+    }
+
+    #[test]
+    fn calibration_steps_follows_warmup_steps_as_a_varint() {
+        let b = documented_bytes();
+        assert_eq!(b[WARMUP_AT..WARMUP_AT + 2], [0xe8, 0x07]);
+        assert_eq!(
+            b[CALIBRATION_STEPS_AT..CALIBRATION_STEPS_AT + 2],
+            [0xe8, 0x07]
+        );
+        for (n, varint) in [
+            (0u32, &[0x00][..]),
+            (300, &[0xac, 0x02]),
+            (1_000_000, &[0xc0, 0x84, 0x3d]),
+        ] {
+            let mut s = documented();
+            s.calibration_steps = n;
+            let e = s.encode().unwrap();
+            // Only the calibration_steps varint differs: the bytes before and after are the same.
+            let end = CALIBRATION_STEPS_AT + varint.len();
+            assert_eq!(e[..CALIBRATION_STEPS_AT], b[..CALIBRATION_STEPS_AT], "{n}");
+            assert_eq!(&e[CALIBRATION_STEPS_AT..end], varint, "{n}");
+            assert_eq!(e[end..], b[CALIBRATION_STEPS_AT + 2..], "{n}");
+            assert_eq!(SessionSpec::decode(&e).unwrap(), s);
+            assert!(s.validate(&Limits::default()).is_ok(), "{n}");
+        }
+    }
+
+    #[test]
+    fn too_many_calibration_steps_are_a_typed_rejection() {
+        let l = Limits::default();
+        let mut s = documented();
+        s.calibration_steps = l.max_calibration_steps + 1;
+        // It travels (any u32 does), and validation refuses it, naming the field and the limit.
+        let back = SessionSpec::decode(&s.encode().unwrap()).unwrap();
+        match back.validate(&l) {
+            Err(
+                e @ SpecError::Limit {
+                    field: "calibration_steps",
+                    got,
+                    max,
+                },
+            ) => {
+                assert_eq!((got, max), (1_000_001, 1_000_000));
+                assert_eq!(e.code(), ErrorCode::SpecInvalid);
+                assert!(e.to_string().contains("calibration_steps"), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // A daemon may set a lower limit of its own.
+        let strict = Limits {
+            max_calibration_steps: 100,
+            ..Limits::default()
+        };
+        assert!(matches!(
+            documented().validate(&strict),
+            Err(SpecError::Limit {
+                field: "calibration_steps",
+                got: 1000,
+                max: 100
+            })
+        ));
+    }
+
+    #[test]
+    fn the_calibration_window_counts_in_the_session_memory_only_when_it_opens() {
+        // obs 1024 and a million window steps: ~4·10^9 floats under nominal calibration.
+        let mut s = SessionSpec::new(1024, ActionSpace::Discrete { n: 2 }, Task::Learned);
+        s.replay_capacity = 1000;
+        s.calibration_steps = 1_000_000;
+        s.gate.calibration = Calibration::Nominal;
+        assert_eq!(s.calibration_floats(), 1_000_000 * (1 + 4 * 1024));
+        assert!(matches!(
+            s.validate(&Limits::default()),
+            Err(SpecError::Limit {
+                field: "session memory (floats)",
+                ..
+            })
+        ));
+        // Without nominal calibration no window opens and nothing is reserved for one.
+        s.gate.calibration = Calibration::None;
+        assert_eq!(s.calibration_floats(), 0);
+        assert!(s.validate(&Limits::default()).is_ok());
+        // Nor without a warm-up fit of the session's own.
+        s.gate.calibration = Calibration::Nominal;
+        s.warmup_steps = 0;
+        assert_eq!(s.calibration_floats(), 0);
+        // The default window is small: 5000 × (1 + 4·4) floats for CartPole's shapes.
+        assert_eq!(
+            SessionSpec {
+                gate: GateConfig {
+                    calibration: Calibration::Nominal,
+                    ..GateConfig::default()
+                },
+                ..SessionSpec::default()
+            }
+            .calibration_floats(),
+            85_000
+        );
+    }
+
+    #[test]
+    fn protocol_md_shows_the_documented_bytes() {
+        // The example of docs/protocol.md §6: each line starts with its bytes as hex pairs.
+        let doc = include_str!("../../../docs/protocol.md");
+        let from = doc.find("**Example**").expect("the example");
+        let block = &doc[from..];
+        let start = block.find("```text\n").expect("its code block") + "```text\n".len();
+        let end = start + block[start..].find("```").expect("its end");
+        let hex: Vec<u8> = block[start..end]
+            .lines()
+            .flat_map(|l| {
+                l.split_whitespace()
+                    .take_while(|t| t.len() == 2 && t.bytes().all(|b| b.is_ascii_hexdigit()))
+                    .map(|t| u8::from_str_radix(t, 16).unwrap())
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        assert_eq!(hex, documented_bytes());
+        assert!(
+            doc.contains(&format!("is these {} bytes", hex.len())),
+            "the byte count"
+        );
+    }
+
+    #[test]
+    fn the_fuzz_seed_is_the_documented_spec() {
+        // fuzz/corpus/spec_decode/default_spec seeds the decoder's fuzzer with a valid spec;
+        // re-encode it with `documented().encode()` when the encoding changes.
+        let seed = include_bytes!("../../../fuzz/corpus/spec_decode/default_spec");
+        assert_eq!(&seed[..], &documented_bytes()[..]);
     }
 }

@@ -49,7 +49,7 @@ fn bad_hellos_are_rejected_with_their_code() {
     let daemon = common::EchoDaemon::start(&inst, WaitStrategy::Block);
     let rep = conformance::bad_hellos(&inst, Duration::from_secs(10)).unwrap();
     let stats = daemon.stop();
-    assert_eq!((rep.accepted, rep.rejected), (1, 9));
+    assert_eq!((rep.accepted, rep.rejected), (1, 15));
     assert_eq!(stats.accepted, rep.accepted);
     assert_eq!(stats.rejected, rep.rejected);
     common::assert_clean(&inst);

@@ -23,6 +23,12 @@ pub struct PretrainConfig {
     pub distill: DistillConfig,
     /// [project] Episodes to measure the distilled L-layer's nominal return; 5.
     pub eval_episodes: usize,
+    /// [project] Nominal transitions of the L-layer (held out from every fit) on which the
+    /// gate's calibration reference is measured; 20,000. S's window median moves with the
+    /// state over hundreds of steps, so its tail is a property of whole episodes: measured on
+    /// CartPole, 5,000 transitions (10 episodes) put q = 0.99 of S at 1.78 while fresh nominal
+    /// episodes of the same L-layer reached 1.86; 20,000 (40 episodes) at 1.79 against 1.75.
+    pub calibration_steps: usize,
 }
 
 impl Default for PretrainConfig {
@@ -33,6 +39,7 @@ impl Default for PretrainConfig {
             dagger_rounds: 2,
             distill: DistillConfig::default(),
             eval_episodes: 5,
+            calibration_steps: 20_000,
         }
     }
 }
@@ -64,6 +71,10 @@ pub struct SweepConfig {
     pub seeds: usize,
     /// Seed of the first run; seed i uses `first_seed + i`.
     pub first_seed: u64,
+    /// [project] A named physical knob of the environment (`rsca_envs::Env::knobs`, e.g.
+    /// CartPole `force`, `pole_length`): the levels are then multipliers of its nominal value
+    /// (default range ×1 → ×2 in steps of 0.1) instead of SPEC §6's difficulty level.
+    pub knob: Option<String>,
     /// Nominal (lowest) difficulty level; default from the environment (CartPole g = 9.8).
     pub level_min: Option<f64>,
     /// Highest difficulty level; default from the environment (CartPole g = 15.0).
@@ -100,6 +111,7 @@ impl Default for SweepConfig {
             env: "CartPole-v1".into(),
             seeds: 10,
             first_seed: 0,
+            knob: None,
             level_min: None,
             level_max: None,
             level_step: None,
@@ -193,7 +205,7 @@ impl SweepConfig {
     /// Fills every `None` with the environment's default and the task from the environment,
     /// then validates. The result is what `config.toml` records.
     pub fn resolved(&self) -> Result<SweepConfig, ConfigError> {
-        let d = env_defaults(&self.env)?;
+        let d = self.defaults()?;
         let mut c = self.clone();
         c.env = rsca_envs::make(&self.env)?.id().to_string();
         if c.levels.is_none() {
@@ -205,6 +217,26 @@ impl SweepConfig {
         c.agent.task = *c.task.get_or_insert(d.task);
         c.validate()?;
         Ok(c)
+    }
+
+    /// The environment's defaults, with the level range of [`SweepConfig::knob`] when set
+    /// (multipliers ×1 → ×2, step 0.1); an unknown knob is an error naming the known ones.
+    pub fn defaults(&self) -> Result<EnvDefaults, ConfigError> {
+        let mut d = env_defaults(&self.env)?;
+        if let Some(k) = &self.knob {
+            let known = rsca_envs::knob_names(&self.env)?;
+            if !known.iter().any(|i| i.name == k) {
+                return Err(ConfigError::Invalid(format!(
+                    "{} has no knob {k:?} (known: {})",
+                    self.env,
+                    known.iter().map(|i| i.name).collect::<Vec<_>>().join(", ")
+                )));
+            }
+            d.level_min = 1.0;
+            d.level_max = 2.0;
+            d.level_step = 0.1;
+        }
+        Ok(d)
     }
 
     /// Episodes of a `random_per_episode` sweep (see [`SweepConfig::random_episodes`]).
@@ -220,7 +252,7 @@ impl SweepConfig {
         let levels = if let Some(l) = &self.levels {
             l.clone()
         } else {
-            let d = env_defaults(&self.env)?;
+            let d = self.defaults()?;
             let lo = self.level_min.unwrap_or(d.level_min);
             let hi = self.level_max.unwrap_or(d.level_max);
             let step = self.level_step.unwrap_or(d.level_step);
@@ -318,7 +350,7 @@ impl SweepConfig {
     /// most 200 steps per level, small pre-training.
     pub fn quick(mut self) -> Self {
         self.seeds = 2;
-        let d = env_defaults(&self.env).ok();
+        let d = self.defaults().ok();
         if self.levels.is_none()
             && let Some(d) = d
         {
@@ -333,6 +365,7 @@ impl SweepConfig {
         self.pretrain.dagger_rounds = 1;
         self.pretrain.distill.epochs = 20;
         self.pretrain.eval_episodes = 1;
+        self.pretrain.calibration_steps = 1_000;
         self.agent.ensemble.max_epochs = 15;
         self
     }

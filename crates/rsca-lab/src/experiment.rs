@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rayon::prelude::*;
-use rsca_core::gate::GateKind;
+use rsca_core::gate::{GateConfig, GateKind};
 use rsca_core::metrics;
 use serde::{Deserialize, Serialize};
 
@@ -74,6 +74,10 @@ pub enum Protocol {
     Nonstationary,
     /// §6.8 (future work): A-RSCA's adaptive β and the Schmitt trigger against fixed β.
     Adaptive,
+    /// [project] Shifts that hurt: per environment, a knob's range where the L-layer loses at
+    /// least half of its return ([`crate::detection::stress_range`]), with the Single Policy,
+    /// the Full Ensemble, RSCA in the paper's configuration and RSCA with the project default.
+    Stress,
 }
 
 impl Protocol {
@@ -90,6 +94,9 @@ impl Protocol {
         Protocol::Adaptive,
     ];
 
+    /// Protocols beyond the paper's, run by name only (not part of `all`).
+    pub const EXTRA: [Protocol; 1] = [Protocol::Stress];
+
     /// The name on the command line and of the directory.
     pub fn name(self) -> &'static str {
         match self {
@@ -102,12 +109,16 @@ impl Protocol {
             Protocol::Baselines => "baselines",
             Protocol::Nonstationary => "nonstationary",
             Protocol::Adaptive => "adaptive",
+            Protocol::Stress => "stress",
         }
     }
 
     /// The protocol called `name`, if any.
     pub fn from_name(name: &str) -> Option<Protocol> {
-        Protocol::ALL.into_iter().find(|p| p.name() == name)
+        Protocol::ALL
+            .into_iter()
+            .chain(Protocol::EXTRA)
+            .find(|p| p.name() == name)
     }
 
     /// What the protocol measures and where the paper has it.
@@ -157,6 +168,13 @@ impl Protocol {
                  k_adj = 5) and the Schmitt trigger (on alpha, 0.6/0.4) beside fixed \
                  beta in {0, 0.9}, on the CartPole sweep with sigma in {0, 0.3}: chatter and \
                  failures at the top level"
+            }
+            Protocol::Stress => {
+                "[project] shifts that hurt: per environment a knob's range where the L-layer \
+                 loses at least half of its return (CartPole gravity x1-15, Acrobot links \
+                 x1-2, MountainCar gravity x1-3, MountainCarContinuous gravity x1-3, Pendulum \
+                 gravity x1-5), forward-backward: Single Policy, Full Ensemble, RSCA (paper's \
+                 gate) and RSCA (project default): return and H-layer calls per level"
             }
         }
     }
@@ -279,6 +297,68 @@ impl Protocol {
                     ns(GateKind::AlwaysFast, 0.9),
                 ));
             }
+            Protocol::Stress => {
+                for env in crate::detection::ENVS {
+                    let Some((knob, top)) = crate::detection::stress_range(env) else {
+                        continue;
+                    };
+                    let short = env.split('-').next().unwrap_or(env).to_lowercase();
+                    let step = if opts.quick {
+                        (top - 1.0) / 4.0
+                    } else {
+                        STRESS_STEPS
+                            .iter()
+                            .find(|(e, _)| *e == env)
+                            .map_or((top - 1.0) / 10.0, |(_, s)| *s)
+                    };
+                    let stressed = |gate: GateConfig, compare: bool| {
+                        let mut c = base(env, HEADLINE_EPISODES, opts);
+                        c.knob = Some(knob.to_string());
+                        c.levels = None;
+                        c.level_min = Some(1.0);
+                        c.level_max = Some(top);
+                        c.level_step = Some(step);
+                        c.agent.gate = gate;
+                        c.compare_full_ensemble = compare;
+                        c
+                    };
+                    let with_kind = |kind: GateKind, g: GateConfig| GateConfig { kind, ..g };
+                    for (name, label, gate, compare) in [
+                        (
+                            "single_policy",
+                            "Single Policy",
+                            with_kind(GateKind::AlwaysFast, GateConfig::paper()),
+                            false,
+                        ),
+                        // The default gate's config, so that this run is the one RSCA's
+                        // comparison plays (one Full-Ensemble run per seed, shared).
+                        (
+                            "full_ensemble",
+                            "Full Ensemble",
+                            with_kind(GateKind::AlwaysSlow, GateConfig::default()),
+                            false,
+                        ),
+                        (
+                            "rsca_paper",
+                            "RSCA, paper's gate",
+                            GateConfig::paper(),
+                            false,
+                        ),
+                        (
+                            "rsca_default",
+                            "RSCA, project default",
+                            GateConfig::default(),
+                            true,
+                        ),
+                    ] {
+                        v.push(VariantDef::new(
+                            &format!("{short}-{name}"),
+                            &format!("{label} ({env} {knob})"),
+                            stressed(gate, compare),
+                        ));
+                    }
+                }
+            }
             Protocol::Adaptive => {
                 for sigma in [0.0f32, 0.3] {
                     for (name, label, kind, beta, theta) in [
@@ -332,6 +412,43 @@ impl Protocol {
 /// App. F's τ values.
 pub const TAUS: [f64; 5] = [0.1, 0.3, 0.5, 0.7, 0.9];
 
+/// [project] The stress sweeps' level steps (multipliers of the knob): SPEC §6's steps where
+/// the range is SPEC's, about ten levels elsewhere.
+pub const STRESS_STEPS: [(&str, f64); 5] = [
+    ("CartPole-v1", 1.4),
+    ("Acrobot-v1", 0.1),
+    ("MountainCar-v0", 0.2),
+    ("MountainCarContinuous-v0", 0.2),
+    ("Pendulum-v1", 0.5),
+];
+
+/// Per seed: `(R − R_single) / (R_full − R_single)`, NaN where the Full Ensemble's and the
+/// Single Policy's returns coincide (nothing to rescue).
+pub fn rescue(r: &Stat, single: &Stat, full: &Stat) -> Stat {
+    Stat::of(
+        r.per_seed
+            .iter()
+            .zip(&single.per_seed)
+            .zip(&full.per_seed)
+            .map(|((r, s), f)| {
+                if (f - s).abs() < 1e-9 {
+                    f64::NAN
+                } else {
+                    (r - s) / (f - s)
+                }
+            })
+            .collect(),
+    )
+}
+
+/// The agents of a stress sweep, in the order they are reported.
+pub const STRESS_AGENTS: [&str; 4] = [
+    "single_policy",
+    "full_ensemble",
+    "rsca_paper",
+    "rsca_default",
+];
+
 /// The settings every protocol of one command shares.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExperimentOptions {
@@ -340,6 +457,10 @@ pub struct ExperimentOptions {
     /// Test-sized runs: [`SweepConfig::quick`] on every variant (5 levels, 1 short episode
     /// per level, small pre-training).
     pub quick: bool,
+    /// The gate input every protocol's agent starts from: its `signal`, `calibration`,
+    /// `quantile` and `selection` (the protocols set the rest); `GateConfig::default()` is
+    /// the project default, `GateConfig::paper()` the paper's.
+    pub gate: GateConfig,
 }
 
 impl ExperimentOptions {
@@ -354,7 +475,37 @@ impl ExperimentOptions {
         if self.quick {
             c.push_str(" --quick");
         }
+        let (g, d) = (&self.gate, GateConfig::default());
+        if g.signal == GateConfig::paper().signal
+            && g.calibration == GateConfig::paper().calibration
+            && g.selection == GateConfig::paper().selection
+            && (g.signal, g.calibration, g.selection) != (d.signal, d.calibration, d.selection)
+        {
+            c.push_str(" --paper-gate");
+        } else {
+            if g.signal != d.signal {
+                c.push_str(&format!(" --signal {}", g.signal.name()));
+            }
+            if g.calibration != d.calibration {
+                c.push_str(&format!(" --calibration {}", g.calibration.name()));
+            }
+            if g.selection != d.selection {
+                c.push_str(&format!(" --selection {:?}", g.selection).to_lowercase());
+            }
+        }
+        if g.quantile != d.quantile {
+            c.push_str(&format!(" --quantile {}", g.quantile));
+        }
         c
+    }
+
+    /// Options with the project default gate.
+    pub fn new(seeds: Option<usize>, quick: bool) -> Self {
+        ExperimentOptions {
+            seeds,
+            quick,
+            gate: GateConfig::default(),
+        }
     }
 }
 
@@ -371,6 +522,11 @@ fn base(env: &str, episodes: usize, opts: &ExperimentOptions) -> SweepConfig {
         c = c.quick();
     }
     c.seeds = opts.seed_count();
+    let g = &mut c.agent.gate;
+    g.signal = opts.gate.signal;
+    g.calibration = opts.gate.calibration;
+    g.quantile = opts.gate.quantile;
+    g.selection = opts.gate.selection;
     c
 }
 
@@ -1076,6 +1232,59 @@ pub fn findings(protocol: Protocol, defs: &[VariantDef], sums: &[Summary]) -> Ve
                 }
             }
         }
+        Protocol::Stress => {
+            for env in crate::detection::ENVS {
+                let short = env.split('-').next().unwrap_or(env).to_lowercase();
+                let agent = |a: &str| get(&format!("{short}-{a}"));
+                let (Some(single), Some(full)) = (agent("single_policy"), agent("full_ensemble"))
+                else {
+                    continue;
+                };
+                let top = single.levels.last().copied().unwrap_or(f64::NAN);
+                let at = |s: &Summary, level: f64| {
+                    level_entry(s, Phase::Load, level).map(|l| l.mean_return.clone())
+                };
+                let (Some(s_nom), Some(s_top), Some(f_top)) =
+                    (at(single, 1.0), at(single, top), at(full, top))
+                else {
+                    continue;
+                };
+                f.push(finding(
+                    &format!("single_policy_loss_{short}"),
+                    "the Single Policy's loss at the top level while loading, (R(x1) − R(top)) / \
+                     (R(x1) − floor) per seed: at least 0.5 means the range hurts",
+                    per_seed(&s_nom, &s_top, |a, b| {
+                        crate::detection::normalised_loss(env, a, b)
+                    }),
+                    paired_test(&s_nom.per_seed, &s_top.per_seed),
+                ));
+                for a in ["full_ensemble", "rsca_paper", "rsca_default"] {
+                    let Some(s) = agent(a) else { continue };
+                    let Some(r_top) = at(s, top) else { continue };
+                    f.push(finding(
+                        &format!("return_top_{short}_{a}"),
+                        "mean return at the top level while loading",
+                        r_top.clone(),
+                        paired_test(&r_top.per_seed, &s_top.per_seed),
+                    ));
+                    f.push(finding(
+                        &format!("rescue_{short}_{a}"),
+                        "(R − R_Single) / (R_Full − R_Single) at the top level while loading, \
+                         per seed: 1 = the Full Ensemble's return, 0 = the L-layer's",
+                        rescue(&r_top, &s_top, &f_top),
+                        None,
+                    ));
+                    f.push(finding(
+                        &format!("compute_share_{short}_{a}"),
+                        "H-layer calls / the Full Ensemble's over the whole sweep, per seed",
+                        per_seed(&s.h_layer_calls, &full.h_layer_calls, |x, y| {
+                            if y > 0.0 { x / y } else { f64::NAN }
+                        }),
+                        None,
+                    ));
+                }
+            }
+        }
         Protocol::Nonstationary => {
             if let (Some(a), Some(b)) = (get("rsca"), get("beta0")) {
                 f.push(finding(
@@ -1444,6 +1653,47 @@ fn plots(
                 None,
             )?;
         }
+        Protocol::Stress => {
+            for env in crate::detection::ENVS {
+                let short = env.split('-').next().unwrap_or(env).to_lowercase();
+                let runs: Vec<(&str, &Summary)> = STRESS_AGENTS
+                    .iter()
+                    .filter_map(|a| get(&format!("{short}-{a}")).map(|s| (*a, s)))
+                    .collect();
+                let Some((_, first)) = runs.first() else {
+                    continue;
+                };
+                let knob = first.knob.clone().unwrap_or_default();
+                let x = format!("{knob} multiplier");
+                let ret: Vec<Band> = runs
+                    .iter()
+                    .map(|(a, s)| level_band(s, Phase::Load, a, |l| &l.mean_return))
+                    .collect();
+                lines(
+                    &mut files,
+                    dir.join(format!("{short}_return.png")),
+                    &format!("{env}: return while loading, {knob} x1 to top"),
+                    &x,
+                    "return",
+                    ret,
+                    None,
+                )?;
+                let share: Vec<Band> = runs
+                    .iter()
+                    .filter(|(a, _)| a.starts_with("rsca"))
+                    .map(|(a, s)| level_band(s, Phase::Load, a, |l| &l.h_rate))
+                    .collect();
+                lines(
+                    &mut files,
+                    dir.join(format!("{short}_compute.png")),
+                    &format!("{env}: share of decisions the planner made (Full Ensemble = 1)"),
+                    &x,
+                    "H-layer share",
+                    share,
+                    Some((0.0, 1.0)),
+                )?;
+            }
+        }
         Protocol::Adaptive => {
             let gates = ["fixed_beta0.9", "fixed_beta0", "a_rsca", "schmitt"];
             let mut chatter = Vec::new();
@@ -1495,10 +1745,7 @@ mod tests {
 
     #[test]
     fn every_protocol_has_a_unique_name_and_variants() {
-        let opts = ExperimentOptions {
-            seeds: None,
-            quick: false,
-        };
+        let opts = ExperimentOptions::new(None, false);
         for p in Protocol::ALL {
             assert_eq!(Protocol::from_name(p.name()), Some(p));
             let v = p.variants(&opts);
@@ -1517,10 +1764,7 @@ mod tests {
 
     #[test]
     fn protocols_have_the_papers_settings() {
-        let opts = ExperimentOptions {
-            seeds: Some(3),
-            quick: false,
-        };
+        let opts = ExperimentOptions::new(Some(3), false);
         let noise = Protocol::Noise.variants(&opts);
         assert_eq!(noise.len(), 6);
         let grid: Vec<(f64, f32)> = noise
@@ -1585,11 +1829,7 @@ mod tests {
                 .any(|d| d.config.agent.gate.kind == GateKind::Schmitt)
         );
         assert_eq!(
-            ExperimentOptions {
-                seeds: Some(3),
-                quick: true
-            }
-            .command("tau"),
+            ExperimentOptions::new(Some(3), true).command("tau"),
             "rsca experiment tau --seeds 3 --quick"
         );
     }
@@ -1597,10 +1837,7 @@ mod tests {
     #[test]
     fn shared_runs_have_equal_configs() {
         // The runs the budget relies on sharing really are the same sweep.
-        let opts = ExperimentOptions {
-            seeds: None,
-            quick: false,
-        };
+        let opts = ExperimentOptions::new(None, false);
         let find = |p: Protocol, n: &str| {
             p.variants(&opts)
                 .into_iter()

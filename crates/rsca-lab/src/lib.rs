@@ -9,12 +9,14 @@
 #![deny(missing_docs)]
 
 pub mod config;
+pub mod detection;
 pub mod experiment;
 pub mod plot;
 pub mod pretrain;
 pub mod protocol;
 pub mod report;
 pub mod results;
+pub mod sections;
 pub mod sweep;
 
 use std::path::Path;

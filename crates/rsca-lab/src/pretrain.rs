@@ -9,6 +9,7 @@ use rsca_core::ensemble::{Ensemble, EnsembleScratch, FitReport};
 use rsca_core::planner::Planner;
 use rsca_core::policy::{self, LPolicy, MlpPolicy, PolicyScratch};
 use rsca_core::replay::Replay;
+use rsca_core::uncertainty::{Calibrator, Reference};
 use rsca_envs::Env;
 use serde::{Deserialize, Serialize};
 
@@ -39,6 +40,9 @@ pub struct PretrainReport {
     pub cem_nominal_return: f64,
     /// mean return of the distilled L-layer alone at nominal difficulty
     pub l_layer_nominal_return: f64,
+    /// the nominal reference on the L-layer's held-out nominal episodes (also inside the
+    /// ensemble)
+    pub reference: Reference,
 }
 
 /// A uniformly random action.
@@ -192,12 +196,58 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
             }
         }
     }
+    // 5. [project] The calibration: the L-layer plays nominal episodes, transitions no fit saw,
+    // from the states the gate will see; the nominal reference is measured on them with the
+    // gate's candidates around the L-layer's action. (The random-policy validation split would
+    // misplace τ: on MountainCar the L-layer's swing reaches speeds random play never does.
+    // Tried and left out: a burn-in of online updates on L-layer data before the calibration.
+    // It made CartPole's one-step error 10× larger and MountainCar's disagreement 500× larger,
+    // and it would change the paper's pre-training for both configurations.)
+    let mut play = |n: usize, first_episode: u64| -> Result<Replay, LabError> {
+        let mut r = Replay::new(n.max(1), o, ad)?;
+        let mut e = first_episode;
+        while r.len() < n {
+            env.reset(Some(seed.wrapping_mul(37).wrapping_add(e)), &mut obs);
+            e += 1;
+            let mut t = 0;
+            loop {
+                policy.act(&obs, &mut pol_scratch, &mut a);
+                let out = env.step(&a, &mut next)?;
+                r.push(
+                    &obs,
+                    &a,
+                    &next,
+                    out.reward as f32,
+                    out.terminated,
+                    env.difficulty(),
+                )?;
+                t += 1;
+                if out.terminated || out.truncated || t >= cap || r.len() >= n {
+                    break;
+                }
+                obs.copy_from_slice(&next);
+            }
+        }
+        Ok(r)
+    };
+    let n_cal = config.pretrain.calibration_steps.max(1);
+    let cal = play(n_cal, 50_000)?;
+    let calibrator = Calibrator::new(
+        LPolicy::Mlp(policy.clone()),
+        config.agent.candidates(),
+        seed,
+    );
+    let rows: Vec<usize> = (0..cal.len()).collect();
+    let reference = calibrator.reference_on(&ensemble, &cal, &rows)?;
+    ensemble.set_reference(reference.clone())?;
+
     let report = PretrainReport {
         transitions: n,
         fit,
         distill_pairs: ys.len() / ad,
         cem_nominal_return: cem_return,
         l_layer_nominal_return: total / episodes as f64,
+        reference,
     };
     Ok(Pretrained {
         ensemble,

@@ -62,6 +62,12 @@ pub struct LevelRecord {
     pub episodes: Vec<EpisodeRecord>,
     /// sum of U(s) over the level's decisions
     pub u_sum: f64,
+    /// sum of the surprise S over the level's decisions
+    #[serde(default)]
+    pub surprise_sum: f64,
+    /// sum of the gate input x over the level's decisions
+    #[serde(default)]
+    pub signal_sum: f64,
     /// sum of α over the level's decisions
     pub alpha_sum: f64,
     /// decisions at this level
@@ -111,6 +117,14 @@ impl LevelRecord {
     pub fn mean_alpha(&self) -> f64 {
         ratio(self.alpha_sum, self.decisions)
     }
+    /// Mean surprise S.
+    pub fn mean_surprise(&self) -> f64 {
+        ratio(self.surprise_sum, self.decisions)
+    }
+    /// Mean gate input x (the calibrated signal).
+    pub fn mean_signal(&self) -> f64 {
+        ratio(self.signal_sum, self.decisions)
+    }
 }
 
 /// `x / n`, NaN for `n = 0` (a mean of nothing is undefined, not zero).
@@ -127,6 +141,12 @@ pub struct Trace {
     pub alpha_raw: Vec<f32>,
     /// U(s_t)
     pub uncertainty: Vec<f32>,
+    /// S_t
+    #[serde(default)]
+    pub surprise: Vec<f32>,
+    /// the gate input x_t
+    #[serde(default)]
+    pub signal: Vec<f32>,
     /// 1 = Slow Mode chosen
     pub slow: Vec<u8>,
     /// index into the visited level sequence
@@ -176,6 +196,9 @@ pub struct Plan {
     pub records: Vec<(Phase, f64)>,
     /// the episodes, in playing order
     pub episodes: Vec<PlannedEpisode>,
+    /// the knob the levels multiply (`rsca_envs::Env::set_knob`); `None`: SPEC §6's
+    /// difficulty level (`Env::set_difficulty`)
+    pub knob: Option<String>,
 }
 
 impl Plan {
@@ -190,7 +213,25 @@ impl Plan {
                 (0..episodes_per_level).map(move |_| PlannedEpisode { level, record: i })
             })
             .collect();
-        Plan { records, episodes }
+        Plan {
+            records,
+            episodes,
+            knob: None,
+        }
+    }
+
+    /// The same plan with its levels applied to `knob` (multipliers of its nominal value).
+    pub fn on_knob(mut self, knob: Option<String>) -> Plan {
+        self.knob = knob;
+        self
+    }
+
+    /// Sets `level` on `env`: the knob's multiplier, or the difficulty level.
+    pub fn apply(&self, env: &mut dyn Env, level: f64) -> Result<(), rsca_envs::EnvError> {
+        match &self.knob {
+            Some(k) => env.set_knob(k, level),
+            None => env.set_difficulty(level),
+        }
     }
 
     /// §5.4.1's Non-Stationary CartPole: `n` episodes, each at a level drawn uniformly from
@@ -209,7 +250,11 @@ impl Plan {
                 }
             })
             .collect();
-        Plan { records, episodes }
+        Plan {
+            records,
+            episodes,
+            knob: None,
+        }
     }
 }
 
@@ -277,6 +322,8 @@ pub fn run_plan(
             level,
             episodes: Vec::new(),
             u_sum: 0.0,
+            surprise_sum: 0.0,
+            signal_sum: 0.0,
             alpha_sum: 0.0,
             decisions: 0,
             buffer_mean_difficulty: f64::NAN,
@@ -290,7 +337,7 @@ pub fn run_plan(
             LabError::Invalid(format!("plan episode counts in missing record {li}"))
         })?;
         let level = pe.level;
-        env.set_difficulty(level)?;
+        plan.apply(env, level)?;
         env.reset(
             Some(episode_seed.wrapping_add(episode_index as u64)),
             &mut obs,
@@ -308,6 +355,8 @@ pub fn run_plan(
             // Book-keeping of the decision just made.
             rec.decisions += 1;
             rec.u_sum += d.uncertainty;
+            rec.surprise_sum += d.surprise;
+            rec.signal_sum += d.signal;
             rec.alpha_sum += d.alpha;
             if d.proposed == Mode::Slow {
                 ep.slow_proposed += 1;
@@ -325,6 +374,8 @@ pub fn run_plan(
                 t.alpha.push(d.alpha as f32);
                 t.alpha_raw.push(d.alpha_raw as f32);
                 t.uncertainty.push(d.uncertainty as f32);
+                t.surprise.push(d.surprise as f32);
+                t.signal.push(d.signal as f32);
                 t.slow.push(u8::from(d.proposed == Mode::Slow));
                 t.level_index.push(li as u16);
             }
@@ -412,6 +463,8 @@ mod tests {
             level: 7.0,
             episodes: vec![],
             u_sum: 0.0,
+            surprise_sum: 0.0,
+            signal_sum: 0.0,
             alpha_sum: 0.0,
             decisions: 0,
             buffer_mean_difficulty: f64::NAN,

@@ -5,12 +5,29 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use rsca_core::gate::Selection;
 use rsca_core::metrics;
+use rsca_core::uncertainty::{self, Calibration, Reference, Signal};
+
+// What a summary written before the gate's signals existed ran: the paper's gate.
+fn default_signal() -> Signal {
+    Signal::Disagreement
+}
+fn default_calibration() -> Calibration {
+    Calibration::None
+}
+fn default_quantile() -> f64 {
+    0.99
+}
+fn default_selection() -> Selection {
+    Selection::Sample
+}
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
 use crate::config::Schedule;
 use crate::plot::{self, Band};
+use crate::pretrain::PretrainReport;
 use crate::protocol::{Phase, RunRecord};
 use crate::sweep::{SweepOutput, SweepRecords};
 
@@ -53,6 +70,9 @@ pub struct LevelSummary {
     pub activation: Stat,
     /// fraction of decisions the H-layer executed
     pub h_rate: Stat,
+    /// H-layer calls at this level (the compute the level cost)
+    #[serde(default = "Stat::missing")]
+    pub h_calls: Stat,
     /// fraction of episodes below the failure threshold
     pub failure_rate: Stat,
     /// mean episode return
@@ -61,6 +81,12 @@ pub struct LevelSummary {
     pub chatter: Stat,
     /// mean U(s)
     pub u: Stat,
+    /// mean surprise S
+    #[serde(default = "Stat::missing")]
+    pub surprise: Stat,
+    /// mean gate input x (the calibrated signal)
+    #[serde(default = "Stat::missing")]
+    pub signal: Stat,
     /// the buffer's mean difficulty tag when the level ended (App. E)
     pub buffer_mean_difficulty: Stat,
     /// episodes over all seeds
@@ -68,6 +94,15 @@ pub struct LevelSummary {
 }
 
 impl Stat {
+    /// A figure a summary written by an older version does not have: NaN, no seeds.
+    pub fn missing() -> Stat {
+        Stat {
+            mean: f64::NAN,
+            sem: f64::NAN,
+            per_seed: vec![],
+        }
+    }
+
     /// From per-seed values (non-finite values are kept in `per_seed` but skipped in the mean).
     pub fn of(per_seed: Vec<f64>) -> Stat {
         let finite: Vec<f64> = per_seed.iter().copied().filter(|x| x.is_finite()).collect();
@@ -117,6 +152,27 @@ pub struct PretrainSummary {
     pub cem_nominal_return: Stat,
     /// the distilled L-layer's return at nominal difficulty
     pub l_layer_nominal_return: Stat,
+    /// the calibration reference at the sweep's quantile (absent in summaries written before
+    /// the reference existed)
+    #[serde(default)]
+    pub calibration: Option<CalibrationSummary>,
+}
+
+/// The nominal reference over seeds (`rsca_core::uncertainty::Reference`, SPEC §3 [project]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationSummary {
+    /// held-out transitions per seed
+    pub transitions: usize,
+    /// the reference quantile q
+    pub quantile: f64,
+    /// Q_q of the disagreement D
+    pub disagreement: Stat,
+    /// Q_q of the surprise S
+    pub surprise: Stat,
+    /// the median of S at nominal
+    pub surprise_median: Stat,
+    /// the ensemble's nominal one-step error (rms over Δs dimensions, standardised units)
+    pub nominal_error: Stat,
 }
 
 /// Every metric of SPEC §6 for one sweep (`summary.json`).
@@ -132,12 +188,27 @@ pub struct Summary {
     pub tau: f64,
     /// k
     pub k: f64,
+    /// the gate's signal (`disagreement` in summaries written before signals existed)
+    #[serde(default = "default_signal")]
+    pub signal: Signal,
+    /// the signal's calibration
+    #[serde(default = "default_calibration")]
+    pub calibration: Calibration,
+    /// the calibration's reference quantile q
+    #[serde(default = "default_quantile")]
+    pub quantile: f64,
+    /// how α becomes a mode
+    #[serde(default = "default_selection")]
+    pub selection: Selection,
     /// observation noise σ on the ensemble's inputs
     pub obs_noise: f64,
     /// replay capacity
     pub buffer_size: usize,
     /// seeds run
     pub seeds: Vec<u64>,
+    /// the knob the levels multiply (`null`: the SPEC §6 difficulty level)
+    #[serde(default)]
+    pub knob: Option<String>,
     /// ascending levels
     pub levels: Vec<f64>,
     /// episodes per level and phase
@@ -375,9 +446,14 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
         beta: c.agent.gate.beta,
         tau: c.agent.gate.tau,
         k: c.agent.gate.k,
+        signal: c.agent.gate.signal,
+        calibration: c.agent.gate.calibration,
+        quantile: c.agent.gate.quantile,
+        selection: c.agent.gate.selection,
         obs_noise: c.agent.obs_noise as f64,
         buffer_size: c.agent.replay_capacity,
         seeds: (0..c.seeds as u64).map(|i| c.first_seed + i).collect(),
+        knob: c.knob.clone(),
         levels: rec.levels.clone(),
         episodes_per_level: c.episodes_per_level,
         schedule: c.schedule,
@@ -421,8 +497,23 @@ pub fn summarise(rec: &SweepRecords) -> Summary {
             ),
             cem_nominal_return: Stat::of(p.iter().map(|r| r.cem_nominal_return).collect()),
             l_layer_nominal_return: Stat::of(p.iter().map(|r| r.l_layer_nominal_return).collect()),
+            calibration: calibration_summary(p, c.agent.gate.quantile),
         },
     }
+}
+
+/// The seeds' references at quantile `q`.
+fn calibration_summary(p: &[PretrainReport], q: f64) -> Option<CalibrationSummary> {
+    let first = p.first()?;
+    let of = |f: &dyn Fn(&Reference) -> f64| Stat::of(p.iter().map(|r| f(&r.reference)).collect());
+    Some(CalibrationSummary {
+        transitions: first.reference.transitions,
+        quantile: q,
+        disagreement: of(&|r| r.disagreement_quantile(q)),
+        surprise: of(&|r| r.surprise_quantile(q)),
+        surprise_median: of(&|r| uncertainty::quantile(&r.surprise, 0.5)),
+        nominal_error: of(&|r| r.nominal_error()),
+    })
 }
 
 /// [`LevelSummary`] of every record index of `runs` (all runs share one plan shape).
@@ -440,10 +531,13 @@ fn level_summaries(runs: &[RunRecord], threshold: f64) -> Vec<LevelSummary> {
                 level: first.levels[i].level,
                 activation: col(&|l| l.activation()),
                 h_rate: col(&|l| l.h_rate()),
+                h_calls: col(&|l| l.episodes.iter().map(|e| e.slow_executed as f64).sum()),
                 failure_rate: col(&|l| l.failure_rate(threshold)),
                 mean_return: col(&|l| l.mean_return()),
                 chatter: col(&|l| l.chatter()),
                 u: col(&|l| l.mean_u()),
+                surprise: col(&|l| l.mean_surprise()),
+                signal: col(&|l| l.mean_signal()),
                 buffer_mean_difficulty: col(&|l| l.buffer_mean_difficulty),
                 episodes: runs.iter().map(|r| r.levels[i].episodes.len()).sum(),
             }

@@ -290,7 +290,8 @@ fn play_one(job: &RunJob, shared: &Shared, progress: &dyn Progress) -> Result<Ru
             config.random_episode_count()?,
             episode_seed,
         ),
-    };
+    }
+    .on_knob(config.knob.clone());
     let random = config.schedule == Schedule::RandomPerEpisode;
     let msg = format!("{} seed {} {}", config.env, job.seed, job.variant.name());
     let tick = |last_of_record: bool| {
@@ -334,6 +335,9 @@ struct PretrainKey<'a> {
     pretrain: &'a crate::config::PretrainConfig,
     ensemble: &'a rsca_core::ensemble::EnsembleConfig,
     planner: &'a rsca_core::planner::CemConfig,
+    /// the calibration reference's candidates (Box spaces)
+    box_candidates: usize,
+    candidate_noise: f32,
 }
 
 /// The pre-training key of `config` for `seed`: [`PretrainKey`] as TOML.
@@ -346,6 +350,8 @@ pub fn pretrain_key(config: &SweepConfig, seed: u64) -> String {
         pretrain: &config.pretrain,
         ensemble: &config.agent.ensemble,
         planner: &config.agent.planner,
+        box_candidates: config.agent.box_candidates,
+        candidate_noise: config.agent.candidate_noise,
     };
     toml::to_string(&k).unwrap_or_else(|e| format!("unserialisable key ({e}) {config:?} {seed}"))
 }

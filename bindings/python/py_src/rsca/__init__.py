@@ -2,8 +2,10 @@
 
 The Python client of the rsca daemon: a simulator sends its observation over iceoryx2 shared
 memory and gets back an action from either its cheap reactive policy (the L-layer) or a
-model-predictive planner (the H-layer), chosen by a gate on the disagreement of a dynamics
-ensemble that the daemon keeps learning online.
+model-predictive planner (the H-layer), chosen by a gate on what a dynamics ensemble that the
+daemon keeps learning online does not know: its members' disagreement, or its surprise at the
+transition just observed (``gate={"signal": …}``; :func:`default_gate` gives the defaults,
+:func:`paper_gate` the paper's gate).
 
 - :class:`Client` — one session: ``reset(obs)``, ``step(obs, reward, terminated, truncated)``,
   ``last``, ``close()``; ``Client.for_env(env)`` for a gymnasium env.
@@ -12,6 +14,8 @@ ensemble that the daemon keeps learning online.
 - :mod:`rsca.shift` — difficulty setters that are right for each simulator.
 - :mod:`rsca.gymnasium` — run an episode, or the forward–backward sweep, on any gymnasium env.
 - :mod:`rsca.monitor` — the daemon's per-step telemetry.
+- :mod:`rsca.phases` — the gate's Slow-Mode share and mean α per phase (nominal, shifted,
+  back) of a shift experiment, as ``rsca demo`` prints them.
 - :mod:`rsca.envs` — the daemon's built-in simulators (gymnasium-exact), e.g. for parity checks.
 - ``python -m rsca.bench`` — round-trip latency beside the raw shared-memory floor;
   ``python -m rsca serve`` — a daemon in a Python process.
@@ -19,7 +23,7 @@ ensemble that the daemon keeps learning online.
 
 from __future__ import annotations
 
-from ._client import Client, default_instance
+from ._client import Client, default_gate, default_instance, paper_gate
 from ._daemon import Daemon, services, serving
 from ._errors import DaemonUnavailable, ProtocolError, RscaError, SpecError, Timeout
 from ._rsca import PROTOCOL_VERSION, Reply
@@ -36,7 +40,9 @@ __all__ = [
     "RscaError",
     "SpecError",
     "Timeout",
+    "default_gate",
     "default_instance",
+    "paper_gate",
     "services",
     "serving",
 ]

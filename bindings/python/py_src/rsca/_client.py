@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 from typing import Any, Callable
 
@@ -11,7 +12,7 @@ from . import _rsca
 from ._errors import SpecError
 from ._spaces import TASKS, action_of, l_layer_of, obs_dim_of, task_for_env
 
-__all__ = ["Client", "default_instance"]
+__all__ = ["Client", "default_gate", "default_instance", "paper_gate"]
 
 _WAITS = ("spin", "block", "hybrid")
 
@@ -22,6 +23,26 @@ def default_instance() -> str:
     return os.environ.get("RSCA_INSTANCE") or _rsca.DEFAULT_INSTANCE
 
 
+def default_gate() -> dict[str, Any]:
+    """The gate a session gets for every field ``gate=`` leaves out: this build's
+    ``GateConfig::default()`` (kind, β, τ, k, ``signal``, ``calibration``, ``quantile``, …),
+    read from the Rust core."""
+    return dict(_rsca.default_gate())
+
+
+def paper_gate() -> dict[str, Any]:
+    """The paper's gate: this build's ``GateConfig::paper()`` (Eq. 6's disagreement against
+    the absolute τ, ``calibration="none"``, sampled selection; every other field the
+    default's), read from the Rust core. ``gate=rsca.paper_gate()`` plays it."""
+    return dict(_rsca.paper_gate())
+
+
+def _one_of(field: str, value: Any, allowed: list[str]) -> None:
+    if not isinstance(value, str) or value not in allowed:
+        names = ", ".join(repr(a) for a in allowed)
+        raise SpecError(f"gate {field} must be one of {names}, got {value!r}")
+
+
 def _gate_of(gate: Any) -> dict[str, Any] | None:
     if gate is None:
         return None
@@ -30,6 +51,19 @@ def _gate_of(gate: Any) -> dict[str, Any] | None:
     if not isinstance(gate, dict):
         raise SpecError("gate must be a gate kind name or a dict of GateConfig fields")
     gate = dict(gate)
+    # The gate input's settings, checked here so the message names the field and what it
+    # accepts (serde's would only say "unknown variant"); the names come from the Rust core.
+    if "signal" in gate:
+        _one_of("signal", gate["signal"], _rsca.GATE_SIGNALS)
+    if "calibration" in gate:
+        _one_of("calibration", gate["calibration"], _rsca.GATE_CALIBRATIONS)
+    if "quantile" in gate:
+        q = gate["quantile"]
+        if isinstance(q, bool) or not isinstance(q, numbers.Real) or not 0.0 < float(q) < 1.0:
+            raise SpecError(
+                f"gate quantile must be a number in (0, 1), both ends excluded, got {q!r}"
+            )
+        gate["quantile"] = float(q)
     # JSON has no infinity; the default θ_shock is +inf (A-RSCA off).
     if "theta_shock" in gate and math.isinf(gate["theta_shock"]) and gate["theta_shock"] > 0:
         del gate["theta_shock"]
@@ -49,6 +83,7 @@ def build_spec(
     model_group: str | None = None,
     deadline_us: int | None = None,
     warmup_steps: int = 1000,
+    calibration_steps: int = 5000,
     train_every: int = 10,
     replay_capacity: int = 10_000,
     obs_noise: float = 0.0,
@@ -73,6 +108,7 @@ def build_spec(
         "model_group": model_group,
         "deadline_us": None if deadline_us is None else int(deadline_us),
         "warmup_steps": int(warmup_steps),
+        "calibration_steps": int(calibration_steps),
         "train_every": int(train_every),
         "replay_capacity": int(replay_capacity),
         "obs_noise": float(obs_noise),
@@ -102,7 +138,11 @@ class Client(_rsca._Client):
     are 1-D float32 (read in place) or float64 (cast once) arrays, or sequences of numbers;
     a wrong shape, dtype or a non-finite value raises :class:`rsca.SpecError` before anything
     is sent. ``client.last`` holds the last reply: ``mode`` (``"fast"``/``"slow"``), ``alpha``,
-    ``uncertainty``, timings, ``round_trip_us``. The GIL is released while a reply is awaited.
+    ``uncertainty`` (the disagreement D), ``surprise`` (S), ``signal`` (the gate's input after
+    calibration), ``trigger`` (which signal set it: ``"disagreement"``, ``"surprise"`` or
+    ``"none"``), ``warming_up`` (the session's warm-up: its transitions, its fit and, under
+    nominal calibration, its calibration window; the L-layer acts and the gate waits), timings,
+    ``round_trip_us``. The GIL is released while a reply is awaited.
 
     Args:
         obs_space: a gymnasium ``Box`` (1-D), a shape tuple or the observation length.
@@ -110,8 +150,16 @@ class Client(_rsca._Client):
         task: the planner's reward: ``cartpole``, ``acrobot``, ``mountaincar``, ``pendulum``,
             ``hopper``, ``ant`` or ``learned`` (default).
         gate: a gate kind (``"rsca"``, ``"schmitt"``, ``"always_fast"``, ``"always_slow"``,
-            ``"random"``, ``"frozen"``) or a dict of gate fields (``beta``, ``tau``, ``k``,
-            ``selection``, …); defaults are SPEC.md's (β 0.9, τ 0.5, k 10).
+            ``"random"``, ``"frozen"``) or a dict of gate fields (``kind``, ``beta``, ``tau``,
+            ``k``, ``selection``, …) including the gate's input: ``signal``
+            (``"disagreement"``: Eq. 6, ``"surprise"``: the residuals of the observed
+            transitions, median of the last 15, ``"combined"``: the larger of both),
+            ``calibration`` (``"none"``: the signal against τ as it is, ``"nominal"``:
+            scaled so that τ sits at the ``quantile`` of the signal on held-out nominal
+            transitions) and ``quantile``
+            (in (0, 1)). An unknown name or a quantile outside (0, 1) raises
+            :class:`rsca.SpecError` before anything is sent. Every field left out takes
+            :func:`rsca.default_gate` (this build's ``GateConfig::default()``).
         planner: CEM fields (``samples``, ``elites``, ``iterations``, ``horizon``, …).
         l_layer: ``"client"`` (you pass ``action=`` with every reset/step: your policy's
             action for that observation), a callable ``policy(obs) -> action`` (called for
@@ -121,6 +169,12 @@ class Client(_rsca._Client):
         model_group: sessions with the same group share one ensemble.
         deadline_us: per-step time budget inside the daemon.
         warmup_steps: transitions the L-layer acts alone before the ensemble's first fit.
+        calibration_steps: under ``calibration="nominal"``, decisions after that fit in which
+            the L-layer keeps acting while the gate's signals are recorded: the calibration
+            window. τ's reference is measured on them (the states the gate will see, the model
+            as it learns online), and only then does the gate start; ``client.last.warming_up``
+            stays True until then. 0: the reference of the fit's validation split, at once.
+            Ignored under ``calibration="none"``.
         train_every: online ensemble update every this many steps.
         replay_capacity: the session's replay buffer.
         obs_noise: std of noise on the ensemble's inputs.
@@ -150,6 +204,7 @@ class Client(_rsca._Client):
         model_group: str | None = None,
         deadline_us: int | None = None,
         warmup_steps: int = 1000,
+        calibration_steps: int = 5000,
         train_every: int = 10,
         replay_capacity: int = 10_000,
         obs_noise: float = 0.0,
@@ -172,6 +227,7 @@ class Client(_rsca._Client):
             model_group=model_group,
             deadline_us=deadline_us,
             warmup_steps=warmup_steps,
+            calibration_steps=calibration_steps,
             train_every=train_every,
             replay_capacity=replay_capacity,
             obs_noise=obs_noise,

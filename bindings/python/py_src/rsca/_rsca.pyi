@@ -11,6 +11,10 @@ import numpy.typing as npt
 PROTOCOL_VERSION: int
 DEFAULT_INSTANCE: str
 ENV_IDS: list[str]
+GATE_SIGNALS: list[str]
+"""The names ``gate["signal"]`` accepts (rsca-core's ``Signal``)."""
+GATE_CALIBRATIONS: list[str]
+"""The names ``gate["calibration"]`` accepts (rsca-core's ``Calibration``)."""
 
 Obs = npt.NDArray[np.float32] | npt.NDArray[np.float64] | Sequence[float]
 Action = int | npt.NDArray[np.float32]
@@ -23,10 +27,24 @@ class Reply:
     mode: str
     alpha: float
     alpha_raw: float
+    """σ(k(x − τ)) of this step (x: ``signal``)"""
     uncertainty: float
+    """U(s_t), the ensemble's disagreement D_t (Eq. 6)"""
+    surprise: float
+    """S_t, the surprise of the transitions that led here: the median of the last 15 one-step
+    standardised residuals (0 before the first fit)"""
+    signal: float
+    """x_t, the gate's input: the session's signal after calibration"""
+    trigger: str
+    """which signal set x_t: ``"disagreement"``, ``"surprise"``, ``"entropy"`` or ``"none"``"""
     plan_iterations: int
     deadline_missed: bool
     trained: bool
+    """an online ensemble update ran inside this step (``inline_training`` sessions)"""
+    warming_up: bool
+    """the session is still warming up: collecting its warm-up transitions, waiting for its
+    warm-up fit, or in its calibration window (``calibration_steps``, nominal calibration);
+    the L-layer acted and the gate was not consulted"""
     policy_us: float
     uncertainty_us: float
     plan_us: float
@@ -97,7 +115,7 @@ class _Monitor:
     def __init__(self, instance: str) -> None: ...
     def poll(
         self, max: int = 1024, timeout: float = 0.0
-    ) -> list[tuple[str, int, float, float, bool, float, float, bool]]: ...
+    ) -> list[tuple[str, int, float, float, bool, float, float, bool, float, float, str, bool]]: ...
 
 class _Env:
     """A built-in simulator (rsca-envs)."""
@@ -132,7 +150,36 @@ def services(instance: str) -> list[str]: ...
 def cleanup_dead_nodes() -> int: ...
 def validate_spec(spec_json: str) -> str: ...
 def default_daemon_config() -> str: ...
+def default_gate() -> dict[str, Any]:
+    """``GateConfig::default()`` as a dict of its fields."""
+
+def paper_gate() -> dict[str, Any]:
+    """``GateConfig::paper()`` as a dict of its fields."""
+
+def encode_spec(spec_json: str) -> bytes:
+    """The postcard bytes of a spec (JSON), not validated: for ``raw_hello``."""
+
+def raw_hello(
+    instance: str, spec: bytes, protocol_version: int = ..., timeout: float = 5.0
+) -> None:
+    """Sends one hello exactly as given; raises the daemon's rejection (conformance tests)."""
+
 def write_sweep(records_json: str, out: str | PathLike[str]) -> tuple[str, list[str]]: ...
+def write_detection(records_json: str, out: str | PathLike[str]) -> tuple[str, list[str]]:
+    """A detection experiment's records through rsca-lab (``rsca experiment detection``'s
+    definitions): ``records_json`` is one JSON object with ``command`` (str), ``quick``
+    (bool), ``segment_steps`` (int), ``shifts`` (``{"env", "knob", "multiplier", "why"}``),
+    ``variants`` (``{"name"?, "gate": {GateConfig fields}}``; the name defaults to
+    ``single_policy`` for the always-fast gate, which must be there, and to rsca-lab's
+    ``variant_name`` otherwise), ``runs`` (``{"shift": index, "variant": index, "seed",
+    "played": {"slow": [bool per decision], "segment_starts": [3 ints], "returns": [3 lists],
+    "shifted_fired": [disagreement, surprise], "oracle": [float], "nominal_error": float |
+    null}}``, one per (shift, variant, seed)) and optionally ``traces`` (``{"shift",
+    "variant", "seed", "alpha": [...], "signal": [...]}``, for the PNG). Writes
+    ``out/summary.json`` (``DetectionSummary``), ``out/summary.csv`` and, with the traces of
+    the paper's or the default gate, ``out/<env>.png``; returns ``summary.json``'s text and
+    the files. Malformed records raise :class:`rsca.SpecError`."""
+
 def difficulty_range(id: str) -> tuple[float, float]: ...
 def raw_ping_pong(
     instance: str, iterations: int = 20000, wait: str = "spin", spin_us: int = 20

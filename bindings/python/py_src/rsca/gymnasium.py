@@ -47,6 +47,15 @@ class Episode:
     alphas: list[float] = field(default_factory=list)
     alpha_raws: list[float] = field(default_factory=list)
     uncertainties: list[float] = field(default_factory=list)
+    surprises: list[float] = field(default_factory=list)
+    """S_t per decision (``client.last.surprise``)"""
+    signals: list[float] = field(default_factory=list)
+    """the gate input x_t per decision (``client.last.signal``)"""
+    triggers: list[str] = field(default_factory=list)
+    """which signal set x_t per decision (``client.last.trigger``)"""
+    warming_up: list[bool] = field(default_factory=list)
+    """per decision: the session was still warming up (``client.last.warming_up``: its
+    warm-up transitions, its fit, its calibration window), so the gate was not consulted"""
     round_trip_us: list[float] = field(default_factory=list)
     total_us: list[float] = field(default_factory=list)
     plan_us: list[float] = field(default_factory=list)
@@ -71,6 +80,10 @@ def _record(ep: Episode, client: Client) -> None:
     ep.alphas.append(last.alpha)
     ep.alpha_raws.append(last.alpha_raw)
     ep.uncertainties.append(last.uncertainty)
+    ep.surprises.append(last.surprise)
+    ep.signals.append(last.signal)
+    ep.triggers.append(last.trigger)
+    ep.warming_up.append(last.warming_up)
     ep.round_trip_us.append(last.round_trip_us)
     ep.total_us.append(last.total_us)
     if last.mode == "slow":
@@ -135,29 +148,64 @@ def warm_up(
     max_steps: int | None = None,
     difficulty: float | None = None,
     policy: Callable[[Any], Any] | None = None,
+    calibration_policy: Callable[[Any], Any] | None = None,
     patience: float = 60.0,
 ) -> int:
-    """Plays episodes until the session has ``steps`` transitions (its ``warmup_steps``) and
-    its ensemble's first fit is in, i.e. the daemon reports U > 0 (U is 0 while a session
-    warms up; the fit runs on the daemon's trainer thread unless ``inline_training``). Gives up
-    with :class:`rsca.Timeout` ``patience`` seconds after the transitions were collected.
-    Returns the transitions played. Episode ``i`` resets with ``seed + i``."""
+    """Plays episodes until the session no longer warms up: it has ``steps`` transitions (its
+    ``warmup_steps``), its ensemble's first fit is in (on the daemon's trainer thread unless
+    ``inline_training``) and, under ``calibration="nominal"``, its calibration window
+    (``calibration_steps`` more decisions, the L-layer acting while τ's reference is measured)
+    is over: ``client.last.warming_up`` is False at the end of an episode. Gives up with
+    :class:`rsca.Timeout` when the fit has not arrived ``patience`` seconds after the
+    transitions were collected, or the window has not ended ``patience`` seconds after the fit
+    arrived. Returns the transitions played. Episode ``i`` resets with ``seed + i``.
+
+    ``policy(obs)`` acts (the client's own L-layer when None); with ``calibration_policy``,
+    ``policy`` acts for the first ``steps`` transitions only and ``calibration_policy`` from
+    then on, mid-episode: e.g. random actions for the warm-up fit's data, then the L-layer
+    through the calibration window, so that τ's reference is measured on the L-layer's own
+    states."""
+    if calibration_policy is not None:
+        first = policy if policy is not None else getattr(client, "_policy", None)
+        if first is None:
+            raise SpecError("calibration_policy needs policy= or a client with a callable L-layer")
+        taken = 0
+
+        def acting(obs: Any) -> Any:
+            # One call per action, so the call count is the transitions played so far.
+            nonlocal taken
+            taken += 1
+            return first(obs) if taken <= steps else calibration_policy(obs)
+
+        policy = acting
     done = 0
     i = 0
-    collected_at = None
+    waiting_since = None
+    fitted = False
     while True:
         ep = run_episode(
             env, client, seed=seed + i, max_steps=max_steps, difficulty=difficulty, policy=policy
         )
         i += 1
         done += ep.steps
+        last = client.last
+        if last is not None and not last.warming_up:
+            return done
         if done < steps:
             continue
-        if ep.uncertainties and ep.uncertainties[-1] > 0:
-            return done
-        collected_at = collected_at or time.monotonic()
-        if time.monotonic() - collected_at > patience:
-            raise Timeout(f"the session's ensemble was not fitted {patience} s after its warm-up")
+        # U is exactly 0 until the fit is in; from then on the calibration window runs.
+        fit_in = any(u > 0 for u in ep.uncertainties)
+        if waiting_since is None or (fit_in and not fitted):
+            waiting_since = time.monotonic()
+        fitted = fitted or fit_in
+        if time.monotonic() - waiting_since > patience:
+            what = (
+                "its calibration window had not ended" if fitted else "its ensemble was not fitted"
+            )
+            raise Timeout(
+                f"the session was still warming up after {done} transitions: {what} "
+                f"{patience} s after its {'fit' if fitted else 'warm-up transitions'}"
+            )
 
 
 def sweep(
@@ -178,6 +226,8 @@ def sweep(
     progress: Callable[[str], None] | None = None,
     workers: int = 1,
     warmup_policy: str | Callable[[Any], Any] | None = None,
+    calibration_policy: str | Callable[[Any], Any] | None = None,
+    knob: str | None = None,
     **client_kw: Any,
 ) -> SweepResult:
     """The forward–backward sweep on ``env`` through the daemon; writes ``out`` like
@@ -200,7 +250,8 @@ def sweep(
         compare_full_ensemble: also run each seed with the always-slow gate (compute savings,
             return ratio), at the cost of a planner call per step.
         keep_trace: keep the first seed's α trace (``alpha_trace.png``).
-        warmup_patience: seconds to wait for the warm-up fit.
+        warmup_patience: seconds to wait for the warm-up fit, and then for the end of the
+            calibration window (see :func:`warm_up`).
         progress: called with a line of text after each level (from the worker threads
             when ``workers > 1``).
         workers: runs (one session each: every seed, and every Full Ensemble run) played
@@ -213,6 +264,12 @@ def sweep(
             (SPEC.md §5's random-policy pre-training data); or a ``policy(obs)``. Needs an
             L-layer the client sends (``"client"`` or a callable): the daemon ignores the
             client's action under a linear one.
+        calibration_policy: who acts once the warm-up transitions are in (the calibration
+            window, see :func:`warm_up`): ``None``, the warm-up policy; ``"l_layer"``, the
+            L-layer (``policy``, or the client's callable ``l_layer``); or a ``policy(obs)``.
+        knob: the physical parameter the levels multiply, written as the summary's ``knob``
+            (e.g. ``"gravity"`` with a setter that sets ``level ×`` the nominal gravity);
+            ``None``: the levels are the env's difficulty level.
         **client_kw: :class:`rsca.Client` arguments (``gate``, ``l_layer``, ``task``,
             ``warmup_steps``, ``instance``, …).
     """
@@ -231,6 +288,16 @@ def sweep(
             raise SpecError("warmup_policy needs l_layer='client' or a callable L-layer")
         if not (warmup_policy == "random" or callable(warmup_policy)):
             raise SpecError("warmup_policy must be None, 'random' or a callable")
+    if calibration_policy is not None:
+        if warmup_policy is None:
+            raise SpecError("calibration_policy needs a warmup_policy")
+        if calibration_policy == "l_layer":
+            own_l = client_kw.get("l_layer", "client")
+            calibration_policy = policy if policy is not None else own_l
+            if not callable(calibration_policy):
+                raise SpecError("calibration_policy='l_layer' needs policy= or a callable l_layer")
+        elif not callable(calibration_policy):
+            raise SpecError("calibration_policy must be None, 'l_layer' or a callable")
     factory = env if callable(env) and not hasattr(env, "step") else None
     if factory is None and workers > 1:
         raise SpecError("workers > 1 needs an env factory: every concurrent session its own env")
@@ -273,6 +340,8 @@ def sweep(
             "alpha": [],
             "alpha_raw": [],
             "uncertainty": [],
+            "surprise": [],
+            "signal": [],
             "slow": [],
             "level_index": [],
         }
@@ -297,6 +366,7 @@ def sweep(
                 max_steps=max_episode_steps,
                 difficulty=levels[0],
                 policy=warm_policy,
+                calibration_policy=calibration_policy,
                 patience=warmup_patience,
             )
             episode_index = 0
@@ -307,6 +377,8 @@ def sweep(
                     "level": level,
                     "episodes": [],
                     "u_sum": 0.0,
+                    "surprise_sum": 0.0,
+                    "signal_sum": 0.0,
                     "alpha_sum": 0.0,
                     "decisions": 0,
                     "buffer_mean_difficulty": None,
@@ -332,6 +404,8 @@ def sweep(
                         }
                     )
                     rec["u_sum"] += float(sum(ep.uncertainties))
+                    rec["surprise_sum"] += float(sum(ep.surprises))
+                    rec["signal_sum"] += float(sum(ep.signals))
                     rec["alpha_sum"] += float(sum(ep.alphas))
                     rec["decisions"] += len(ep.modes)
                     run["h_calls"] += slow
@@ -343,6 +417,8 @@ def sweep(
                         tr["alpha"] += ep.alphas
                         tr["alpha_raw"] += ep.alpha_raws
                         tr["uncertainty"] += ep.uncertainties
+                        tr["surprise"] += ep.surprises
+                        tr["signal"] += ep.signals
                         tr["slow"] += ep.modes
                         tr["level_index"] += [li] * len(ep.modes)
                 rec["buffer_mean_difficulty"] = float(np.mean(tags)) if tags else None
@@ -386,6 +462,7 @@ def sweep(
         "env": env_id,
         "seeds": len(seeds),
         "first_seed": int(seeds[0]) if seeds else 0,
+        "knob": knob,
         "levels": levels,
         "episodes_per_level": episodes_per_level,
         "max_episode_steps": max_episode_steps,

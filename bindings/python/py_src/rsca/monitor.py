@@ -1,7 +1,7 @@
 """``rsca.monitor``: the daemon's telemetry, one record per step per session.
 
     for rec in rsca.monitor.records("default", seconds=10):
-        print(rec.session[:8], rec.step, rec.mode, rec.alpha)
+        print(rec.session[:8], rec.step, rec.mode, rec.alpha, rec.surprise, rec.trigger)
 
 A monitor that lags loses the oldest records (the daemon never waits for monitors).
 """
@@ -26,7 +26,9 @@ class TelemetryRecord(NamedTuple):
     step: int
     """the session's transition counter"""
     alpha: float
+    """α_t after this step"""
     uncertainty: float
+    """U(s_t), the ensemble's disagreement D_t"""
     mode: str
     """``"fast"`` or ``"slow"``"""
     latency_us: float
@@ -34,6 +36,15 @@ class TelemetryRecord(NamedTuple):
     difficulty: float
     """the client's difficulty tag (NaN if none)"""
     deadline_missed: bool
+    surprise: float
+    """S_t, the surprise of the transition that led here"""
+    signal: float
+    """x_t, the gate's input (the session's signal after calibration)"""
+    trigger: str
+    """which signal set x_t: ``"disagreement"``, ``"surprise"``, ``"entropy"`` or ``"none"``"""
+    warming_up: bool
+    """the session was still warming up (warm-up transitions, its fit, its calibration window):
+    the L-layer acted and the gate was not consulted"""
 
 
 class Monitor:
@@ -46,8 +57,10 @@ class Monitor:
         """Up to ``max`` pending records, waiting up to ``timeout`` s for the first."""
         out = self._inner.poll(max, timeout)
         return [
-            TelemetryRecord(s, st, a, u, "slow" if slow else "fast", lat, d, miss)
-            for (s, st, a, u, slow, lat, d, miss) in out
+            TelemetryRecord(
+                s, st, a, u, "slow" if slow else "fast", lat, d, miss, sp, x, trig, warm
+            )
+            for (s, st, a, u, slow, lat, d, miss, sp, x, trig, warm) in out
         ]
 
     def __iter__(self) -> Iterator[TelemetryRecord]:

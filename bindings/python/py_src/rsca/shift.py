@@ -199,9 +199,20 @@ def set_mujoco_body_mass(
     return new
 
 
-def set_mujoco_gravity(env: Any, g: float) -> None:
-    """MuJoCo gravity: ``model.opt.gravity = (0, 0, -g)``."""
-    _mj_model(env).opt.gravity[:] = (0.0, 0.0, -_positive("g", g))
+def set_mujoco_gravity(env: Any, g: float | None = None, *, scale: float | None = None) -> float:
+    """MuJoCo gravity: ``model.opt.gravity = (0, 0, -g)``, ``g`` in m/s², or ``scale`` × its
+    nominal magnitude (the value before rsca's first change). Returns the new ``g``."""
+    model = _mj_model(env)
+    u = _u(env)
+    nominal = getattr(u, "_rsca_nominal_gravity", None)
+    if nominal is None:
+        nominal = float(-model.opt.gravity[2])
+        u._rsca_nominal_gravity = nominal
+    if (g is None) == (scale is None):
+        raise SpecError("give exactly one of g and scale=")
+    new = _positive("g", g) if g is not None else nominal * _positive("scale", scale)
+    model.opt.gravity[:] = (0.0, 0.0, -new)
+    return new
 
 
 # --- pybullet -------------------------------------------------------------------------------

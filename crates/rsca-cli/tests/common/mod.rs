@@ -286,6 +286,9 @@ pub fn local_session(sp: &SessionSpec) -> rsca_daemon::session::Session {
 pub fn deterministic_spec(seed: u64) -> SessionSpec {
     let mut sp = spec(seed);
     sp.inline_training = true;
+    // The paper's gate input with a low absolute τ, so that both layers act within a few
+    // hundred steps (the default's calibration window alone is 5000 decisions).
+    sp.gate = rsca_core::gate::GateConfig::paper();
     sp.gate.tau = 0.005;
     sp
 }
