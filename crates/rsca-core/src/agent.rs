@@ -650,16 +650,7 @@ impl RscaAgent {
         }
         a.planner.set_warm_start(planner)?;
         if let Some(n) = nominal_model {
-            if n.obs_dim() != obs_dim
-                || n.action_space() != &a.action
-                || n.has_learned_reward() != a.ensemble.has_learned_reward()
-                || n.reference().is_none()
-            {
-                return Err(AgentError::Config(
-                    "nominal model differs in shape or has no reference".into(),
-                ));
-            }
-            a.nominal = Some(Arc::new(n));
+            a.set_nominal_model(Arc::new(n))?;
         }
         let [g, p, c, n] = rngs;
         a.replay = replay;
@@ -752,6 +743,25 @@ impl RscaAgent {
     /// use the learning ensemble.
     pub fn nominal_model(&self) -> Option<&Ensemble> {
         self.nominal.as_deref()
+    }
+
+    /// [project] Measures S against `nominal` from now on: a model of the nominal physics
+    /// fitted apart from the learning ensemble, on data that covers the states the L-layer
+    /// visits (the lab's pre-training fits one on random play plus L-layer episodes; see
+    /// `rsca_lab::pretrain`). It stays frozen like any nominal model; a later fit that brings
+    /// a new reference replaces it. Refused unless it has this agent's spaces and a reference.
+    pub fn set_nominal_model(&mut self, nominal: Arc<Ensemble>) -> Result<(), AgentError> {
+        if nominal.obs_dim() != self.obs_dim
+            || nominal.action_space() != &self.action
+            || nominal.has_learned_reward() != self.ensemble.has_learned_reward()
+            || nominal.reference().is_none()
+        {
+            return Err(AgentError::Config(
+                "nominal model differs in shape or has no reference".into(),
+            ));
+        }
+        self.nominal = Some(nominal);
+        Ok(())
     }
 
     /// The nominal reference the gate's calibration uses: the one this agent measured in its

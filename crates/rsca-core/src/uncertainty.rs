@@ -8,7 +8,8 @@
 //! disagreement   D_t = (1/M) Σ_i ‖Var_k f_k(s_t, a_i)‖₂                      (Eq. 6, §3.3)
 //! one-step       s_t = sqrt( (1/o) Σ_d r_d² / (v_d + e_d) )                 [project]
 //!                r_d = y_d − ȳ_d,   y = (Δs_obs − μ_Δ)/σ_Δ,   ȳ_d = (1/K) Σ_k f̄_k,d(s_{t−1}, a_{t−1})
-//!                f̄ = the nominal model: the ensemble as its reference measured it (frozen)
+//!                f̄ = the nominal model: the ensemble as its reference measured it, or a
+//!                    model of nominal physics fitted apart from it (frozen either way)
 //!                v_d = (1/K) Σ_k (f_k,d − ȳ_d)²,   e_d = median_nominal(r_d²) / 0.4549
 //! surprise       S_t = median(s_{t−W+1}, …, s_t),   W = SURPRISE_WINDOW = 15      [project]
 //! gate input     x_t = c_D·D_t | c_S·S_t | max(c_D·D_t, c_S·S_t)       (disagreement | surprise | combined)
@@ -47,7 +48,11 @@
 //! ([`RscaAgent::nominal_model`](crate::agent::RscaAgent::nominal_model)) and measures S
 //! against that: its nominal distribution is exactly the reference's, and it stays up for as
 //! long as the world differs from the one the L-layer was calibrated for. D and the planner
-//! use the learning ensemble.
+//! use the learning ensemble. The nominal model must know the nominal world where the L-layer
+//! goes, or its own misfit there sets the reference's tail: a host whose ensemble was fitted on
+//! other data gives the agent one fitted on the L-layer's transitions too
+//! ([`RscaAgent::set_nominal_model`](crate::agent::RscaAgent::set_nominal_model); the lab's
+//! pre-training does, measured: MountainCar's q0.999 of S fell from 13.4 to 0.88).
 //!
 //! **Why a window, and its median.** A change of the physics persists; a mispredicted transition
 //! of nominal physics (a wall, a contact, a clipped velocity) does not. One-step surprise is

@@ -500,3 +500,116 @@ fn a_gate_that_ignores_the_signal_opens_no_calibration_window() {
         assert!(a.reference_in_force().is_some_and(|r| r.transitions == 40));
     }
 }
+
+/// A learned-reward ensemble fitted on the oscillator with push `gain`, its reference measured
+/// on its own data.
+fn fitted_learned(gain: f32) -> Ensemble {
+    let d = data(2000, gain, 1.0, 3);
+    let mut e = learned_ensemble();
+    e.fit(&d).unwrap();
+    let r = Calibrator::new(LPolicy::Client, candidates(), 0)
+        .reference(&e, &d)
+        .unwrap();
+    e.set_reference(r).unwrap();
+    e
+}
+
+fn lab_agent(ensemble: &Ensemble) -> RscaAgent {
+    let cfg = AgentConfig {
+        warmup_steps: 0,
+        ..agent_config(nominal_gate(Signal::Surprise, 0.99))
+    };
+    let space = ActionSpace::Discrete { n: 2 };
+    RscaAgent::new(cfg, 2, space, ensemble.clone(), LPolicy::Client).unwrap()
+}
+
+#[test]
+fn a_nominal_model_fitted_apart_is_what_the_surprise_reads() {
+    // The learning ensemble knows the push at gain 1; the world (and the model given as the
+    // nominal one) has gain 2. S against the learning ensemble is high, against the given
+    // nominal model it is about what a fit's own held-out data shows.
+    let learning = fitted_learned(1.0);
+    let nominal = std::sync::Arc::new(fitted_learned(2.0));
+    let mut own = lab_agent(&learning);
+    let mut apart = lab_agent(&learning);
+    apart.set_nominal_model(nominal.clone()).unwrap();
+    assert_eq!(apart.nominal_model(), Some(&*nominal));
+    let median = |a: &mut RscaAgent| {
+        let mut s: Vec<f64> = play(a, 600, 0, 11).iter().skip(100).map(|t| t.0).collect();
+        s.sort_by(f64::total_cmp);
+        s[s.len() / 2]
+    };
+    let (s_own, s_apart) = (median(&mut own), median(&mut apart));
+    let q99 = nominal.reference().unwrap().surprise_quantile(0.99);
+    assert!(
+        s_apart < q99,
+        "S against the gain-2 model {s_apart} vs its q99 {q99}"
+    );
+    assert!(
+        s_own > 3.0 * s_apart,
+        "S against the gain-1 ensemble {s_own} vs the gain-2 model {s_apart}"
+    );
+    // And it travels through a checkpoint.
+    let state = apart.snapshot();
+    assert_eq!(state.nominal_model.as_ref(), Some(&*nominal));
+    let b = RscaAgent::restore(state).unwrap();
+    assert_eq!(b.nominal_model(), Some(&*nominal));
+}
+
+#[test]
+fn a_nominal_model_of_another_shape_or_without_reference_is_refused() {
+    let learning = fitted_learned(1.0);
+    let mut a = lab_agent(&learning);
+    let unfitted = std::sync::Arc::new(learned_ensemble());
+    let other_shape = std::sync::Arc::new(
+        Ensemble::new(
+            3,
+            ActionSpace::Discrete { n: 2 },
+            true,
+            ensemble_cfg(UncertaintySpace::Standardized),
+        )
+        .unwrap(),
+    );
+    for bad in [unfitted, other_shape] {
+        let err = a.set_nominal_model(bad.clone()).unwrap_err();
+        assert!(
+            matches!(err, rsca_core::agent::AgentError::Config(_)),
+            "{err:?}"
+        );
+        // The same model inside a checkpoint is refused by restore, with the same error.
+        let mut state = a.snapshot();
+        state.nominal_model = Some((*bad).clone());
+        let Err(err) = RscaAgent::restore(state) else {
+            panic!("restored")
+        };
+        assert!(
+            matches!(err, rsca_core::agent::AgentError::Config(_)),
+            "{err:?}"
+        );
+    }
+    assert_eq!(
+        a.nominal_model(),
+        Some(&learning),
+        "the refusals changed nothing"
+    );
+}
+
+#[test]
+fn a_checkpoint_with_a_malformed_surprise_window_is_refused() {
+    let learning = fitted_learned(1.0);
+    let a = lab_agent(&learning);
+    // postcard: 15 f64 values, then the length and the next slot as varints.
+    let mut bytes = vec![0u8; 8 * SURPRISE_WINDOW];
+    bytes.extend([99, 0]);
+    let window: SurpriseWindow = postcard::from_bytes(&bytes).unwrap();
+    assert!(!window.is_valid());
+    let mut state = a.snapshot();
+    state.surprise_window = window;
+    let Err(err) = RscaAgent::restore(state) else {
+        panic!("restored")
+    };
+    assert!(
+        matches!(err, rsca_core::agent::AgentError::Config(_)),
+        "{err:?}"
+    );
+}

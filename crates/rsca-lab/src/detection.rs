@@ -36,7 +36,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 use rsca_core::Mode;
-use rsca_core::agent::{RscaAgent, StepInput};
+use rsca_core::agent::StepInput;
 use rsca_core::gate::{GateConfig, GateKind, Selection};
 use rsca_core::uncertainty::{Calibration, Scales, Signal, Trigger};
 use serde::{Deserialize, Serialize};
@@ -346,13 +346,7 @@ pub fn run_one(
     let mut agent_cfg = config.agent.clone();
     agent_cfg.seed = seed;
     agent_cfg.gate = variant.gate.clone();
-    let mut agent = RscaAgent::new(
-        agent_cfg,
-        env.obs_dim(),
-        env.action_space(),
-        pre.ensemble.clone(),
-        pretrain::as_l_policy(&pre.policy),
-    )?;
+    let mut agent = pretrain::agent(agent_cfg, env.as_ref(), pre)?;
     // The plotted signals are calibrated at the variant's q (0.99 for uncalibrated ones), so
     // every trace reads against the same line x/τ = 1.
     let plot_gate = GateConfig {
@@ -370,7 +364,8 @@ pub fn run_one(
         .ensemble
         .reference()
         .map_or(f64::NAN, |r| r.nominal_error());
-    let out_std = pre.ensemble.normaliser().out_std.clone();
+    // The nominal model's units: those of its one-step error beside the oracle.
+    let out_std = pre.nominal.normaliser().out_std.clone();
     let o = env.obs_dim();
     let mut obs = vec![0.0f32; o];
     let mut nominal_obs = vec![0.0f32; o];

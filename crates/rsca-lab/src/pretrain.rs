@@ -1,10 +1,14 @@
 //! Phase 1 of App. C.7 at nominal difficulty: random-policy data → ensemble fit → L-layer
 //! distilled from the H-layer (SPEC §5 [project]: CEM acts and labels first, then DAgger
-//! rounds in which the L-layer acts and CEM labels the states it visits).
+//! rounds in which the L-layer acts and CEM labels the states it visits). Then [project] the
+//! nominal model the surprise signal is measured against, and the gate's calibration reference.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
 use rsca_core::ActionSpace;
+use rsca_core::agent::{AgentConfig, RscaAgent};
 use rsca_core::ensemble::{Ensemble, EnsembleScratch, FitReport};
 use rsca_core::planner::Planner;
 use rsca_core::policy::{self, LPolicy, MlpPolicy, PolicyScratch};
@@ -19,8 +23,12 @@ use crate::config::SweepConfig;
 /// The pre-trained models of one seed and what their training measured.
 #[derive(Debug, Clone)]
 pub struct Pretrained {
-    /// the fitted ensemble
+    /// the fitted ensemble (random-policy data, App. C.7): the planner's and D's model, the
+    /// one that learns online
     pub ensemble: Ensemble,
+    /// [project] the nominal model S is measured against (random-policy data and L-layer
+    /// episodes of its own; see step 5 of [`pretrain`]); frozen in every agent
+    pub nominal: Arc<Ensemble>,
     /// the distilled L-layer
     pub policy: MlpPolicy,
     /// what pre-training measured
@@ -34,6 +42,10 @@ pub struct PretrainReport {
     pub transitions: usize,
     /// the ensemble fit
     pub fit: FitReport,
+    /// [project] L-layer transitions added to the random-policy ones for the nominal model
+    pub nominal_l_transitions: usize,
+    /// [project] the nominal model's fit
+    pub nominal_fit: FitReport,
     /// (state, CEM action) pairs the L-layer imitated
     pub distill_pairs: usize,
     /// mean return of CEM while collecting the first distillation round
@@ -196,17 +208,23 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
             }
         }
     }
-    // 5. [project] The calibration: the L-layer plays nominal episodes, transitions no fit saw,
-    // from the states the gate will see; the nominal reference is measured on them with the
-    // gate's candidates around the L-layer's action. (The random-policy validation split would
-    // misplace τ: on MountainCar the L-layer's swing reaches speeds random play never does.
-    // Tried and left out: a burn-in of online updates on L-layer data before the calibration.
-    // It made CartPole's one-step error 10× larger and MountainCar's disagreement 500× larger,
-    // and it would change the paper's pre-training for both configurations.)
-    let mut play = |n: usize, first_episode: u64| -> Result<Replay, LabError> {
-        let mut r = Replay::new(n.max(1), o, ad)?;
+    // 5. [project] The nominal model and the calibration. The surprise signal asks "is this
+    // the world the L-layer was calibrated for?", so its model must know that world where the
+    // L-layer goes: the random-policy fit does not (MountainCar's random play never climbs the
+    // right hill the L-layer swings up every episode, and there the fit is off by 3-6 target
+    // stds, which set the reference's tail and hid a doubled gravity below it). The nominal
+    // model is a second fit, with the same configuration, on the random-policy transitions
+    // plus L-layer episodes of its own. The paper's ensemble (planner, D, online learning)
+    // stays the random-policy fit. Then the calibration: the L-layer plays nominal episodes no
+    // fit saw, from the states the gate will see, and the reference is measured on them with
+    // the gate's candidates around the L-layer's action: D's from the paper's ensemble, S's
+    // (and e_d) from the nominal model. (Tried and left out: a burn-in of online updates on
+    // L-layer data. It made CartPole's one-step error 10x larger and MountainCar's
+    // disagreement 500x larger, and it changed the paper's pre-training.)
+    let mut play = |r: &mut Replay, n: usize, first_episode: u64| -> Result<(), LabError> {
         let mut e = first_episode;
-        while r.len() < n {
+        let target = r.len() + n;
+        while r.len() < target {
             env.reset(Some(seed.wrapping_mul(37).wrapping_add(e)), &mut obs);
             e += 1;
             let mut t = 0;
@@ -222,28 +240,60 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
                     env.difficulty(),
                 )?;
                 t += 1;
-                if out.terminated || out.truncated || t >= cap || r.len() >= n {
+                if out.terminated || out.truncated || t >= cap || r.len() >= target {
                     break;
                 }
                 obs.copy_from_slice(&next);
             }
         }
-        Ok(r)
+        Ok(())
     };
     let n_cal = config.pretrain.calibration_steps.max(1);
-    let cal = play(n_cal, 50_000)?;
+    let mut mixed = Replay::new(n + n_cal, o, ad)?;
+    for i in 0..data.len() {
+        if let Some(t) = data.get(i) {
+            mixed.push(
+                t.obs,
+                t.action,
+                t.next_obs,
+                t.reward,
+                t.terminated,
+                t.difficulty,
+            )?;
+        }
+    }
+    play(&mut mixed, n_cal, 90_000)?;
+    let mut nominal_cfg = ensemble.config().clone();
+    nominal_cfg.seed = nominal_cfg.seed.wrapping_add(0x6e6f_6d69);
+    let mut nominal = Ensemble::new(
+        o,
+        space.clone(),
+        config.agent.task.needs_learned_reward(),
+        nominal_cfg,
+    )?;
+    let nominal_fit = nominal.fit(&mixed)?;
+    let mut cal = Replay::new(n_cal, o, ad)?;
+    play(&mut cal, n_cal, 50_000)?;
     let calibrator = Calibrator::new(
         LPolicy::Mlp(policy.clone()),
         config.agent.candidates(),
         seed,
     );
     let rows: Vec<usize> = (0..cal.len()).collect();
-    let reference = calibrator.reference_on(&ensemble, &cal, &rows)?;
+    let of_paper = calibrator.reference_on(&ensemble, &cal, &rows)?;
+    let of_nominal = calibrator.reference_on(&nominal, &cal, &rows)?;
+    let reference = Reference {
+        disagreement: of_paper.disagreement,
+        ..of_nominal
+    };
     ensemble.set_reference(reference.clone())?;
+    nominal.set_reference(reference.clone())?;
 
     let report = PretrainReport {
         transitions: n,
         fit,
+        nominal_l_transitions: n_cal,
+        nominal_fit,
         distill_pairs: ys.len() / ad,
         cem_nominal_return: cem_return,
         l_layer_nominal_return: total / episodes as f64,
@@ -251,9 +301,24 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     };
     Ok(Pretrained {
         ensemble,
+        nominal: Arc::new(nominal),
         policy,
         report,
     })
+}
+
+/// An agent of `config` around pre-trained models: the paper's ensemble (which learns
+/// online), the distilled L-layer, and the nominal model S is measured against.
+pub fn agent(config: AgentConfig, env: &dyn Env, pre: &Pretrained) -> Result<RscaAgent, LabError> {
+    let mut a = RscaAgent::new(
+        config,
+        env.obs_dim(),
+        env.action_space(),
+        pre.ensemble.clone(),
+        as_l_policy(&pre.policy),
+    )?;
+    a.set_nominal_model(Arc::clone(&pre.nominal))?;
+    Ok(a)
 }
 
 /// The L-layer as an agent component.

@@ -94,13 +94,7 @@ fn agent_for(
     if let Some(k) = kind {
         c.gate.kind = k;
     }
-    Ok(RscaAgent::new(
-        c,
-        env.obs_dim(),
-        env.action_space(),
-        pre.ensemble.clone(),
-        pretrain::as_l_policy(&pre.policy),
-    )?)
+    pretrain::agent(c, env, pre)
 }
 
 /// Runs the sweep protocol for every seed and returns the raw records (nothing shared with
