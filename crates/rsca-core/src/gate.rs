@@ -75,8 +75,8 @@ pub enum SchmittSignal {
 }
 
 /// Gate parameters; defaults are SPEC.md §1–2 (the paper's), except the gate's input and mode
-/// selection, the project's: surprise, nominal calibration at q = 0.99, threshold selection,
-/// chosen by `rsca experiment detection`'s stated rule (`rsca_lab::detection::RULE`; the table
+/// selection, the project's: surprise, nominal calibration at q = 0.999, threshold selection,
+/// chosen (before the nominal model of pre-training changed; see docs/deviations.md) by `rsca experiment detection`'s stated rule (`rsca_lab::detection::RULE`; the table
 /// is in docs/REPORT.md). [`GateConfig::paper`] is the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -110,7 +110,7 @@ pub struct GateConfig {
     /// absolute U).
     pub calibration: Calibration,
     /// [project] Reference quantile q ∈ (0, 1) of `nominal` calibration: the signal equals τ
-    /// at this quantile of held-out nominal transitions; 0.99.
+    /// at this quantile of held-out nominal transitions; 0.999.
     pub quantile: f64,
 }
 
@@ -130,7 +130,7 @@ impl Default for GateConfig {
             random_p: 0.5,
             signal: Signal::Surprise,
             calibration: Calibration::Nominal,
-            quantile: 0.99,
+            quantile: 0.999,
         }
     }
 }
