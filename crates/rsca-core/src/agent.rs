@@ -66,7 +66,7 @@ pub struct AgentConfig {
     /// [project] With `warmup_steps` > 0 and `gate.calibration = "nominal"`: decisions after the
     /// warm-up fit during which the L-layer keeps acting and the gate's signals are recorded;
     /// the nominal reference is then measured on them (the states the gate will see, the model
-    /// as it learns online) instead of on the fit's validation split; 1,000. 0: the validation
+    /// as it learns online) instead of on the fit's validation split; 5,000. 0: the validation
     /// split's reference is used at once.
     pub calibration_steps: usize,
     /// Box candidates M for U(s); 8.
@@ -800,6 +800,15 @@ impl RscaAgent {
             kind,
             calibrator: (kind == TrainingKind::Fit).then(|| self.calibrator()),
         })
+    }
+
+    /// The host could not run the job it took (its queue was full): a warm-up fit is asked
+    /// for again at the next step, or the session would warm up forever; a dropped online
+    /// update needs nothing, since the next one supersedes it.
+    pub fn training_job_dropped(&mut self, kind: TrainingKind) {
+        if kind == TrainingKind::Fit && self.fit_pending() {
+            self.fit_handed_out = false;
+        }
     }
 
     /// True while the session's own pre-training is pending: its warm-up fit (see
@@ -1577,9 +1586,14 @@ mod tests {
         // Until the result arrives the agent keeps collecting and asks for nothing else.
         assert!(step(&mut a, 31).warming_up);
         assert!(a.take_training_job().is_none());
+        // A fit the host had to drop is asked for again, with the data collected since.
+        a.training_job_dropped(TrainingKind::Fit);
+        assert!(step(&mut a, 32).warming_up);
+        let job = a.take_training_job().expect("the dropped fit, re-issued");
+        assert_eq!((job.kind, job.data.len()), (TrainingKind::Fit, 32));
         a.set_ensemble(Arc::new(job.run().unwrap())).unwrap();
         assert!(!a.is_warming_up());
-        for t in 32..=40 {
+        for t in 33..=40 {
             step(&mut a, t);
         }
         let job = a.take_training_job().expect("online update due at step 40");

@@ -257,7 +257,10 @@ impl Session {
                 if !self.slot.busy()
                     && let Some(job) = self.agent.take_training_job()
                 {
-                    trainer.submit(job, &self.slot);
+                    let kind = job.kind;
+                    if !trainer.submit(job, &self.slot) {
+                        self.agent.training_job_dropped(kind);
+                    }
                 }
             }
         }

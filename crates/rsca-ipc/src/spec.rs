@@ -62,7 +62,7 @@ pub struct SessionSpec {
     /// then measured on them (rsca-core's `AgentConfig::calibration_steps`: the states the gate
     /// will see, the model as it learns online), and only then does the gate start. 0: the
     /// reference of the fit's validation split, at once. Ignored under `calibration = "none"`;
-    /// 1000.
+    /// 5000.
     pub calibration_steps: u32,
     /// Online ensemble update every this many steps; 10.
     pub train_every: u32,

@@ -189,8 +189,11 @@ fn default_section(ctx: &mut SectionContext) -> Result<Option<String>, LabError>
         Some(c) => {
             let _ = writeln!(
                 md,
-                "**Chosen: `{c}`. The code's default is `{code}`, not the choice**: these \
-                 results came from another build, or the default was not updated.\n"
+                "**Chosen: `{c}`. The code's default is `{code}`, not the choice.** Either \
+                 these results came from another build, or the default differs on purpose: \
+                 every such difference, with the measurement behind it, is a row of the \
+                 deviations below (`defaults`). The paper's configuration, \
+                 `{paper}`, is one flag away: `--paper-gate`.\n"
             );
         }
         None => {
@@ -224,7 +227,8 @@ fn default_section(ctx: &mut SectionContext) -> Result<Option<String>, LabError>
     Ok(Some(md))
 }
 
-/// The shifts, and per shift the paper's gate beside the chosen default.
+/// The shifts, and per shift the paper's gate beside the code's default (`GateConfig::default()`,
+/// which the rule's choice may not be: see [`default_section`]).
 fn detection_section(ctx: &mut SectionContext) -> Result<Option<String>, LabError> {
     let Some((root, s)) = first::<DetectionSummary>(ctx, "detection/summary.json")? else {
         return Ok(None);
@@ -251,11 +255,7 @@ fn detection_section(ctx: &mut SectionContext) -> Result<Option<String>, LabErro
         );
     }
     let paper = detection::variant_name(&GateConfig::paper());
-    let chosen = s
-        .choice
-        .chosen
-        .clone()
-        .unwrap_or_else(|| detection::variant_name(&GateConfig::default()));
+    let chosen = detection::variant_name(&GateConfig::default());
     let _ = writeln!(
         md,
         "| env | shift | L-layer loss | hurts | oracle Δs | model error | visible | paper `{paper}`: false alarms / delay / return | default `{chosen}`: false alarms / delay / return / recovery | L-layer return |"
