@@ -125,6 +125,26 @@ impl Replay {
         Ok(())
     }
 
+    /// Appends a transition read from another buffer (its log-weight is not carried).
+    pub fn push_ref(&mut self, t: TransitionRef<'_>) -> Result<(), ReplayError> {
+        self.push(
+            t.obs,
+            t.action,
+            t.next_obs,
+            t.reward,
+            t.terminated,
+            t.difficulty,
+        )
+    }
+
+    /// Appends every transition of `other`, oldest first (as [`Replay::push_ref`] each).
+    pub fn extend_from(&mut self, other: &Replay) -> Result<(), ReplayError> {
+        for t in (0..other.len()).filter_map(|i| other.get(i)) {
+            self.push_ref(t)?;
+        }
+        Ok(())
+    }
+
     /// Number of stored transitions.
     pub fn len(&self) -> usize {
         self.len
@@ -309,6 +329,28 @@ mod tests {
         assert_eq!(r.recent(2), 1..3);
         assert!(r.get(3).is_none());
         assert_eq!(r.total_pushed(), 5);
+    }
+
+    #[test]
+    fn extend_from_appends_oldest_first_and_checks_shapes() {
+        let mut src = Replay::new(3, 1, 1).unwrap();
+        for i in 0..5 {
+            let x = i as f32;
+            src.push(&[x], &[x], &[x + 1.0], x, i == 4, i as f64)
+                .unwrap();
+        }
+        let mut dst = Replay::new(10, 1, 1).unwrap();
+        dst.push(&[9.0], &[0.0], &[9.0], 0.0, false, 0.0).unwrap();
+        dst.extend_from(&src).unwrap();
+        assert_eq!(dst.len(), 4);
+        for i in 0..3 {
+            assert_eq!(dst.get(i + 1), src.get(i), "transition {i}");
+        }
+        let mut wide = Replay::new(4, 2, 1).unwrap();
+        assert!(matches!(
+            wide.extend_from(&src),
+            Err(ReplayError::Length { what: "obs", .. })
+        ));
     }
 
     #[test]

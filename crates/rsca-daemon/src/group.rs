@@ -75,16 +75,7 @@ impl Group {
             let Ok(mut r) = self.replay.lock() else {
                 return;
             };
-            if r.push(
-                t.obs,
-                t.action,
-                t.next_obs,
-                t.reward,
-                t.terminated,
-                t.difficulty,
-            )
-            .is_err()
-            {
+            if r.push_ref(t).is_err() {
                 return;
             }
             let steps = self.steps.fetch_add(1, Ordering::AcqRel) + 1;

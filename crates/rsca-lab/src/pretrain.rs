@@ -250,18 +250,7 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     };
     let n_cal = config.pretrain.calibration_steps.max(1);
     let mut mixed = Replay::new(n + n_cal, o, ad)?;
-    for i in 0..data.len() {
-        if let Some(t) = data.get(i) {
-            mixed.push(
-                t.obs,
-                t.action,
-                t.next_obs,
-                t.reward,
-                t.terminated,
-                t.difficulty,
-            )?;
-        }
-    }
+    mixed.extend_from(&data)?;
     play(&mut mixed, n_cal, 90_000)?;
     let mut nominal_cfg = ensemble.config().clone();
     nominal_cfg.seed = nominal_cfg.seed.wrapping_add(0x6e6f_6d69);
