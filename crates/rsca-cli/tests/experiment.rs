@@ -395,8 +395,8 @@ fn bad_experiment_arguments_are_clear_errors() {
 }
 
 /// `rsca experiment detection --quick`: one shift per environment, the Single Policy and every
-/// signal × calibration × selection at q = 0.99; the summary's rows, shifts, the rule's choice,
-/// a figure per environment, and the same bytes a second time.
+/// signal × calibration × selection at q = 0.99 and the default's q; the summary's rows, shifts,
+/// the rule's choice, a figure per environment, and the same bytes a second time.
 #[test]
 fn detection_quick_writes_every_row_and_the_rules_choice() {
     let dir = Temp(std::env::temp_dir().join(format!("rsca-det-{}", std::process::id())));
@@ -422,8 +422,17 @@ fn detection_quick_writes_every_row_and_the_rules_choice() {
     let shifts = s["shifts"].as_array().unwrap();
     assert_eq!(shifts.len(), 5, "the top of each stress range");
     let rows = s["rows"].as_array().unwrap();
-    // Single Policy + 3 signals × (none, nominal q = 0.99) × (sample, threshold).
-    assert_eq!(rows.len(), 5 * 13);
+    // Single Policy + 3 signals × (none, nominal at q = 0.99 and at the default's q) ×
+    // (sample, threshold).
+    let default_q = rsca_lab::config::SweepConfig::default().agent.gate.quantile;
+    let nominal = if default_q == 0.99 { 1 } else { 2 };
+    let variants = 1 + 3 * 2 * (1 + nominal);
+    assert_eq!(rows.len(), 5 * variants);
+    let default_name = format!("surprise-nominal-q{default_q}-threshold");
+    assert!(
+        rows.iter().any(|r| r["variant"] == default_name.as_str()),
+        "the default {default_name} is measured"
+    );
     for r in rows {
         let what = format!("{} {} {}", r["env"], r["shift"], r["variant"]);
         let fa = finite(&r["false_alarm_rate"]["mean"], &what);
@@ -446,7 +455,7 @@ fn detection_quick_writes_every_row_and_the_rules_choice() {
         );
     }
     let cands = s["choice"]["candidates"].as_array().unwrap();
-    assert_eq!(cands.len(), 12);
+    assert_eq!(cands.len(), variants - 1);
     assert_eq!(s["choice"]["chosen"], cands[0]["variant"]);
     for env in [
         "cartpole",

@@ -211,7 +211,8 @@ pub fn variant_name(g: &GateConfig) -> String {
 pub const QUANTILES: [f64; 4] = [0.9, 0.95, 0.99, 0.999];
 
 /// The Single Policy, then every signal × calibration (none; nominal at each of
-/// [`QUANTILES`]) × selection (sample, threshold) on SPEC's β, τ, k; `quick`: q = 0.99 only.
+/// [`QUANTILES`]) × selection (sample, threshold) on SPEC's β, τ, k; `quick`: q = 0.99 and the
+/// default's q only (so that a quick run measures the default too).
 pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
     let mut v = vec![GateVariant {
         name: SINGLE_POLICY.into(),
@@ -220,7 +221,13 @@ pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
             ..GateConfig::paper()
         },
     }];
-    let qs: &[f64] = if quick { &[0.99] } else { &QUANTILES };
+    let default_q = GateConfig::default().quantile;
+    let quick_qs = [0.99, default_q];
+    let qs: &[f64] = match quick {
+        true if default_q == 0.99 => &quick_qs[..1],
+        true => &quick_qs,
+        false => &QUANTILES,
+    };
     for signal in [Signal::Disagreement, Signal::Surprise, Signal::Combined] {
         for selection in [Selection::Sample, Selection::Threshold] {
             let mut cals = vec![(Calibration::None, 0.99)];
