@@ -76,8 +76,10 @@ pub enum SchmittSignal {
 
 /// Gate parameters; defaults are SPEC.md §1–2 (the paper's), except the gate's input and mode
 /// selection, the project's: surprise, nominal calibration at q = 0.999, threshold selection,
-/// chosen (before the nominal model of pre-training changed; see docs/deviations.md) by `rsca experiment detection`'s stated rule (`rsca_lab::detection::RULE`; the table
-/// is in docs/REPORT.md). [`GateConfig::paper`] is the paper's.
+/// from `rsca experiment detection`'s stated rule (`rsca_lab::detection::RULE`; the table is in
+/// docs/REPORT.md). On the lab's path the rule now picks q = 0.99; q = 0.999 stays because on
+/// the daemon's path (the warm-up fit as the nominal model) q = 0.99 fails the rule's own
+/// false-alarm bound (docs/deviations.md, `defaults`). [`GateConfig::paper`] is the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GateConfig {
