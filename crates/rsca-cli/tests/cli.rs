@@ -4,12 +4,22 @@
 
 use std::process::Command;
 
+/// Held by every test that runs a paced loop or keeps the cores busy: a 100 Hz client's step
+/// count is what the soak and demo tests check, and on a 2-core machine a sweep or a benchmark
+/// running beside them would starve it (one soak interval measured 185 steps of the 400 its
+/// two clients pace for, next to the demo and sweep tests). The tests then run one at a time.
+fn exclusive() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn rsca() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rsca"))
 }
 
 #[test]
 fn sweep_quick_writes_every_result_file() {
+    let _one_at_a_time = exclusive();
     let out = std::env::temp_dir().join(format!("rsca-cli-quick-{}", std::process::id()));
     let o = rsca()
         .args(["sweep", "--quick", "--out"])
@@ -106,6 +116,7 @@ fn print_config_shows_the_papers_defaults() {
 
 #[test]
 fn bench_json_has_the_documented_shape() {
+    let _one_at_a_time = exclusive();
     let o = rsca()
         .args(["bench", "--json", "--n", "20", "--skip-pretrain"])
         .output()
@@ -141,6 +152,7 @@ fn demo(extra: &[&str]) -> std::process::Output {
 
 #[test]
 fn demo_runs_clients_through_the_daemon_and_reports_the_gate_per_phase() {
+    let _one_at_a_time = exclusive();
     let o = demo(&["--clients", "3", "--seconds", "2"]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -219,6 +231,7 @@ fn check_phases(p: &serde_json::Value) -> [u64; 3] {
 
 #[test]
 fn demo_json_is_one_object_with_every_phase() {
+    let _one_at_a_time = exclusive();
     let o = demo(&["--clients", "2", "--seconds", "3", "--json"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
@@ -283,6 +296,7 @@ fn demo_json_is_one_object_with_every_phase() {
 
 #[test]
 fn demo_runs_the_calibration_window_before_the_paced_run() {
+    let _one_at_a_time = exclusive();
     // Nominal calibration: after the 50 warm-up transitions and the fit, 200 decisions of
     // the calibration window (the L-layer acting, flagged warming up), all before the start
     // line; the paced 1.5 s are gated from their first tick.
@@ -323,6 +337,7 @@ fn demo_runs_the_calibration_window_before_the_paced_run() {
 
 #[test]
 fn demo_counts_the_baseline_gates_modes_in_every_phase() {
+    let _one_at_a_time = exclusive();
     // Deterministic gates: always-fast never plans; always-slow plans (unless a deadline
     // leaves no room for one CEM iteration, hence > 0 rather than 1).
     for (gate, fast) in [("always-fast", true), ("always-slow", false)] {
@@ -392,6 +407,7 @@ fn bad_demo_flags_are_clear_errors() {
 
 #[test]
 fn bench_soak_json_reports_every_interval_and_the_rss() {
+    let _one_at_a_time = exclusive();
     let o = rsca()
         .args([
             "bench",
