@@ -6,6 +6,11 @@ round trip; ``--json`` prints one JSON object (the ``phases`` of ``rsca demo --j
     python examples/python/pybullet_cartpole.py            # 10 episodes per phase
     python examples/python/pybullet_cartpole.py --quick    # 2 episodes per phase
     python examples/python/pybullet_cartpole.py --json     # one JSON object on stdout
+    python examples/python/pybullet_cartpole.py --episodes 20 --inline --quantile 0.99
+
+``--quantile`` sets the gate's reference quantile (default: the project's); ``--inline``
+trains inside the steps, so the run is a function of its seeds (how docs/deviations.md
+compares quantiles on the daemon's path).
 
 The L-layer is a linear balancing controller with seeded noise; it holds the pole at 9.8 m/s²
 and loses it at 25, which takes the states where the session's ensemble has not been.
@@ -31,6 +36,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--g", type=float, default=25.0, help="gravity of the shifted phase")
     ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    ap.add_argument("--quantile", type=float, default=None, help="the gate's reference q")
+    ap.add_argument("--inline", action="store_true", help="train inside the steps")
     a = ap.parse_args()
     out = sys.stderr if a.json else sys.stdout
     episodes = 2 if a.quick else a.episodes
@@ -62,7 +69,9 @@ def main() -> None:
                 warmup_steps=1000,
                 instance=instance,
                 timeout=60.0,
-                gate={"beta": 0.5, "tau": 0.3, "selection": "threshold"},
+                inline_training=a.inline,
+                gate={"beta": 0.5, "tau": 0.3, "selection": "threshold"}
+                | ({} if a.quantile is None else {"quantile": a.quantile}),
             ) as client,
         ):
             done = rg.warm_up(env, client, 1000, max_steps=300, difficulty=g0)

@@ -84,6 +84,20 @@ def test_mujoco_hopper_mass_prints_the_gate_per_phase() -> None:
     assert set(v["details"]["mean_return"]) == {"nominal", "shifted", "back"}
 
 
+def test_pybullet_cartpole_inline_is_a_function_of_its_seeds_and_takes_the_quantile() -> None:
+    """``--inline --quantile``: the same phases and U twice; and the quantile reaches the gate
+    (τ at the median of the nominal surprise puts about half the nominal decisions above it,
+    where the default's q 0.999 puts none)."""
+    args = ("--quick", "--inline", "--quantile", "0.5")
+    (v1, _), (v2, _) = (
+        run_json("pybullet_cartpole.py", *args),
+        run_json("pybullet_cartpole.py", *args),
+    )
+    assert v1["phases"] == v2["phases"]
+    assert v1["details"]["max_u"] == v2["details"]["max_u"]
+    assert v1["phases"]["nominal"]["slow_share"] > 0.2, v1["phases"]
+
+
 def test_pybullet_cartpole_prints_the_gate_per_phase() -> None:
     v, err = run_json("pybullet_cartpole.py", "--quick")
     steps = check_phases(v["phases"])
