@@ -222,12 +222,10 @@ pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
         },
     }];
     let default_q = GateConfig::default().quantile;
-    let quick_qs = [0.99, default_q];
-    let qs: &[f64] = match quick {
-        true if default_q == 0.99 => &quick_qs[..1],
-        true => &quick_qs,
-        false => &QUANTILES,
-    };
+    let quick_qs: Vec<f64> = std::iter::once(0.99)
+        .chain((default_q != 0.99).then_some(default_q))
+        .collect();
+    let qs: &[f64] = if quick { &quick_qs } else { &QUANTILES };
     for signal in [Signal::Disagreement, Signal::Surprise, Signal::Combined] {
         for selection in [Selection::Sample, Selection::Threshold] {
             let mut cals = vec![(Calibration::None, 0.99)];
