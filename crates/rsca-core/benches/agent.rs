@@ -1,6 +1,6 @@
 //! Criterion benchmarks of the agent's kernels at SPEC sizes (the same ones `rsca bench --json`
 //! reports): a warm-started CEM plan (N=50, E=10, I=3, H=10, K=5) for CartPole and Hopper
-//! dimensions, U(s) over 2 and 8 candidates, and one online update (1,000 transitions, 1 epoch).
+//! dimensions, U(s) over 2 and 8 candidates, the surprise through a nominal model, and one online update (1,000 transitions, 1 epoch).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
@@ -10,6 +10,7 @@ use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch};
 use rsca_core::planner::{CemConfig, Planner};
 use rsca_core::replay::Replay;
 use rsca_core::task::Task;
+use rsca_core::uncertainty::SurpriseWindow;
 use std::hint::black_box;
 
 fn ensemble(obs: usize, space: &ActionSpace) -> Ensemble {
@@ -61,6 +62,29 @@ fn bench_uncertainty(c: &mut Criterion) {
     });
 }
 
+/// The surprise's share of a step once online learning has moved the ensemble away from the
+/// nominal model (`rsca bench`'s `signals_nominal_m2`): the last transition's row alone through
+/// the nominal model, its residual and S's window median.
+fn bench_surprise_nominal(c: &mut Criterion) {
+    let cart = ActionSpace::Discrete { n: 2 };
+    let nominal = ensemble(4, &cart);
+    let mut s = EnsembleScratch::new();
+    let mut window = SurpriseWindow::default();
+    let (prev, next) = ([0.01f32, 0.0, 0.02, 0.0], [0.012f32, 0.1, 0.021, -0.1]);
+    c.bench_function("surprise_nominal_cartpole", |b| {
+        b.iter(|| {
+            let sig = nominal.signals(
+                black_box(&next),
+                &[],
+                0,
+                Some((&prev, &[1.0], &next)),
+                &mut s,
+            );
+            window.push(sig.surprise.unwrap_or(0.0))
+        })
+    });
+}
+
 fn bench_online_update(c: &mut Criterion) {
     let cart = ActionSpace::Discrete { n: 2 };
     let mut rng = ChaCha8Rng::seed_from_u64(2);
@@ -90,5 +114,11 @@ fn bench_online_update(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(agent, bench_plan, bench_uncertainty, bench_online_update);
+criterion_group!(
+    agent,
+    bench_plan,
+    bench_uncertainty,
+    bench_surprise_nominal,
+    bench_online_update
+);
 criterion_main!(agent);

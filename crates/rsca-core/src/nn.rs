@@ -1331,6 +1331,17 @@ fn tap(kern: Kernel, mut t: Tap<'_>, pack: &mut Vec<f32>) {
             unsafe { x86::tap_avx512(&raw) };
             return;
         }
+        if avx2 && t.m <= 3 && t.n == 4 && t.b_cs == 1 && t.b_rs == 4 {
+            // A few rows through a row-major 4-wide head (the per-step signals): rows 4q..4q+4
+            // of B are already two vectors of the taps' layout, so packing would cost more
+            // than the sums.
+            let b = t.b;
+            let raw = x86::RawTap::new(&mut t, x86::TapB::Direct(b));
+            // SAFETY: `check` proved the A, B, C, bias and mask accesses in bounds, B is
+            // row-major k × 4, and the CPU supports AVX2 and FMA.
+            unsafe { x86::tap_avx2_direct4(&raw) };
+            return;
+        }
         if avx512 || avx2 {
             let packed = pack_taps(&t, pack);
             let raw = x86::RawTap::new(&mut t, x86::TapB::Packed(packed));
@@ -1356,6 +1367,15 @@ fn pack_taps<'p>(t: &Tap<'_>, pack: &'p mut Vec<f32>) -> &'p [f32] {
     let len = t.k * groups;
     grow(pack, len);
     let out = &mut pack[..len];
+    if t.n == 4 && t.b_rs == 4 && t.b_cs == 1 {
+        // Row-major and four wide (the forward pass of a 4-dimensional head, run once per layer
+        // call): each block is the 4 × 4 block of rows 4q..4q+4 transposed, which fixed sizes
+        // let the compiler do in registers instead of the strided loop below.
+        for (block, src) in out.chunks_exact_mut(16).zip(t.b.chunks_exact(16)) {
+            transpose4x4(src, block);
+        }
+        return out;
+    }
     for (q, block) in out.chunks_exact_mut(4 * groups).enumerate() {
         let (used, pad) = block.split_at_mut(4 * t.n);
         for tt in 0..4 {
@@ -1367,6 +1387,39 @@ fn pack_taps<'p>(t: &Tap<'_>, pack: &'p mut Vec<f32>) -> &'p [f32] {
         pad.fill(0.0);
     }
     out
+}
+
+/// `dst = srcᵀ` for a row-major 4 × 4 block (16 floats); pure data movement.
+#[inline]
+fn transpose4x4(src: &[f32], dst: &mut [f32]) {
+    assert!(
+        src.len() >= 16 && dst.len() >= 16,
+        "transpose4x4: too short"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: both slices hold 16 floats (asserted), and SSE is part of x86-64.
+        unsafe {
+            let r0 = _mm_loadu_ps(src.as_ptr());
+            let r1 = _mm_loadu_ps(src.as_ptr().add(4));
+            let r2 = _mm_loadu_ps(src.as_ptr().add(8));
+            let r3 = _mm_loadu_ps(src.as_ptr().add(12));
+            let (t0, t1) = (_mm_unpacklo_ps(r0, r1), _mm_unpacklo_ps(r2, r3));
+            let (t2, t3) = (_mm_unpackhi_ps(r0, r1), _mm_unpackhi_ps(r2, r3));
+            let d = dst.as_mut_ptr();
+            _mm_storeu_ps(d, _mm_movelh_ps(t0, t1));
+            _mm_storeu_ps(d.add(4), _mm_movehl_ps(t1, t0));
+            _mm_storeu_ps(d.add(8), _mm_movelh_ps(t2, t3));
+            _mm_storeu_ps(d.add(12), _mm_movehl_ps(t3, t2));
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for (j, col) in dst[..16].chunks_exact_mut(4).enumerate() {
+        for (tt, v) in col.iter_mut().enumerate() {
+            *v = src[4 * tt + j];
+        }
+    }
 }
 
 /// The reference for [`Tap`]: the same four partial sums and the same pairwise combination.
@@ -1769,9 +1822,21 @@ mod x86 {
     /// As [`gemm_avx512`], with AVX2 and FMA available instead.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gemm_avx2(g: &RawGemm) {
+        // A block's sums are chains of dependent FMAs, one per accumulator, so a block needs
+        // about eight accumulators to keep both FMA pipes busy through the FMA latency. Batches
+        // of 4+ rows get them from 6 rows × 2 vectors; the one-to-three-row calls of the
+        // per-step signals take them from wider column blocks instead (1 × 8, 2 × 4, 3 × 3
+        // vectors; 3 × 4 would need more than the 16 ymm registers).
+        // Each output's sum is the same sequence whatever the block, so the bits do not change.
+        let (mr_max, width) = match g.m {
+            1 => (1, 64),
+            2 => (2, 32),
+            3 => (3, 24),
+            _ => (6, 16),
+        };
         let mut j = 0;
         while j < g.n {
-            let cols = (g.n - j).min(16);
+            let cols = (g.n - j).min(width);
             let nv = cols.div_ceil(8);
             let tail = cols - 8 * (nv - 1);
             let full = tail == 8;
@@ -1779,7 +1844,7 @@ mod x86 {
             let tmask = unsafe { _mm256_loadu_si256(TAIL_MASK[8 - tail..].as_ptr().cast()) };
             let mut i = 0;
             while i < g.m {
-                let mr = (g.m - i).min(6);
+                let mr = (g.m - i).min(mr_max);
                 // SAFETY: rows i..i+mr ≤ m and columns j..j+cols ≤ n, within the caller's extents.
                 unsafe {
                     pick! {
@@ -1791,6 +1856,11 @@ mod x86 {
                             (2, 2, true), (3, 2, true), (4, 2, true), (5, 2, true), (6, 2, true),
                             (1, 2, false), (2, 2, false), (3, 2, false), (4, 2, false),
                             (5, 2, false), (6, 2, false),
+                            (1, 3, true), (1, 3, false), (1, 4, true), (1, 4, false),
+                            (1, 5, true), (1, 5, false), (1, 6, true), (1, 6, false),
+                            (1, 7, true), (1, 7, false), (1, 8, true), (1, 8, false),
+                            (2, 3, true), (2, 3, false), (2, 4, true), (2, 4, false),
+                            (3, 3, true), (3, 3, false), (3, 4, true), (3, 4, false),
                         ]
                     }
                 };
@@ -2079,24 +2149,69 @@ mod x86 {
                 }
                 let row = (i + r) * t.ldc;
                 for o in 0..t.n {
-                    let mut y = sums[o];
-                    if let Some(b) = t.bias {
-                        y += *b.add(o);
-                    }
-                    y = match t.epi {
-                        RawEpi::Linear => y,
-                        RawEpi::Relu => super::relu(y),
-                        RawEpi::Mask(h) => {
-                            if *h.add(row + o) > 0.0 {
-                                y
-                            } else {
-                                0.0
-                            }
-                        }
-                    };
-                    *t.c.add(row + o) = y;
+                    tap_store(t, row + o, o, sums[o]);
                 }
             }
+        }
+    }
+
+    /// # Safety
+    /// As [`tap_avx2`], with B row-major `k × 4` (`t.direct`) and `t.n == 4`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn tap_avx2_direct4(t: &RawTap) {
+        // Lanes (tap t, output j): `lo` holds t = 0, 1 and `hi` t = 2, 3, which is how rows
+        // 4q..4q+4 of a 4-wide row-major B lie in memory; the inputs are broadcast to match.
+        let lo_idx = _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1);
+        let hi_idx = _mm256_setr_epi32(2, 2, 2, 2, 3, 3, 3, 3);
+        for i in 0..t.m {
+            let (mut lo, mut hi) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            // SAFETY: row i of A holds 4·q floats, B 16·q, and C's row and mask `n` = 4 each.
+            unsafe {
+                let x = t.a.add(i * t.a_rs);
+                for q in 0..t.q {
+                    let x4 = _mm256_castps128_ps256(_mm_loadu_ps(x.add(4 * q)));
+                    let b = t.pack.add(16 * q);
+                    let (xl, xh) = (
+                        _mm256_permutevar8x32_ps(x4, lo_idx),
+                        _mm256_permutevar8x32_ps(x4, hi_idx),
+                    );
+                    lo = _mm256_fmadd_ps(xl, _mm256_loadu_ps(b), lo);
+                    hi = _mm256_fmadd_ps(xh, _mm256_loadu_ps(b.add(8)), hi);
+                }
+                let (mut l, mut h) = ([0.0f32; 8], [0.0f32; 8]);
+                _mm256_storeu_ps(l.as_mut_ptr(), lo);
+                _mm256_storeu_ps(h.as_mut_ptr(), hi);
+                let row = i * t.ldc;
+                for o in 0..4 {
+                    tap_store(t, row + o, o, (l[o] + l[4 + o]) + (h[o] + h[4 + o]));
+                }
+            }
+        }
+    }
+
+    /// Output `o` of a tap row from its combined partial sums: bias, epilogue, store at `ci`.
+    ///
+    /// # Safety
+    /// `ci` is inside C (and the mask), and `o` inside the bias.
+    #[inline(always)]
+    unsafe fn tap_store(t: &RawTap, ci: usize, o: usize, mut y: f32) {
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            if let Some(b) = t.bias {
+                y += *b.add(o);
+            }
+            y = match t.epi {
+                RawEpi::Linear => y,
+                RawEpi::Relu => super::relu(y),
+                RawEpi::Mask(h) => {
+                    if *h.add(ci) > 0.0 {
+                        y
+                    } else {
+                        0.0
+                    }
+                }
+            };
+            *t.c.add(ci) = y;
         }
     }
 
@@ -2386,6 +2501,12 @@ mod tests {
             (13, 16, 70),
             (3, 70, 2),
             (25, 9, 1),
+            (1, 64, 64),
+            (1, 70, 5),
+            (1, 11, 64),
+            (2, 64, 64),
+            (3, 40, 11),
+            (2, 9, 3),
         ] {
             let a = data(m * k, 1);
             let b = data(k * n, 2);
@@ -2428,8 +2549,28 @@ mod tests {
     }
 
     #[test]
+    fn transpose4x4_is_the_transpose() {
+        let src: Vec<f32> = (0..16).map(|v| v as f32).collect();
+        let mut dst = vec![0.0; 16];
+        transpose4x4(&src, &mut dst);
+        for r in 0..4 {
+            for c in 0..4 {
+                assert_eq!(dst[4 * c + r], src[4 * r + c], "row {r} col {c}");
+            }
+        }
+    }
+
+    #[test]
     fn tap_matches_scalar_bitwise() {
-        for &(m, n, k) in &[(1, 1, 4), (50, 4, 64), (9, 8, 12), (17, 5, 64), (3, 3, 8)] {
+        for &(m, n, k) in &[
+            (1, 1, 4),
+            (50, 4, 64),
+            (9, 8, 12),
+            (17, 5, 64),
+            (3, 3, 8),
+            (1, 4, 64),
+            (3, 4, 8),
+        ] {
             let a = data(m * k, 1);
             let b = data(k * n, 2);
             let bias = data(n, 4);
