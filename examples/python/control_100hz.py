@@ -3,9 +3,10 @@
 gravity 9.8 → 98 → 9.8 m/s² (a step held through the middle third of the run; ×10, as in
 ``rsca demo``: a change that hurts a balancing policy, where the paper's 9.8 → 15 changes the
 transition by less than the model's own error). Prints tick lateness and act latency
-percentiles, ticks late by more than 2 ms, deadline misses, and per phase (nominal, shifted,
-back) the Slow-Mode share, mean α and steps; ``--json`` prints all of it as one JSON object
-(the ``phases`` of ``rsca demo --json``).
+percentiles, ticks late by more than 2 ms, deadline misses (each sorted by a stall canary into
+the host's and the rest), and per phase (nominal, shifted, back) the Slow-Mode share, mean α
+and steps; ``--json`` prints all of it as one JSON object (the ``phases`` of ``rsca demo
+--json``).
 
     python examples/python/control_100hz.py                # 60 s
     python examples/python/control_100hz.py --seconds 5    # a short run
@@ -65,6 +66,9 @@ def main() -> None:
         ) as client,
     ):
         rg.warm_up(env, client, 1000, difficulty=g0)
+        # The stall canary (a Rust thread waking every ms) tells the host's stalls from ours.
+        canary = rsca._rsca._StallCanary()
+        lapses: list[tuple[int, int]] = []
         late_ms: list[float] = []
         act_us: list[float] = []
         tally = PhaseTally()
@@ -88,6 +92,8 @@ def main() -> None:
             while time.perf_counter() < due:
                 pass
             late_ms.append((time.perf_counter() - due) * 1e3)
+            if late_ms[-1] > 2.0:
+                lapses.append((int(due * 1e9), int(time.perf_counter() * 1e9)))
             t0 = time.perf_counter()
             obs, r, term, trunc, _ = env.step(action)
             action = client.step(obs, r, term, trunc, difficulty=g)
@@ -99,6 +105,10 @@ def main() -> None:
             last = client.last
             tally.record(phase, last)
             misses += last.deadline_missed
+            if last.deadline_missed:
+                lapses.append((int(t0 * 1e9), int(time.perf_counter() * 1e9)))
+        seen = canary.stop()
+        host, own = canary.attribute(lapses)
     late = sum(x > 2.0 for x in late_ms)
     print(
         f"{n} ticks at {a.rate:g} Hz over {a.seconds:g} s, g = {g0} → {a.g} → {g0}, "
@@ -116,6 +126,12 @@ def main() -> None:
         file=out,
     )
     print(f"deadline misses {misses}", file=out)
+    print(
+        f"late ticks and misses: {own} not explained by a host stall, {host} in one "
+        f"(stall canary: {seen['stalls_5ms']} oversleeps >= 5 ms, max "
+        f"{seen['max_oversleep_us'] / 1e3:.1f} ms)",
+        file=out,
+    )
     g_of = {"nominal": f"g {g0:g}", "shifted": f"g {a.g:g}", "back": f"g {g0:g}"}
     print(tally.table(labels=g_of), file=out)
     if a.json:
@@ -136,6 +152,9 @@ def main() -> None:
                 act_latency_us={"p50": pct(act_us, 50), "p99": pct(act_us, 99)},
                 late_ticks=late,
                 deadline_misses=misses,
+                host_misses=host,
+                rsca_misses=own,
+                canary=seen,
             )
         )
 

@@ -1,8 +1,10 @@
 //! The raw floors of `python -m rsca.bench`: bare iceoryx2 publish-subscribe + events with the
 //! protocol's sizes (17 floats up, 6 down), Rust ↔ Rust in one loop, and Python → Rust one
-//! round trip per Python call.
+//! round trip per Python call; and the stall canary that sorts its slow round trips into the
+//! host's and rsca's.
 
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -10,6 +12,7 @@ use rsca_ipc::SessionId;
 use rsca_ipc::bench::{
     BenchError, LatencyStats, RawPinger, raw_ping_pong as rust_ping_pong, raw_pong,
 };
+use rsca_ipc::canary::{Canary, CanaryLog};
 
 use crate::client::parse_wait;
 use crate::errors::{RscaError, spec_error};
@@ -119,5 +122,83 @@ impl Drop for PyRawPing {
         if let Some(h) = self.pong.take() {
             let _ = h.join();
         }
+    }
+}
+
+/// `CLOCK_MONOTONIC` in ns: the clock of Python's `time.monotonic_ns()` and, on Linux,
+/// `time.perf_counter_ns()`.
+fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec and CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec.max(0) as u64) * 1_000_000_000 + ts.tv_nsec.max(0) as u64
+}
+
+/// The stall canary ([`rsca_ipc::canary`]) for Python loops: a Rust thread (no GIL) waking
+/// every millisecond. `stop()` returns its summary; `attribute(lapses)` then sorts
+/// `(start_ns, end_ns)` windows taken with `time.perf_counter_ns()` into the host's and rsca's.
+#[pyclass(module = "rsca._rsca", name = "_StallCanary")]
+pub struct PyStallCanary {
+    canary: Option<Canary>,
+    log: Option<CanaryLog>,
+    /// one instant on both clocks, to map Python's ns onto `Instant`
+    base: (Instant, u64),
+}
+
+#[pymethods]
+impl PyStallCanary {
+    /// Starts the canary thread.
+    #[new]
+    fn new() -> PyResult<Self> {
+        let canary = Canary::start().map_err(|e| RscaError::new_err(e.to_string()))?;
+        Ok(PyStallCanary {
+            canary: Some(canary),
+            log: None,
+            base: (Instant::now(), monotonic_ns()),
+        })
+    }
+
+    /// `CLOCK_MONOTONIC` now, ns (what `time.perf_counter_ns()` reads on Linux).
+    #[staticmethod]
+    fn now_ns() -> u64 {
+        monotonic_ns()
+    }
+
+    /// Stops the thread and returns wakes, late_wakes, stalls_5ms, max_oversleep_us and
+    /// cpu_share (the canary's CPU time over its wall time).
+    fn stop<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        if let Some(c) = self.canary.take() {
+            self.log = Some(py.detach(move || c.stop()));
+        }
+        let log = self.log.as_ref().cloned().unwrap_or_default();
+        let d = PyDict::new(py);
+        d.set_item("wakes", log.wakes)?;
+        d.set_item("late_wakes", log.late_wakes)?;
+        d.set_item("stalls_5ms", log.stall_count)?;
+        d.set_item("max_oversleep_us", log.max_oversleep.as_micros() as u64)?;
+        d.set_item("cpu_share", log.cpu_share())?;
+        Ok(d)
+    }
+
+    /// `(host, rsca)`: how many of the `(start_ns, end_ns)` windows a host stall explains, and
+    /// how many it does not. Call after `stop()`.
+    fn attribute(&self, lapses: Vec<(u64, u64)>) -> PyResult<(u64, u64)> {
+        let log = self
+            .log
+            .as_ref()
+            .ok_or_else(|| RscaError::new_err("attribute() needs stop() first"))?;
+        let (t0, ns0) = self.base;
+        let at = |ns: u64| {
+            if ns >= ns0 {
+                t0 + Duration::from_nanos(ns - ns0)
+            } else {
+                t0.checked_sub(Duration::from_nanos(ns0 - ns)).unwrap_or(t0)
+            }
+        };
+        let a = log.attribute(lapses.into_iter().map(|(a, b)| (at(a), at(b.max(a)))));
+        Ok((a.host, a.rsca))
     }
 }

@@ -57,6 +57,7 @@ fn _rsca(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<telemetry::PyMonitor>()?;
     m.add_class::<envs::PyEnv>()?;
     m.add_class::<bench::PyRawPing>()?;
+    m.add_class::<bench::PyStallCanary>()?;
     m.add_function(wrap_pyfunction!(daemon::serving, m)?)?;
     m.add_function(wrap_pyfunction!(daemon::services, m)?)?;
     m.add_function(wrap_pyfunction!(daemon::cleanup_dead_nodes, m)?)?;

@@ -117,6 +117,7 @@ def test_control_100hz() -> None:
     out = run("control_100hz.py", "--seconds", "1")
     assert "100 ticks at 100 Hz" in out and "9.8 → 98.0 → 9.8" in out
     assert re.search(r"late > 2 ms: \d+", out) and "deadline misses" in out
+    assert re.search(r"\d+ not explained by a host stall, \d+ in one", out)
     # One decision per tick, all after the warm-up, the ticks split in thirds.
     assert table_steps(out) == [34, 33, 33]
 
@@ -127,6 +128,10 @@ def test_control_100hz_json() -> None:
     assert check_phases(v["phases"]) == [34, 33, 33]
     assert v["ticks"] == 100 and v["shift"]["shifted"] == 98.0
     assert isinstance(v["late_ticks"], int) and isinstance(v["deadline_misses"], int)
+    # Each late tick and each miss is sorted once, into the host's or the rest.
+    lapses = v["host_misses"] + v["rsca_misses"]
+    assert lapses == v["late_ticks"] + v["deadline_misses"], v
+    assert v["canary"]["wakes"] > 500, v["canary"]
 
 
 def test_multi_client() -> None:

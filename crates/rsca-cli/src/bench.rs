@@ -28,7 +28,7 @@ use serde::Serialize;
 pub enum BenchCommand {
     /// Round trip through the daemon (spin, block, hybrid) beside the raw iceoryx2 floor.
     Ipc(crate::bench_ipc::IpcArgs),
-    /// Largest number of 100 Hz CartPole clients with zero deadline misses.
+    /// Largest number of 100 Hz CartPole clients with zero rsca-attributable deadline misses.
     Capacity(crate::bench_ipc::CapacityArgs),
     /// Many minutes of paced clients with session churn: misses, latency over time, RSS.
     Soak(crate::soak::SoakArgs),

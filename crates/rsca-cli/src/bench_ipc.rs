@@ -5,8 +5,10 @@
 //! waits on both sides, beside a raw iceoryx2 ping-pong of the same sizes measured in the same
 //! run, and beside rsca-ipc's echo server (the protocol stack without an agent), so the
 //! overhead splits into protocol and agent. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
-//! real gate and CEM) with zero deadline misses over the run, for the RSCA gate and the
-//! always-slow gate.
+//! real gate and CEM) with zero rsca-attributable misses over the run, for the RSCA gate and the
+//! always-slow gate. A lapse (a deadline miss or a reply later than the period) counts against
+//! a trial only when the stall canary ([`rsca_ipc::canary`]) saw no host stall in its window;
+//! the JSON reports both kinds per trial.
 
 use std::time::{Duration, Instant};
 
@@ -17,6 +19,7 @@ use rsca_core::gate::{GateConfig, GateKind};
 use rsca_daemon::config::{DaemonConfig, SessionWait};
 use rsca_envs::CartPole;
 use rsca_ipc::bench::{BENCH_OBS, EchoStats, bench_spec, echo_server, raw_ping_pong};
+use rsca_ipc::canary::{Attribution, Canary};
 use rsca_ipc::{Server, ServerError, ServerOptions, SessionId, WaitStrategy};
 use serde_json::{Value, json};
 
@@ -177,6 +180,10 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
 /// What one capacity trial saw.
 struct Trial {
     misses: u64,
+    /// lapses (a missed deadline or a reply later than the period) sorted by the stall canary
+    lapses: Attribution,
+    /// the canary's largest oversleep in the trial
+    max_stall: Duration,
     errors: usize,
     /// round trip, client side, µs
     rtt: Histogram<u64>,
@@ -187,8 +194,19 @@ struct Trial {
 }
 
 impl Trial {
+    /// No rsca-attributable lapse and no error: a lapse in the window of a host stall (the
+    /// canary overslept ≥ 5 ms) says nothing about the number of clients rsca can serve.
     fn clean(&self) -> bool {
-        self.misses == 0 && self.errors == 0
+        self.lapses.rsca == 0 && self.errors == 0
+    }
+
+    fn json(&self, n: usize) -> Value {
+        json!({
+            "clients": n, "deadline_misses_and_late_replies": self.misses,
+            "host_misses": self.lapses.host, "rsca_misses": self.lapses.rsca,
+            "errors": self.errors, "rtt_p99_us": self.rtt.value_at_quantile(0.99),
+            "canary_max_oversleep_us": self.max_stall.as_micros() as u64,
+        })
     }
 
     /// One line: the misses and where the time went (p50/p99/max of each stage).
@@ -202,8 +220,11 @@ impl Trial {
             )
         };
         format!(
-            "capacity {gate:?}: {n} clients → {} misses, {} errors; µs p50/p99/max: rtt {}, daemon step {}, plan {}",
+            "capacity {gate:?}: {n} clients → {} misses ({} rsca, {} host; canary max oversleep {} µs), {} errors; µs p50/p99/max: rtt {}, daemon step {}, plan {}",
             self.misses,
+            self.lapses.rsca,
+            self.lapses.host,
+            self.max_stall.as_micros(),
             self.errors,
             q(&self.rtt),
             q(&self.server),
@@ -237,11 +258,15 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
         wait: WaitStrategy::Hybrid { spin_us: 20 },
         stagger: !a.aligned,
     };
+    let canary = Canary::start()?;
     let results = run_clients(&instance, n, &plan);
+    let log = canary.stop();
     daemon.stop()?;
     let hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000, 3);
     let mut t = Trial {
         misses: 0,
+        lapses: log.attribute(results.iter().flat_map(|r| r.lapses.iter().copied())),
+        max_stall: log.max_oversleep,
         errors: 0,
         rtt: hist()?,
         server: hist()?,
@@ -264,20 +289,26 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
     Ok(t)
 }
 
-/// Largest n in 1..=max with a clean trial (doubling, then bisection).
-fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
-    if let Some(n) = a.clients {
+/// Largest n in 1..=max with a clean trial (doubling, then bisection), its round-trip p99, and
+/// every trial run on the way as JSON.
+fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64, Vec<Value>)> {
+    let mut trials = Vec::new();
+    let mut run = |n: usize| -> Result<Trial> {
         let t = trial(n, gate, a)?;
         eprintln!("{}", t.describe(gate, n));
+        trials.push(t.json(n));
+        Ok(t)
+    };
+    if let Some(n) = a.clients {
+        let t = run(n)?;
         let p99 = t.rtt.value_at_quantile(0.99) as f64;
-        return Ok((if t.clean() { n } else { 0 }, p99));
+        return Ok((if t.clean() { n } else { 0 }, p99, trials));
     }
     let mut good = (0usize, f64::NAN);
     let mut bad = None;
     let mut n = 1;
     while n <= a.max_clients {
-        let t = trial(n, gate, a)?;
-        eprintln!("{}", t.describe(gate, n));
+        let t = run(n)?;
         if t.clean() {
             good = (n, t.rtt.value_at_quantile(0.99) as f64);
             n *= 2;
@@ -290,8 +321,7 @@ fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
         let mut lo = good.0;
         while hi - lo > 1 {
             let mid = (lo + hi) / 2;
-            let t = trial(mid, gate, a)?;
-            eprintln!("{}", t.describe(gate, mid));
+            let t = run(mid)?;
             if t.clean() {
                 lo = mid;
                 good = (mid, t.rtt.value_at_quantile(0.99) as f64);
@@ -300,26 +330,33 @@ fn capacity_of(gate: GateKind, a: &CapacityArgs) -> Result<(usize, f64)> {
             }
         }
     }
-    Ok(good)
+    Ok((good.0, good.1, trials))
 }
 
 pub fn capacity(a: &CapacityArgs) -> Result<()> {
     if !(a.seconds > 0.0 && a.seconds.is_finite()) || a.max_clients == 0 || a.clients == Some(0) {
         bail!("--seconds must be > 0 and --max-clients >= 1");
     }
-    let (rn, rp) = capacity_of(GateKind::Rsca, a)?;
-    let (sn, sp) = capacity_of(GateKind::AlwaysSlow, a)?;
+    let (rn, rp, rt) = capacity_of(GateKind::Rsca, a)?;
+    let (sn, sp, st) = capacity_of(GateKind::AlwaysSlow, a)?;
+    let sum = |t: &[Value], k: &str| t.iter().filter_map(|x| x[k].as_u64()).sum::<u64>();
     let v = json!({
-        "rsca_gate": {"max_clients": rn, "p99_us": rp},
-        "always_slow": {"max_clients": sn, "p99_us": sp},
+        "rsca_gate": {"max_clients": rn, "p99_us": rp, "host_misses": sum(&rt, "host_misses"),
+                      "rsca_misses": sum(&rt, "rsca_misses"), "trials": rt},
+        "always_slow": {"max_clients": sn, "p99_us": sp, "host_misses": sum(&st, "host_misses"),
+                        "rsca_misses": sum(&st, "rsca_misses"), "trials": st},
         "seconds_per_trial": a.seconds,
         "ticks": if a.aligned { "aligned" } else { "staggered" },
     });
     if a.json {
         println!("{v}");
     } else {
-        println!("RSCA gate:   {rn} clients at 100 Hz with zero misses (rtt p99 {rp:.0} µs)");
-        println!("always-slow: {sn} clients at 100 Hz with zero misses (rtt p99 {sp:.0} µs)");
+        println!(
+            "RSCA gate:   {rn} clients at 100 Hz with zero rsca-attributable misses (rtt p99 {rp:.0} µs)"
+        );
+        println!(
+            "always-slow: {sn} clients at 100 Hz with zero rsca-attributable misses (rtt p99 {sp:.0} µs)"
+        );
     }
     Ok(())
 }

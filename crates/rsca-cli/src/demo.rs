@@ -21,12 +21,13 @@ use rsca_core::agent::AgentConfig;
 use rsca_core::gate::{GateConfig, GateKind};
 use rsca_core::uncertainty::{Calibration, Signal};
 use rsca_daemon::config::DaemonConfig;
+use rsca_ipc::canary::Canary;
 use rsca_ipc::{Limits, WaitStrategy};
 use serde_json::{Value, json};
 
 use crate::serve::{
-    ClientPlan, ClientResult, HostedDaemon, Phase, PhaseTally, Schedule, Shift, cartpole_spec,
-    run_clients,
+    ClientPlan, ClientResult, HostedDaemon, Phase, PhaseTally, Schedule, Shift, canary_json,
+    cartpole_spec, run_clients,
 };
 
 /// The shift `rsca demo` shows unless `--shift` says otherwise: gravity ×10 (9.8 → 98 m/s²),
@@ -387,7 +388,10 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         println!("{banner}");
     }
     let daemon = HostedDaemon::start(config)?;
+    let canary = Canary::start()?;
     let results = run_clients(&instance, a.clients, &plan);
+    let log = canary.stop();
+    let who = log.attribute(results.iter().flat_map(|r| r.lapses.iter().copied()));
     let report = daemon.stop()?;
     let failed = results.iter().filter(|r| r.error.is_some()).count();
     if a.json {
@@ -425,7 +429,10 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
                 "warmup_decisions": results.iter().map(|r| r.warmup_steps).sum::<u64>(),
                 "warmup_s_max": results.iter().map(|r| r.warmup_s).fold(0.0, f64::max),
                 "deadline_misses": results.iter().map(|r| r.misses).sum::<u64>(),
+                "host_misses": who.host,
+                "rsca_misses": who.rsca,
             },
+            "canary": canary_json(&log),
             "daemon": {
                 "sessions": report.accepted,
                 "decisions": report.decisions,
@@ -439,6 +446,14 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         println!(
             "\ndaemon: {} sessions, {} decisions, {} deadline misses, {} clients lost",
             report.accepted, report.decisions, report.deadline_misses, report.dead_clients
+        );
+        println!(
+            "lapses (missed deadlines or replies later than the period): {} rsca's, {} the host's \
+             (stall canary: {} oversleeps ≥ 5 ms, max {} µs)",
+            who.rsca,
+            who.host,
+            log.stall_count,
+            log.max_oversleep.as_micros()
         );
     }
     if failed > 0 {

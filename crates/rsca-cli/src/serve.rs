@@ -324,6 +324,9 @@ impl PhaseTally {
     }
 }
 
+/// Lapses a client keeps for attribution.
+pub const MAX_LAPSES: usize = 100_000;
+
 #[derive(Default)]
 pub struct ClientResult {
     /// decisions received (warm-up included; DONE replies are not decisions)
@@ -345,6 +348,12 @@ pub struct ClientResult {
     pub returns: f64,
     /// ticks started more than 2 ms late
     pub late_ticks: u64,
+    /// `(sent, received)` of each paced exchange whose daemon step missed its deadline or
+    /// whose reply came later than the control period: what [`CanaryLog::attribute`] sorts
+    /// into the host's and rsca's (at most [`MAX_LAPSES`] kept)
+    ///
+    /// [`CanaryLog::attribute`]: rsca_ipc::canary::CanaryLog::attribute
+    pub lapses: Vec<(Instant, Instant)>,
     /// round trips of the paced run, µs
     pub rtt: Option<Histogram<u64>>,
     /// the daemon's own time per decision (agent step, as the reply reports it), µs
@@ -610,6 +619,12 @@ pub fn run_client(
         if let Some(h) = r.rtt.as_mut() {
             let _ = h.record((rtt.as_micros() as u64).clamp(1, 60_000_000));
         }
+        let missed = matches!(&x, Exchange::Decision(d) if d.deadline_missed);
+        if (missed || period.is_some_and(|p| rtt > p)) && r.lapses.len() < MAX_LAPSES {
+            let received = Instant::now();
+            r.lapses
+                .push((received.checked_sub(rtt).unwrap_or(received), received));
+        }
         let d = match x {
             Exchange::Done(ret) => {
                 r.episodes += 1;
@@ -652,5 +667,14 @@ pub fn run_clients(instance: &str, n: usize, plan: &ClientPlan) -> Vec<ClientRes
         hs.into_iter()
             .map(|h| h.join().unwrap_or_default())
             .collect()
+    })
+}
+
+/// The canary's summary: wake-ups, stalls and its own cost.
+pub(crate) fn canary_json(log: &rsca_ipc::canary::CanaryLog) -> serde_json::Value {
+    serde_json::json!({
+        "wakes": log.wakes, "late_wakes": log.late_wakes, "stalls_5ms": log.stall_count,
+        "max_oversleep_us": log.max_oversleep.as_micros() as u64,
+        "cpu_share": log.cpu_share(),
     })
 }

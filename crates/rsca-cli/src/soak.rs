@@ -1,7 +1,8 @@
 //! `rsca bench soak`: a daemon under N paced CartPole clients for many minutes, each client
 //! closing and reopening its session every `--churn-s` seconds; per interval: steps, deadline
 //! misses, late replies and round-trip percentiles; RSS at the start, after the first interval
-//! (every session warmed up and fitted) and at the end.
+//! (every session warmed up and fitted) and at the end. The stall canary runs throughout, and
+//! each lapse (a deadline miss or a late reply) is counted as the host's or rsca's.
 
 use std::io::IsTerminal;
 use std::sync::atomic::AtomicBool;
@@ -15,9 +16,10 @@ use rsca_core::gate::GateConfig;
 use rsca_daemon::config::DaemonConfig;
 use rsca_envs::CartPole;
 use rsca_ipc::WaitStrategy;
+use rsca_ipc::canary::Canary;
 use serde_json::json;
 
-use crate::serve::{ClientPlan, HostedDaemon, Schedule, Shift, StartLine, run_client};
+use crate::serve::{ClientPlan, HostedDaemon, Schedule, Shift, StartLine, canary_json, run_client};
 
 #[derive(Args)]
 pub struct SoakArgs {
@@ -62,6 +64,8 @@ struct Interval {
     errors: u64,
     sessions: u64,
     rtt: Option<Histogram<u64>>,
+    /// (sent, received) of the interval's lapses, for the canary's attribution
+    lapses: Vec<(Instant, Instant)>,
 }
 
 pub fn soak(a: &SoakArgs) -> Result<()> {
@@ -97,6 +101,7 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
     });
     // Each session: nominal, gravity 15 m/s² through its middle third, nominal again.
     let shift = Shift::new("gravity", 15.0 / CartPole::NOMINAL_GRAVITY)?;
+    let canary = Canary::start()?;
     let t0 = Instant::now();
     std::thread::scope(|s| {
         for i in 0..a.clients {
@@ -132,6 +137,7 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
                             .map_or(0, |h| h.count_between((1e6 / a.rate) as u64, u64::MAX));
                         iv.errors += u64::from(r.error.is_some());
                         iv.sessions += 1;
+                        iv.lapses.extend_from_slice(&r.lapses);
                         match (&mut iv.rtt, &r.rtt) {
                             (Some(all), Some(h)) => {
                                 let _ = all.add(h);
@@ -170,11 +176,13 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    let log = canary.stop();
     let report = daemon.stop()?;
     let rss_end = rss_kb();
     let rss_first = rss_first.lock().map_or(0, |r| *r);
     let mut rows = Vec::new();
     let (mut misses, mut late, mut errors, mut opened) = (0, 0, 0, 0);
+    let (mut host, mut rsca) = (0, 0);
     for (k, iv) in intervals.iter().enumerate() {
         let iv = iv.lock().map_err(|_| anyhow::anyhow!("poisoned"))?;
         let q = |p: f64| iv.rtt.as_ref().map_or(0, |h| h.value_at_quantile(p));
@@ -182,9 +190,13 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
         late += iv.late;
         errors += iv.errors;
         opened += iv.sessions;
+        let who = log.attribute(iv.lapses.iter().copied());
+        host += who.host;
+        rsca += who.rsca;
         rows.push(json!({
             "t_s": (k as f64 + 1.0) * a.churn_s,
             "steps": iv.steps, "deadline_misses": iv.misses, "late_replies": iv.late,
+            "host_misses": who.host, "rsca_misses": who.rsca,
             "errors": iv.errors, "sessions": iv.sessions,
             "rtt_p50_us": q(0.5), "rtt_p99_us": q(0.99), "rtt_p999_us": q(0.999),
             "rtt_max_us": iv.rtt.as_ref().map_or(0, |h| h.max()),
@@ -200,6 +212,7 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
         "sessions_opened": opened, "sessions_accepted": report.accepted,
         "sessions_rejected": report.rejected, "clients_lost": report.dead_clients,
         "decisions": report.decisions, "deadline_misses": misses, "late_replies": late,
+        "host_misses": host, "rsca_misses": rsca, "canary": canary_json(&log),
         "errors": errors,
         "rss_start_kb": rss_start, "rss_after_first_interval_kb": rss_first,
         "rss_end_kb": rss_end, "rss_growth_pct": growth,
@@ -216,15 +229,22 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
             "deadline misses {misses}, replies later than the period {late}, client errors {errors}"
         );
         println!(
+            "of the lapses: {rsca} rsca's, {host} the host's ({} canary stalls ≥ 5 ms, max oversleep {} µs)",
+            log.stall_count,
+            log.max_oversleep.as_micros()
+        );
+        println!(
             "RSS {rss_start} kB at start, {rss_first} kB after the first interval, {rss_end} kB at the end ({growth:+.2} %)"
         );
         for r in v["intervals"].as_array().into_iter().flatten() {
             println!(
-                "  t={:>5}s steps {:>7} misses {:>3} late {:>3} rtt p50 {:>5} µs p99 {:>6} µs max {:>6} µs",
+                "  t={:>5}s steps {:>7} misses {:>3} late {:>3} (rsca {:>3}, host {:>3}) rtt p50 {:>5} µs p99 {:>6} µs max {:>6} µs",
                 r["t_s"],
                 r["steps"],
                 r["deadline_misses"],
                 r["late_replies"],
+                r["rsca_misses"],
+                r["host_misses"],
                 r["rtt_p50_us"],
                 r["rtt_p99_us"],
                 r["rtt_max_us"]

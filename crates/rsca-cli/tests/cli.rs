@@ -292,6 +292,17 @@ fn demo_json_is_one_object_with_every_phase() {
         "{}",
         v["total"]
     );
+    // Every lapse is sorted by the stall canary, which woke about every millisecond of the
+    // paced run (3 s) at a small fraction of a core.
+    let t = &v["total"];
+    assert!(
+        t["host_misses"].is_u64() && t["rsca_misses"].is_u64(),
+        "{t}"
+    );
+    let canary = &v["canary"];
+    assert!(canary["wakes"].as_u64().unwrap() > 1000, "{canary}");
+    assert!(canary["cpu_share"].as_f64().unwrap() < 0.05, "{canary}");
+    assert!(canary["max_oversleep_us"].is_u64(), "{canary}");
 }
 
 #[test]
@@ -440,4 +451,66 @@ fn bench_soak_json_reports_every_interval_and_the_rss() {
     assert_eq!(v["clients_lost"], 0);
     assert!(v["rss_end_kb"].as_u64().unwrap() > 0);
     assert!(v["rss_growth_pct"].as_f64().unwrap().is_finite());
+    // Each lapse (a missed deadline, a late reply or both) is the host's or rsca's, once.
+    let (mut host, mut rsca) = (0, 0);
+    for r in iv {
+        let (h, x) = (
+            r["host_misses"].as_u64().unwrap(),
+            r["rsca_misses"].as_u64().unwrap(),
+        );
+        let (m, l) = (
+            r["deadline_misses"].as_u64().unwrap(),
+            r["late_replies"].as_u64().unwrap(),
+        );
+        assert!(h + x >= m.max(l) && h + x <= m + l, "{r}");
+        (host, rsca) = (host + h, rsca + x);
+    }
+    assert_eq!(v["host_misses"], host);
+    assert_eq!(v["rsca_misses"], rsca);
+    assert!(
+        v["canary"]["wakes"].as_u64().unwrap() > 2000,
+        "{}",
+        v["canary"]
+    );
+}
+
+#[test]
+fn bench_capacity_json_sorts_each_trials_misses() {
+    let _one_at_a_time = exclusive();
+    let o = rsca()
+        .args([
+            "bench",
+            "capacity",
+            "--json",
+            "--clients",
+            "2",
+            "--seconds",
+            "2",
+            "--warmup",
+            "50",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for gate in ["rsca_gate", "always_slow"] {
+        let g = &v[gate];
+        let trials = g["trials"].as_array().unwrap();
+        assert_eq!(trials.len(), 1, "{g}");
+        let t = &trials[0];
+        assert_eq!(t["clients"], 2);
+        let (h, x) = (
+            t["host_misses"].as_u64().unwrap(),
+            t["rsca_misses"].as_u64().unwrap(),
+        );
+        assert!(
+            h + x <= t["deadline_misses_and_late_replies"].as_u64().unwrap(),
+            "{t}"
+        );
+        assert_eq!(g["host_misses"], h);
+        assert_eq!(g["rsca_misses"], x);
+        // A trial is clean when rsca caused no lapse and no client failed.
+        let clean = x == 0 && t["errors"] == 0;
+        assert_eq!(g["max_clients"], if clean { 2 } else { 0 }, "{g}");
+    }
 }

@@ -21,7 +21,8 @@
 //!
 //! [`Client`] is the blocking client; [`Server`] and [`SessionEndpoint`] are the daemon's side;
 //! [`TelemetryPublisher`]/[`TelemetrySubscriber`] carry telemetry; [`bench`](mod@bench) measures the
-//! bare iceoryx2 floor and provides an echo stand-in for a daemon.
+//! bare iceoryx2 floor and provides an echo stand-in for a daemon; [`canary`] tells the host's
+//! stalls from rsca's own misses.
 #![deny(missing_docs)]
 
 /// The protocol specification (`docs/protocol.md`), included verbatim.
@@ -29,6 +30,7 @@
 pub mod protocol_doc {}
 
 pub mod bench;
+pub mod canary;
 pub mod client;
 pub mod conformance;
 pub mod protocol;

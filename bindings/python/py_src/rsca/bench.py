@@ -7,6 +7,10 @@ in its warm-up so only the L-layer runs) times ``Client.step`` with ``time.perf_
 beside it, the same sizes over bare iceoryx2 publish-subscribe + events: Python → Rust (one
 Rust call per round trip from this Python loop, a pong thread in Rust) and Rust ↔ Rust (both
 loops in Rust). ``--json`` prints one object.
+
+A stall canary (a Rust thread waking every millisecond, ``_rsca._StallCanary``) runs
+throughout. Each client round trip slower than 1 ms is a lapse; it is the host's when the canary
+overslept by 5 ms or more within 5 ms of it, else rsca's (``host_misses``, ``rsca_misses``).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from ._daemon import Daemon
 
 OBS, ACT = 17, 6
 WARMUP = 2000
+SLOW_NS = 1_000_000  # a client round trip slower than this is a lapse
 
 
 def _quantiles(ns: list[int]) -> dict[str, float]:
@@ -38,8 +43,9 @@ def _quantiles(ns: list[int]) -> dict[str, float]:
     }
 
 
-def client_round_trips(n: int, wait: str) -> dict[str, float]:
-    """``Client.step`` round trips through a hosted daemon (session wait = ``wait``)."""
+def client_round_trips(n: int, wait: str) -> tuple[dict[str, float], list[tuple[int, int]]]:
+    """``Client.step`` round trips through a hosted daemon (session wait = ``wait``), and the
+    ``(start_ns, end_ns)`` of those slower than ``SLOW_NS``."""
     inst = _rsca.random_instance("pb")
     with Daemon(inst, telemetry=False, session_wait=wait):
         weights = np.zeros((ACT, OBS), np.float32)
@@ -57,6 +63,7 @@ def client_round_trips(n: int, wait: str) -> dict[str, float]:
             step = c.step
             clock = time.perf_counter_ns
             ns = []
+            lapses = []
             for i in range(WARMUP + n):
                 obs[0] = i
                 t = clock()
@@ -64,7 +71,9 @@ def client_round_trips(n: int, wait: str) -> dict[str, float]:
                 dt = clock() - t
                 if i >= WARMUP:
                     ns.append(dt)
-    return _quantiles(ns)
+                    if dt > SLOW_NS:
+                        lapses.append((t, t + dt))
+    return _quantiles(ns), lapses
 
 
 def raw_python(n: int, wait: str) -> dict[str, float]:
@@ -97,8 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--waits", default="spin,block,hybrid", help="comma-separated strategies")
     a = ap.parse_args(argv)
     result: dict[str, Any] = {}
+    lapses: dict[str, list[tuple[int, int]]] = {}
+    canary = _rsca._StallCanary()
     for wait in a.waits.split(","):
-        client = client_round_trips(a.n, wait)
+        client, lapses[wait] = client_round_trips(a.n, wait)
         raw_py = raw_python(a.n, wait)
         raw_rs = raw_rust(a.n, wait)
         result[wait] = {
@@ -109,8 +120,12 @@ def main(argv: list[str] | None = None) -> int:
             "raw_rust_p99_us": raw_rs["p99_us"],
             "ratio_to_raw_python": client["p50_us"] / raw_py["p50_us"],
         }
+    seen = canary.stop()
+    for wait, slow in lapses.items():
+        host, rsca = canary.attribute(slow)
+        result[wait].update(host_misses=host, rsca_misses=rsca)
     if a.json:
-        print(json.dumps(result))
+        print(json.dumps({**result, "canary": seen}))
         return 0
     print(
         f"{'wait':7} {'p50 µs':>8} {'p99 µs':>8} {'p99.9 µs':>9} {'raw py p50':>11} "
@@ -122,6 +137,15 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['raw_python_p50_us']:11.2f} {r['raw_python_p99_us']:11.2f} "
             f"{r['raw_rust_p50_us']:11.2f} {r['ratio_to_raw_python']:6.2f}"
         )
+    for wait, r in result.items():
+        print(
+            f"{wait:7} round trips over 1 ms: {r['rsca_misses']} rsca's, "
+            f"{r['host_misses']} the host's"
+        )
+    print(
+        f"(stall canary: {seen['stalls_5ms']} oversleeps >= 5 ms, "
+        f"max {seen['max_oversleep_us']} µs, {100 * seen['cpu_share']:.2f} % of a core)"
+    )
     print(
         "(Client.step through a hosted daemon, always-fast gate; raw: bare iceoryx2, same "
         "sizes, 17 floats up, 6 down; ratio: client p50 / raw Python→Rust p50)"
