@@ -5,11 +5,12 @@
 //! then (a C probe with nothing of rsca running saw a sleeper wake up to 57 ms late). Any thread asleep or runnable
 //! at that moment, the canary included, comes back that late. So a deadline miss or a late reply
 //! whose time window (widened by [`MARGIN`] on both sides) overlaps a canary oversleep of at
-//! least [`STALL`] is put down to the host; one that overlaps none is rsca's to explain.
-//! [`CanaryLog::attribute`] does that sorting.
+//! least [`STALL`] is put down to the host; one that overlaps none is rsca's to explain (rsca's
+//! own, or another process competing for the same cores: the canary wakes on time through
+//! ordinary contention). [`CanaryLog::attribute`] does that sorting.
 //!
-//! The canary costs what 1,000 wake-ups a second cost (a few µs each, < 1 % of a core):
-//! [`CanaryLog::cpu_share`] reports the measured figure.
+//! The canary costs what 1,000 wake-ups a second cost (about 1 % of a core, measured on these
+//! 2-core VMs): [`CanaryLog::cpu_share`] reports the figure of each run.
 
 use std::io;
 use std::sync::Arc;
