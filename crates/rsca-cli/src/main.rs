@@ -395,7 +395,20 @@ fn run_sweep(a: &SweepArgs) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
+/// An expected error (bad input, a daemon already serving, a file that cannot be read) ends the
+/// command with its message chain on one line and exit status 1: no backtrace, whatever
+/// `RUST_BACKTRACE` says. Bugs still panic, and the panic hook prints their backtrace.
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rsca: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

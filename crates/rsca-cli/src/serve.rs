@@ -15,10 +15,11 @@ use rsca_core::gate::GateConfig;
 use rsca_core::task::Task;
 use rsca_core::{ActionSpace, Mode};
 use rsca_daemon::Daemon;
-use rsca_daemon::config::DaemonConfig;
+use rsca_daemon::config::{DaemonConfig, SessionWait};
 use rsca_envs::{CartPole, Env, EnvError, KnobInfo};
 use rsca_ipc::{Client, ClientError, ClientOptions, LLayerSpec, SessionSpec, WaitStrategy};
 
+/// `rsca serve`'s flags: every `rsca.toml` field, each overriding the file.
 #[derive(Args)]
 pub struct ServeArgs {
     /// rsca.toml with the daemon's settings (flags override it).
@@ -27,7 +28,37 @@ pub struct ServeArgs {
     /// Service instance (services live under rsca/<instance>/…).
     #[arg(long)]
     instance: Option<String>,
-    /// Print the effective configuration and exit.
+    /// Where named sessions keep their checkpoints (`rsca sessions ls --state-dir` reads it).
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
+    /// Concurrent sessions accepted.
+    #[arg(long)]
+    max_sessions: Option<usize>,
+    /// Background trainer threads.
+    #[arg(long)]
+    trainer_threads: Option<usize>,
+    /// Training jobs that may wait; further ones are dropped and counted.
+    #[arg(long)]
+    trainer_queue: Option<usize>,
+    /// A named session checkpoints every this many decisions (0 = only when it ends).
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// How session threads wait for messages.
+    #[arg(long, value_parser = ["block", "spin", "hybrid"])]
+    session_wait: Option<String>,
+    /// Per-step time budget for sessions that set none, µs.
+    #[arg(long)]
+    default_deadline_us: Option<u32>,
+    /// Publish telemetry and per-session counters (true/false).
+    #[arg(long)]
+    telemetry: Option<bool>,
+    /// Period of each session's counters record, ms.
+    #[arg(long)]
+    counters_interval_ms: Option<u64>,
+    /// Dead-client detection period, ms.
+    #[arg(long)]
+    cleanup_interval_ms: Option<u64>,
+    /// Print the effective configuration (file, then flags) and exit.
     #[arg(long)]
     print_config: bool,
 }
@@ -41,8 +72,31 @@ fn daemon_config(a: &ServeArgs) -> Result<DaemonConfig> {
         }
         None => DaemonConfig::default(),
     };
-    if let Some(i) = &a.instance {
-        c.instance = i.clone();
+    fn set<T: Clone>(field: &mut T, flag: &Option<T>) {
+        if let Some(v) = flag {
+            *field = v.clone();
+        }
+    }
+    set(&mut c.instance, &a.instance);
+    set(&mut c.max_sessions, &a.max_sessions);
+    set(&mut c.trainer_threads, &a.trainer_threads);
+    set(&mut c.trainer_queue, &a.trainer_queue);
+    set(&mut c.checkpoint_every, &a.checkpoint_every);
+    set(&mut c.telemetry, &a.telemetry);
+    set(&mut c.counters_interval_ms, &a.counters_interval_ms);
+    set(&mut c.cleanup_interval_ms, &a.cleanup_interval_ms);
+    if a.state_dir.is_some() {
+        c.state_dir = a.state_dir.clone();
+    }
+    if a.default_deadline_us.is_some() {
+        c.default_deadline_us = a.default_deadline_us;
+    }
+    if let Some(w) = &a.session_wait {
+        c.session_wait = match w.as_str() {
+            "block" => SessionWait::Block,
+            "spin" => SessionWait::Spin,
+            _ => SessionWait::Hybrid,
+        };
     }
     c.validate().map_err(anyhow::Error::msg)?;
     Ok(c)

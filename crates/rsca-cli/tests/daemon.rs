@@ -624,3 +624,94 @@ fn counters_report_each_session_periodically_and_at_its_end() {
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
+
+#[test]
+fn serve_flags_override_the_file_and_print_config_shows_the_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("rsca.toml");
+    std::fs::write(
+        &file,
+        "max_sessions = 3\ncheckpoint_every = 5\ntrainer_threads = 2\n",
+    )
+    .unwrap();
+    let state = dir.path().join("state");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_rsca"))
+        .args(["serve", "--config"])
+        .arg(&file)
+        .args(["--max-sessions", "7", "--state-dir"])
+        .arg(&state)
+        .args([
+            "--session-wait",
+            "spin",
+            "--telemetry",
+            "false",
+            "--trainer-queue",
+            "9",
+            "--default-deadline-us",
+            "4000",
+            "--print-config",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: rsca_daemon::config::DaemonConfig =
+        toml::from_str(&String::from_utf8_lossy(&o.stdout)).expect("print-config is rsca.toml");
+    // The flags win; what no flag set comes from the file, the rest from the defaults.
+    assert_eq!(c.max_sessions, 7);
+    assert_eq!(c.state_dir.as_deref(), Some(state.as_path()));
+    assert_eq!(c.session_wait, rsca_daemon::config::SessionWait::Spin);
+    assert!(!c.telemetry);
+    assert_eq!(c.trainer_queue, 9);
+    assert_eq!(c.default_deadline_us, Some(4000));
+    assert_eq!((c.checkpoint_every, c.trainer_threads), (5, 2));
+    let d = rsca_daemon::config::DaemonConfig::default();
+    assert_eq!(c.counters_interval_ms, d.counters_interval_ms);
+}
+
+/// An expected error is one line on stderr and exit status 1, with no backtrace even when
+/// `RUST_BACKTRACE=1` is set, as it is in many shells.
+fn one_line_error(o: &std::process::Output, needle: &str) {
+    assert_eq!(o.status.code(), Some(1), "{o:?}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("rsca: ")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(lines[0].contains(needle), "{err}");
+    assert!(
+        !err.contains("backtrace") && !err.contains("Backtrace"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn expected_errors_are_one_line_without_a_backtrace() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let rsca = || {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_rsca"));
+        c.env("RUST_BACKTRACE", "1");
+        c
+    };
+    let bad = rsca()
+        .args(["serve", "--max-sessions", "0", "--print-config"])
+        .output()
+        .unwrap();
+    one_line_error(&bad, "max_sessions must be in 1..=4096");
+    let missing = rsca()
+        .args(["serve", "--config", "/nonexistent/rsca.toml"])
+        .output()
+        .unwrap();
+    one_line_error(&missing, "reading /nonexistent/rsca.toml");
+    // A second daemon on a served instance.
+    let inst = instance();
+    let _daemon = serve(&inst);
+    let client = connect(&inst, 1, Duration::from_secs(5));
+    let second = rsca()
+        .args(["serve", "--instance", &inst])
+        .output()
+        .unwrap();
+    one_line_error(
+        &second,
+        &format!("another rsca daemon serves instance {inst:?}"),
+    );
+    drop(client);
+}
