@@ -285,6 +285,7 @@ pub struct PyClient {
     obs_buf: Vec<f32>,
     act_buf: Vec<f32>,
     last: Option<Last>,
+    resumed: bool,
 }
 
 impl PyClient {
@@ -479,6 +480,7 @@ impl PyClient {
             ActionSpace::Box { low, .. } => (None, low.len()),
         };
         Ok(PyClient {
+            resumed: client.resumed(),
             session: client.id().to_string(),
             client: Some(client),
             instance: instance.to_string(),
@@ -585,6 +587,13 @@ impl PyClient {
     #[getter]
     fn closed(&self) -> bool {
         self.client.is_none()
+    }
+
+    /// Whether the daemon continued a checkpoint for this session (``resume="must"``, or
+    /// ``"auto"`` when it kept one); False for a fresh session.
+    #[getter]
+    fn resumed(&self) -> bool {
+        self.resumed
     }
 
     /// The daemon instance.

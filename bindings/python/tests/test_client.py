@@ -337,11 +337,31 @@ def test_a_named_session_resumes_from_its_checkpoint(instance: str, tmp_path) ->
                 refused += 1
                 time.sleep(0.02)
         with c:
+            assert c.resumed
             assert c.reset(np.zeros(4)) == expected(np.zeros(4))
         with pytest.raises(rsca.SpecError, match="no checkpoint"):
             cartpole_client(instance, name="never-seen", resume=True)
         report = d.stop()
     assert report["accepted"] == 2 and report["rejected"] == refused + 1
+
+
+def test_resume_auto_starts_a_new_name_fresh_and_then_continues_it(instance: str, tmp_path) -> None:
+    # One script, run twice against daemons sharing a state_dir: the same code both times.
+    def run() -> tuple[bool, list]:
+        with (
+            rsca.Daemon(instance, state_dir=str(tmp_path)),
+            cartpole_client(instance, name="auto-1", resume="auto", seed=3) as c,
+        ):
+            resumed = c.resumed
+            actions = [c.reset(np.zeros(4))]
+            actions += [c.step(np.full(4, 0.01 * i), 1.0) for i in range(20)]
+        return resumed, actions
+
+    first, _ = run()
+    second, _ = run()
+    assert (first, second) == (False, True)
+    with pytest.raises(rsca.SpecError, match="resume must be"):
+        cartpole_client(instance, name="x", resume="sometimes")
 
 
 def test_the_gate_vocabulary_and_defaults_come_from_the_core() -> None:

@@ -10,7 +10,7 @@ use common::*;
 use rsca_core::gate::GateKind;
 use rsca_core::uncertainty::{Calibration, Signal};
 use rsca_envs::{CartPole, Env};
-use rsca_ipc::{Client, ClientError, ClientOptions};
+use rsca_ipc::{Client, ClientError, ClientOptions, Resume};
 
 #[test]
 fn serve_round_trip_then_sigterm_tells_clients_and_exits_clean() {
@@ -225,9 +225,13 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
     client.close().unwrap();
     // Right after CLOSED the name is free and its checkpoint on disk: resume at once, no retry.
     let mut again = sp.clone();
-    again.resume = true;
+    again.resume = Resume::Must;
     let c =
         Client::connect(&inst, &again, ClientOptions::default()).expect("resume right after close");
+    assert!(
+        c.resumed(),
+        "ACCEPTED says the session continues its checkpoint"
+    );
     // ...and while it lives, a second session may not take the name.
     match Client::connect(&inst, &sp, ClientOptions::default()) {
         Err(ClientError::Rejected { message, .. }) => {
@@ -239,7 +243,7 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
     // A second live session may not take the same name, and resume needs a checkpoint.
     let mut other = sp.clone();
     other.name = Some("never-saved".into());
-    other.resume = true;
+    other.resume = Resume::Must;
     match Client::connect(&inst, &other, ClientOptions::default()) {
         Err(ClientError::Rejected { message, .. }) => {
             assert!(message.contains("no checkpoint"), "{message}")
@@ -251,7 +255,7 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
     let mut daemon = start();
     let mut resumed = sp.clone();
-    resumed.resume = true;
+    resumed.resume = Resume::Must;
     let mut client = connect_spec(&inst, &resumed, Duration::from_secs(10));
     let remote = drive(22, 200, &mut |o, r, te, tr, re| {
         remote_step(&mut client, o, r, te, tr, re)
@@ -714,4 +718,54 @@ fn expected_errors_are_one_line_without_a_backtrace() {
         &format!("another rsca daemon serves instance {inst:?}"),
     );
     drop(client);
+}
+
+#[test]
+fn resume_auto_starts_a_new_name_fresh_and_then_resumes_it_bit_identically() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let state = tempfile::tempdir().unwrap();
+    let toml = format!(
+        "state_dir = {:?}\ncheckpoint_every = 100\n",
+        state.path().join("sessions")
+    );
+    let start = || serve_config(&inst, state.path(), &toml);
+    // One script, run twice: the same spec both times.
+    let mut sp = deterministic_spec(8);
+    sp.name = Some("auto-1".into());
+    sp.resume = Resume::Auto;
+    let mut daemon = start();
+    let mut client = connect_spec(&inst, &sp, Duration::from_secs(10));
+    assert!(!client.resumed(), "a new name starts fresh");
+    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
+    });
+    client.close().unwrap();
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+    let mut daemon = start();
+    let mut client = connect_spec(&inst, &sp, Duration::from_secs(10));
+    assert!(client.resumed(), "the second run continues the checkpoint");
+    let remote = drive(22, 200, &mut |o, r, te, tr, re| {
+        remote_step(&mut client, o, r, te, tr, re)
+    });
+    client.close().unwrap();
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+    // The same two phases in one uninterrupted in-process session.
+    let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
+    let mut fresh = sp.clone();
+    fresh.resume = Resume::No;
+    let mut local = local_session(&fresh);
+    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
+    });
+    let here = drive(22, 200, &mut |o, r, te, tr, re| {
+        local_step(&mut local, &trainer, o, r, te, tr, re)
+    });
+    assert!(remote.iter().any(|r| r.1) && remote.iter().any(|r| !r.1));
+    assert_eq!(
+        remote, here,
+        "auto-resumed decisions differ from the uninterrupted run"
+    );
 }

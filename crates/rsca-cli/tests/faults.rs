@@ -305,7 +305,7 @@ fn daemon_killed_under_named_sessions_then_restarted_resumes_each_from_its_check
     let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
     for (i, sp) in specs.iter().enumerate() {
         let mut resumed = sp.clone();
-        resumed.resume = true;
+        resumed.resume = rsca_ipc::Resume::Must;
         let mut client = connect_spec(&inst, &resumed, Duration::from_secs(10));
         let remote = drive(90 + i as u64, 120, &mut |o, r, te, tr, re| {
             remote_step(&mut client, o, r, te, tr, re)

@@ -20,7 +20,7 @@ use rsca_core::ensemble::EnsembleConfig;
 use rsca_core::policy::{LPolicy, LinearPolicy};
 use rsca_ipc::protocol::{ObsKind, act_flags, mode_to_u32, trigger_to_u32};
 use rsca_ipc::{
-    CountersPublisher, ErrorCode, LLayerSpec, Server, ServerOptions, SessionCounters,
+    CountersPublisher, ErrorCode, LLayerSpec, Resume, Server, ServerOptions, SessionCounters,
     SessionEndpoint, SessionId, SessionSpec, TelemetryPublisher, TelemetryRecord, WaitStrategy,
     Wake,
 };
@@ -188,30 +188,43 @@ fn write_checkpoints(store: Store, rx: crossbeam_channel::Receiver<Save>, shared
     }
 }
 
-/// Opens the session a hello asks for: fresh, or resumed from its checkpoint.
+/// Opens the session a hello asks for: fresh, or resumed from its checkpoint; the flag says
+/// which (`resume = auto` starts fresh when the daemon keeps no checkpoint of the name).
 fn open_session(
     spec: &SessionSpec,
     config: &DaemonConfig,
     groups: &Groups,
     store: Option<&Store>,
-) -> Result<Session, SessionError> {
+) -> Result<(Session, bool), SessionError> {
     let settings = settings_from_spec(spec, config)?;
-    if !spec.resume {
-        return Session::new(settings, groups);
+    if spec.resume == Resume::No {
+        return Ok((Session::new(settings, groups)?, false));
     }
     let (Some(store), Some(name)) = (store, spec.name.as_deref()) else {
         return Err(SessionError::Spec(
             "resume needs a session name and a daemon with a state_dir".into(),
         ));
     };
-    let (c, source) = store.load(name).map_err(|e| match e {
-        CheckpointError::NotFound(_) => {
-            SessionError::Spec(format!("resume: no checkpoint named {name:?}"))
+    let (c, source) = match store.load(name) {
+        Ok(found) => found,
+        Err(CheckpointError::NotFound(_)) if spec.resume == Resume::Auto => {
+            info!(
+                name,
+                "resume = auto: no checkpoint of this name, starting fresh"
+            );
+            return Ok((Session::new(settings, groups)?, false));
         }
-        e => SessionError::Spec(format!("resume: {e}")),
-    })?;
+        Err(CheckpointError::NotFound(_)) => {
+            return Err(SessionError::Spec(format!(
+                "resume: no checkpoint named {name:?}"
+            )));
+        }
+        // A checkpoint that exists but cannot be read is not "none": starting fresh would
+        // overwrite it.
+        Err(e) => return Err(SessionError::Spec(format!("resume: {e}"))),
+    };
     let mut theirs = c.spec.clone();
-    theirs.resume = true;
+    theirs.resume = spec.resume;
     if &theirs != spec {
         return Err(SessionError::Spec(format!(
             "resume: the spec differs from the one checkpoint {name:?} was made with"
@@ -228,7 +241,7 @@ fn open_session(
         steps = c.state.counters.steps,
         "session resumed from its checkpoint"
     );
-    Session::resume(settings, groups, c.state)
+    Ok((Session::resume(settings, groups, c.state)?, true))
 }
 
 struct SessionThread {
@@ -598,7 +611,7 @@ impl Daemon {
                     ))),
                     _ => open_session(&req.spec, config, &groups, store.as_ref()),
                 };
-                let session = match built {
+                let (session, resumed) = match built {
                     Ok(s) => s,
                     Err(e) => {
                         warn!(session = %req.id, error = %e, "session refused");
@@ -607,7 +620,7 @@ impl Daemon {
                         continue;
                     }
                 };
-                let ep = match server.accept(req.id) {
+                let ep = match server.accept_with(req.id, resumed) {
                     Ok(ep) => ep,
                     Err(e) => {
                         warn!(session = %req.id, error = %e, "accept failed");

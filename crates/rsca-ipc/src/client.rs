@@ -193,6 +193,8 @@ pub struct Client {
     max_payload: usize,
     seq: u64,
     last: ActHeader,
+    /// the ACCEPTED reply said the session continues a checkpoint
+    resumed: bool,
     last_status: Status,
     action: Vec<f32>,
     /// Set once the session is over (closed, rejected, shut down).
@@ -346,6 +348,7 @@ impl Client {
             seq: 0,
             last: ActHeader::default(),
             last_status: Status::Accepted,
+            resumed: false,
             action: Vec::with_capacity(MAX_REPLY_ACTION),
             over: None,
             hello: Some(HelloPorts {
@@ -420,6 +423,12 @@ impl Client {
     /// Changes how the client waits from the next call on.
     pub fn set_options(&mut self, opts: ClientOptions) {
         self.opts = opts;
+    }
+
+    /// Whether the daemon continued a checkpoint for this session (`resume = must`, or `auto`
+    /// when it kept one), as its ACCEPTED reply said.
+    pub fn resumed(&self) -> bool {
+        self.resumed
     }
 
     /// The last DECISION/DONE reply, if any.
@@ -714,7 +723,11 @@ impl Client {
             })
         };
         match status {
-            Status::Accepted | Status::Closed => Ok(status),
+            Status::Accepted => {
+                self.resumed = h.flags & crate::protocol::ACT_FLAG_RESUMED != 0;
+                Ok(status)
+            }
+            Status::Closed => Ok(status),
             Status::Decision | Status::Done => {
                 if payload.len() > MAX_REPLY_ACTION {
                     return Err(ClientError::Protocol(format!(

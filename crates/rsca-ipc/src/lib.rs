@@ -54,7 +54,7 @@ pub use protocol::{
 pub use server::{
     HelloRequest, RejectedHello, Server, ServerError, ServerOptions, SessionEndpoint, Wake,
 };
-pub use spec::{LLayerSpec, Limits, SessionSpec, SpecError};
+pub use spec::{LLayerSpec, Limits, Resume, SessionSpec, SpecError};
 pub use telemetry::{
     CountersPublisher, CountersSubscriber, MonitorRecord, RecordPublisher, RecordSubscriber,
     TelemetryError, TelemetryPublisher, TelemetrySubscriber,

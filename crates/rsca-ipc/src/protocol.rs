@@ -21,7 +21,7 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// 3 the gate's `signal`, `calibration` and `quantile` in the spec, surprise, gate input and
 /// trigger in [`ActHeader`], [`TelemetryRecord`] (v2) and per-trigger Slow-Mode counts in
 /// [`SessionCounters`] (v2).
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
@@ -307,8 +307,11 @@ pub const ACT_FLAG_TRAINED: u32 = 1;
 /// window (`SessionSpec::calibration_steps`): the L-layer acted and the gate was not
 /// consulted. Clear from the first gated decision on.
 pub const ACT_FLAG_WARMING_UP: u32 = 2;
+/// [`ActHeader::flags`] of an ACCEPTED reply: the session continues its checkpoint (a hello
+/// with `resume = must`, or `auto` when the daemon kept a checkpoint of the name).
+pub const ACT_FLAG_RESUMED: u32 = 4;
 /// Every defined [`ActHeader::flags`] bit.
-pub const KNOWN_ACT_FLAGS: u32 = ACT_FLAG_TRAINED | ACT_FLAG_WARMING_UP;
+pub const KNOWN_ACT_FLAGS: u32 = ACT_FLAG_TRAINED | ACT_FLAG_WARMING_UP | ACT_FLAG_RESUMED;
 
 /// The [`ActHeader::flags`] of a decision.
 pub fn act_flags(d: &Decision) -> u32 {

@@ -447,6 +447,17 @@ impl Server {
     /// Accepts a pending hello: opens the session's services, creates the daemon's ports,
     /// answers ACCEPTED, and returns the endpoint.
     pub fn accept(&mut self, id: SessionId) -> Result<SessionEndpoint, ServerError> {
+        self.accept_with(id, false)
+    }
+
+    /// [`Server::accept`], the ACCEPTED reply carrying
+    /// [`ACT_FLAG_RESUMED`](crate::protocol::ACT_FLAG_RESUMED) when `resumed`: the session
+    /// continues a checkpoint.
+    pub fn accept_with(
+        &mut self,
+        id: SessionId,
+        resumed: bool,
+    ) -> Result<SessionEndpoint, ServerError> {
         let spec = self
             .pending
             .remove(&id)
@@ -503,7 +514,11 @@ impl Server {
         if !shared.client_present() {
             return Err(ServerError::ClientGone(id));
         }
-        shared.send(&ActHeader::status(0, Status::Accepted, None), &[])?;
+        let mut accepted = ActHeader::status(0, Status::Accepted, None);
+        if resumed {
+            accepted.flags |= crate::protocol::ACT_FLAG_RESUMED;
+        }
+        shared.send(&accepted, &[])?;
         self.sessions.insert(id, Arc::downgrade(&shared));
         Ok(SessionEndpoint {
             shared,

@@ -16,6 +16,38 @@ use thiserror::Error;
 
 use crate::protocol::{ErrorCode, MAX_SPEC_BYTES};
 
+/// Whether a named session continues the daemon's last checkpoint of its name.
+///
+/// On the wire a variant index (`0`, `1`, `2`), which is the encoding of protocol 2–3's
+/// `bool` for `No` and `Must`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Resume {
+    /// A fresh session (a checkpoint of the name, if any, is overwritten by the new one).
+    #[default]
+    No,
+    /// Continue the checkpoint; the hello is REJECTED if there is none.
+    Must,
+    /// Continue the checkpoint if there is one, else start fresh; the ACCEPTED reply says
+    /// which ([`ACT_FLAG_RESUMED`](crate::protocol::ACT_FLAG_RESUMED)). So the first run of a
+    /// script written to resume is the same code as every later run.
+    Auto,
+}
+
+impl Resume {
+    /// Every value, in wire order.
+    pub const ALL: [Resume; 3] = [Resume::No, Resume::Must, Resume::Auto];
+
+    /// The name in JSON, TOML and Python (`no`, `must`, `auto`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Resume::No => "no",
+            Resume::Must => "must",
+            Resume::Auto => "auto",
+        }
+    }
+}
+
 /// The L-layer a session uses.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -74,9 +106,10 @@ pub struct SessionSpec {
     /// daemon's trainer threads: slower steps, but the decisions are then a function of the
     /// messages alone, equal to an in-process `RscaAgent`'s; false.
     pub inline_training: bool,
-    /// Continue the named session from the daemon's last checkpoint of `name` (the daemon
-    /// refuses the hello if it keeps no checkpoint of that name); false.
-    pub resume: bool,
+    /// Continue the named session from the daemon's last checkpoint of `name`: `must` (the
+    /// daemon refuses the hello if it keeps no checkpoint of that name), `auto` (start fresh if
+    /// it keeps none) or `no`; `no`.
+    pub resume: Resume,
 }
 
 impl Default for SessionSpec {
@@ -105,7 +138,7 @@ impl SessionSpec {
             replay_capacity: 10_000,
             obs_noise: 0.0,
             inline_training: false,
-            resume: false,
+            resume: Resume::No,
         }
     }
 
@@ -166,7 +199,7 @@ impl SessionSpec {
                 check_label(field, s, limits.max_string_bytes)?;
             }
         }
-        if self.resume && self.name.is_none() {
+        if self.resume != Resume::No && self.name.is_none() {
             return Err(SpecError::OutOfRange {
                 field: "resume",
                 why: "needs a session name",
@@ -618,6 +651,30 @@ mod golden {
         want[CALIBRATION_STEPS_AT] = (c & 0x7f) as u8 | 0x80;
         want[CALIBRATION_STEPS_AT + 1] = (c >> 7) as u8;
         assert_eq!(SessionSpec::default().encode().unwrap(), want);
+    }
+
+    #[test]
+    fn resume_travels_as_its_variant_index_in_the_last_byte() {
+        // `no` and `must` are the bytes of protocol 2–3's `false` and `true`.
+        for (i, r) in Resume::ALL.into_iter().enumerate() {
+            let mut s = documented();
+            s.name = Some("n".into());
+            s.resume = r;
+            let b = s.encode().unwrap();
+            assert_eq!(*b.last().unwrap(), i as u8);
+            assert_eq!(SessionSpec::decode(&b).unwrap(), s);
+            let json = serde_json::to_value(&s).unwrap();
+            assert_eq!(json["resume"], r.name());
+        }
+        let mut s = documented();
+        s.resume = Resume::Auto;
+        assert!(matches!(
+            s.validate(&Limits::default()),
+            Err(SpecError::OutOfRange {
+                field: "resume",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -70,6 +70,17 @@ def _gate_of(gate: Any) -> dict[str, Any] | None:
     return gate
 
 
+def _resume_of(resume: bool | str) -> str:
+    """The spec's ``resume`` (``"no"``, ``"must"``, ``"auto"``); True means ``"must"``."""
+    if resume is True:
+        return "must"
+    if resume is False:
+        return "no"
+    if resume in ("must", "auto"):
+        return str(resume)
+    raise SpecError(f"resume must be True, False, 'must' or 'auto', got {resume!r}")
+
+
 def build_spec(
     obs_space: Any,
     action_space: Any,
@@ -88,7 +99,7 @@ def build_spec(
     replay_capacity: int = 10_000,
     obs_noise: float = 0.0,
     inline_training: bool = False,
-    resume: bool = False,
+    resume: bool | str = False,
 ) -> dict[str, Any]:
     """The session spec (``rsca_ipc::SessionSpec`` as JSON) for these arguments; see
     :class:`Client` for their meaning."""
@@ -113,7 +124,7 @@ def build_spec(
         "replay_capacity": int(replay_capacity),
         "obs_noise": float(obs_noise),
         "inline_training": bool(inline_training),
-        "resume": bool(resume),
+        "resume": _resume_of(resume),
     }
     g = _gate_of(gate)
     if g is not None:
@@ -179,8 +190,9 @@ class Client(_rsca._Client):
         replay_capacity: the session's replay buffer.
         obs_noise: std of noise on the ensemble's inputs.
         inline_training: train inside the step (deterministic decisions, slower steps).
-        resume: continue the named session (``name``) from the daemon's last checkpoint of it
-            (the daemon refuses the session if it keeps none).
+        resume: continue the named session (``name``) from the daemon's last checkpoint of
+            it: ``"must"`` (or True: the daemon refuses the session if it keeps none),
+            ``"auto"`` (start fresh if it keeps none; ``client.resumed`` says which) or False.
         instance: the daemon instance (default ``$RSCA_INSTANCE`` or ``"default"``).
         wait: how to wait for replies: ``"spin"``, ``"block"`` or ``"hybrid"`` (default:
             spin ``spin_us`` µs, then block).
@@ -209,7 +221,7 @@ class Client(_rsca._Client):
         replay_capacity: int = 10_000,
         obs_noise: float = 0.0,
         inline_training: bool = False,
-        resume: bool = False,
+        resume: bool | str = False,
         instance: str | None = None,
         wait: str = "hybrid",
         spin_us: int = 20,

@@ -88,6 +88,9 @@ class _Client:
     @property
     def closed(self) -> bool: ...
     @property
+    def resumed(self) -> bool:
+        """Whether the daemon continued a checkpoint for this session."""
+    @property
     def instance(self) -> str: ...
     @property
     def session_id(self) -> str: ...
