@@ -58,6 +58,10 @@ pub struct ServeArgs {
     /// Dead-client detection period, ms.
     #[arg(long)]
     cleanup_interval_ms: Option<u64>,
+    /// Bound on the sum of the sessions' declared buffers, MiB (default: half the machine's
+    /// memory).
+    #[arg(long)]
+    memory_budget_mb: Option<u64>,
     /// Print the effective configuration (file, then flags) and exit.
     #[arg(long)]
     print_config: bool,
@@ -90,6 +94,9 @@ fn daemon_config(a: &ServeArgs) -> Result<DaemonConfig> {
     }
     if a.default_deadline_us.is_some() {
         c.default_deadline_us = a.default_deadline_us;
+    }
+    if a.memory_budget_mb.is_some() {
+        c.memory_budget_mb = a.memory_budget_mb;
     }
     if let Some(w) = &a.session_wait {
         c.session_wait = match w.as_str() {

@@ -769,3 +769,53 @@ fn resume_auto_starts_a_new_name_fresh_and_then_resumes_it_bit_identically() {
         "auto-resumed decisions differ from the uninterrupted run"
     );
 }
+
+#[test]
+fn a_hello_past_the_memory_budget_is_rejected_with_the_numbers_and_the_others_serve_on() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let dir = tempfile::tempdir().unwrap();
+    // One default CartPole session declares ~0.83 MiB (replay, planner, calibration window).
+    let sp = common::spec(1);
+    let mib = sp.memory_floats() as f64 * 4.0 / (1u64 << 20) as f64;
+    assert!(mib > 0.5 && mib < 1.0, "{mib}");
+    let mut daemon = serve_config(&inst, dir.path(), "memory_budget_mb = 1\n");
+    let mut first = connect(&inst, 1, Duration::from_secs(5));
+    let mut env = CartPole::new();
+    env.reset(Some(3), &mut [0.0; 4]);
+    run(&mut first, &mut env, 50).expect("the first session serves");
+    match Client::connect(&inst, &common::spec(2), ClientOptions::default()) {
+        Err(ClientError::Rejected { code, message }) => {
+            assert_eq!(code, rsca_ipc::ErrorCode::MemoryBudget);
+            assert!(
+                message.contains(&format!("need {mib:.1} MiB"))
+                    && message.contains("budget 1.0 MiB")
+                    && message.contains(&format!("{mib:.1} MiB used by 1 sessions")),
+                "{message}"
+            );
+        }
+        r => panic!(
+            "a hello past the budget was accepted: {:?}",
+            r.map(|c| c.id())
+        ),
+    }
+    // The first session is unharmed, and once it has gone its budget is free again.
+    run(&mut first, &mut env, 50).expect("the first session still serves");
+    first.close().unwrap();
+    let t0 = std::time::Instant::now();
+    let third = loop {
+        match Client::connect(&inst, &common::spec(3), ClientOptions::default()) {
+            Ok(c) => break c,
+            Err(ClientError::Rejected { code, .. })
+                if code == rsca_ipc::ErrorCode::MemoryBudget
+                    && t0.elapsed() < Duration::from_secs(3) =>
+            {
+                std::thread::sleep(Duration::from_millis(20))
+            }
+            Err(e) => panic!("after the first session closed: {e}"),
+        }
+    };
+    third.close().unwrap();
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}

@@ -50,6 +50,11 @@ pub struct DaemonConfig {
     pub state_dir: Option<PathBuf>,
     /// A named session checkpoints every this many decisions (0 = only when it ends); 1000.
     pub checkpoint_every: u64,
+    /// Bound on the sum of the live sessions' declared buffers (replay, planner, calibration
+    /// window: `SessionSpec::memory_floats`), MiB; a hello that would exceed it is REJECTED
+    /// (MEMORY_BUDGET) before anything is allocated. None: half the machine's memory, read at
+    /// start ([`DaemonConfig::memory_budget_bytes`]).
+    pub memory_budget_mb: Option<u64>,
 }
 
 impl Default for DaemonConfig {
@@ -66,6 +71,7 @@ impl Default for DaemonConfig {
             session_wait: SessionWait::Hybrid,
             state_dir: None,
             checkpoint_every: 1000,
+            memory_budget_mb: None,
         }
     }
 }
@@ -94,6 +100,27 @@ impl DaemonConfig {
         if self.trainer_threads == 0 || self.trainer_queue == 0 {
             return Err("trainer_threads and trainer_queue must be >= 1".into());
         }
+        if self.memory_budget_mb == Some(0) {
+            return Err("memory_budget_mb must be >= 1 when set".into());
+        }
         Ok(())
     }
+
+    /// The memory budget in bytes: `memory_budget_mb`, or half of `MemTotal` in
+    /// `/proc/meminfo` (4 GiB where that cannot be read).
+    pub fn memory_budget_bytes(&self) -> u64 {
+        const MIB: u64 = 1 << 20;
+        match self.memory_budget_mb {
+            Some(mb) => mb.saturating_mul(MIB),
+            None => machine_memory_bytes().map_or(4096 * MIB, |b| b / 2),
+        }
+    }
+}
+
+/// `MemTotal` of `/proc/meminfo`, bytes.
+fn machine_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb.saturating_mul(1024))
 }

@@ -245,6 +245,8 @@ fn open_session(
 }
 
 struct SessionThread {
+    /// the session's declared buffers (`SessionSpec::memory_floats` × 4), against the budget
+    bytes: u64,
     stop: Arc<AtomicBool>,
     handle: JoinHandle<()>,
     /// The session's name is free again (CLOSE answered); `None` for unnamed sessions.
@@ -577,6 +579,11 @@ impl Daemon {
         let mut threads: HashMap<SessionId, SessionThread> = HashMap::new();
         let mut report = DaemonReport::default();
         let interval = Duration::from_millis(config.cleanup_interval_ms);
+        let budget = config.memory_budget_bytes();
+        info!(
+            memory_budget_mib = budget >> 20,
+            "sessions' declared buffers are bounded"
+        );
         let mut last_cleanup = Instant::now();
         info!(instance = %config.instance, "rsca daemon serving");
         'serve: while !stop.load(Ordering::Acquire) {
@@ -605,6 +612,24 @@ impl Daemon {
                         .and_then(|t| t.released.as_ref())
                         .is_none_or(|r| !r.load(Ordering::Acquire))
                 });
+                // The memory budget, before anything of the session is allocated.
+                let bytes = req.spec.memory_floats().saturating_mul(4);
+                let used: u64 = threads.values().map(|t| t.bytes).sum();
+                if used.saturating_add(bytes) > budget {
+                    const MIB: f64 = (1u64 << 20) as f64;
+                    // Short enough for ActHeader's message field.
+                    let msg = format!(
+                        "buffers need {:.1} MiB; budget {:.1} MiB, {:.1} MiB used by {} sessions",
+                        bytes as f64 / MIB,
+                        budget as f64 / MIB,
+                        used as f64 / MIB,
+                        threads.len()
+                    );
+                    warn!(session = %req.id, "hello rejected: {msg}");
+                    let _ = server.reject(req.id, ErrorCode::MemoryBudget, &msg);
+                    report.rejected += 1;
+                    continue;
+                }
                 let built = match &name {
                     Some(n) if names.contains_key(n) => Err(SessionError::Spec(format!(
                         "a session named {n:?} is already live"
@@ -657,6 +682,7 @@ impl Daemon {
                 threads.insert(
                     req.id,
                     SessionThread {
+                        bytes,
                         stop: st,
                         handle,
                         released,

@@ -217,11 +217,14 @@ pub enum ErrorCode {
     ClientActionInvalid = 15,
     /// 16: the daemon already hosts its maximum number of sessions.
     TooManySessions = 16,
+    /// 17: the session's declared buffers would take the daemon's sessions past its memory
+    /// budget (`memory_budget_mb`); the message gives the numbers.
+    MemoryBudget = 17,
 }
 
 impl ErrorCode {
     /// Every code, in numeric order.
-    pub const ALL: [ErrorCode; 16] = [
+    pub const ALL: [ErrorCode; 17] = [
         ErrorCode::WrongProtocolVersion,
         ErrorCode::BadMagic,
         ErrorCode::SpecUndecodable,
@@ -238,6 +241,7 @@ impl ErrorCode {
         ErrorCode::BadMessage,
         ErrorCode::ClientActionInvalid,
         ErrorCode::TooManySessions,
+        ErrorCode::MemoryBudget,
     ];
 
     /// The stable number.
@@ -269,6 +273,7 @@ impl ErrorCode {
             ErrorCode::BadMessage => "malformed message",
             ErrorCode::ClientActionInvalid => "client action invalid",
             ErrorCode::TooManySessions => "too many sessions",
+            ErrorCode::MemoryBudget => "memory budget exceeded",
         }
     }
 }

@@ -245,16 +245,9 @@ impl SessionSpec {
             u64::from(self.calibration_steps),
             u64::from(limits.max_calibration_steps),
         )?;
-        let ad = self.action.dim() as u64;
-        let replay = u64::from(self.replay_capacity) * (2 * obs_dim as u64 + ad + 4);
-        let planner = (self.planner.samples as u64)
-            .saturating_mul(self.planner.horizon as u64)
-            .saturating_mul(obs_dim as u64 + ad);
         limit(
             "session memory (floats)",
-            replay
-                .saturating_add(planner)
-                .saturating_add(self.calibration_floats()),
+            self.memory_floats(),
             limits.max_session_floats,
         )?;
         if !(self.obs_noise.is_finite() && self.obs_noise >= 0.0) {
@@ -264,6 +257,21 @@ impl SessionSpec {
             });
         }
         Ok(())
+    }
+
+    /// The session's declared buffers in floats: replay (capacity × (2·obs_dim + action_dim +
+    /// 4)), planner (N × H × (obs_dim + action_dim)) and the calibration window
+    /// ([`SessionSpec::calibration_floats`]). What [`Limits::max_session_floats`] bounds per
+    /// session, and what a daemon's memory budget sums over its sessions.
+    pub fn memory_floats(&self) -> u64 {
+        let (o, ad) = (u64::from(self.obs_dim), self.action.dim() as u64);
+        let replay = u64::from(self.replay_capacity).saturating_mul(2 * o + ad + 4);
+        let planner = (self.planner.samples as u64)
+            .saturating_mul(self.planner.horizon as u64)
+            .saturating_mul(o + ad);
+        replay
+            .saturating_add(planner)
+            .saturating_add(self.calibration_floats())
     }
 
     /// Floats the agent reserves for its calibration window when it is built: per recorded

@@ -33,8 +33,9 @@ class Daemon:
     interpreter exit is stopped then. Keyword arguments are ``rsca.toml`` fields, e.g.
     ``trainer_threads``, ``trainer_queue``, ``max_sessions``, ``cleanup_interval_ms``,
     ``telemetry``, ``counters_interval_ms``, ``default_deadline_us``, ``session_wait``
-    (``"block"``, ``"spin"`` or ``"hybrid"``), ``state_dir``, ``checkpoint_every``; an unknown
-    one is a :class:`rsca.SpecError`.
+    (``"block"``, ``"spin"`` or ``"hybrid"``), ``state_dir``, ``checkpoint_every``,
+    ``memory_budget_mb`` (the bound on all sessions' declared buffers together; default half
+    the machine's memory); an unknown one is a :class:`rsca.SpecError`.
     """
 
     def __init__(
