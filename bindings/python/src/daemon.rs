@@ -142,6 +142,9 @@ fn report_dict<'py>(py: Python<'py>, r: &DaemonReport) -> PyResult<Bound<'py, Py
     d.set_item("dead_clients", r.dead_clients)?;
     d.set_item("decisions", r.decisions)?;
     d.set_item("deadline_misses", r.deadline_misses)?;
+    d.set_item("checkpoints", r.checkpoints)?;
+    d.set_item("checkpoint_failures", r.checkpoint_failures)?;
+    d.set_item("idle_reclaimed", r.idle_reclaimed)?;
     Ok(d)
 }
 
@@ -238,7 +241,8 @@ impl PyDaemon {
     }
 
     /// Stops the daemon (every client is told SHUTDOWN) and returns its report
-    /// (accepted, rejected, dead_clients, decisions, deadline_misses). Idempotent.
+    /// (accepted, rejected, dead_clients, decisions, deadline_misses, checkpoints,
+    /// checkpoint_failures, idle_reclaimed). Idempotent.
     fn stop<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         let mut this = std::mem::replace(
             self,

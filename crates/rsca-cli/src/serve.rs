@@ -62,6 +62,9 @@ pub struct ServeArgs {
     /// memory).
     #[arg(long)]
     memory_budget_mb: Option<u64>,
+    /// Seconds after which a session that never had a RESET or STEP is reclaimed (0 = never).
+    #[arg(long)]
+    idle_timeout_s: Option<u64>,
     /// Print the effective configuration (file, then flags) and exit.
     #[arg(long)]
     print_config: bool,
@@ -89,6 +92,7 @@ fn daemon_config(a: &ServeArgs) -> Result<DaemonConfig> {
     set(&mut c.telemetry, &a.telemetry);
     set(&mut c.counters_interval_ms, &a.counters_interval_ms);
     set(&mut c.cleanup_interval_ms, &a.cleanup_interval_ms);
+    set(&mut c.idle_timeout_s, &a.idle_timeout_s);
     if a.state_dir.is_some() {
         c.state_dir = a.state_dir.clone();
     }
@@ -121,10 +125,11 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     );
     let report = Daemon::run(&c, Arc::new(AtomicBool::new(false)))?;
     eprintln!(
-        "rsca serve: stopped; {} sessions accepted, {} rejected, {} clients lost, {} decisions, {} deadline misses",
+        "rsca serve: stopped; {} sessions accepted, {} rejected, {} clients lost, {} reclaimed idle, {} decisions, {} deadline misses",
         report.accepted,
         report.rejected,
         report.dead_clients,
+        report.idle_reclaimed,
         report.decisions,
         report.deadline_misses
     );

@@ -819,3 +819,54 @@ fn a_hello_past_the_memory_budget_is_rejected_with_the_numbers_and_the_others_se
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
 }
+
+#[test]
+fn a_session_never_stepped_is_reclaimed_after_the_idle_timeout_and_a_stepped_one_is_not() {
+    rsca_ipc::quiet_iceoryx2_log();
+    let inst = instance();
+    let dir = tempfile::tempdir().unwrap();
+    // Two slots: a rogue client's idle session holds one until the timeout frees it.
+    let mut daemon = serve_config(&inst, dir.path(), "idle_timeout_s = 1\nmax_sessions = 2\n");
+    let mut worker = connect(&inst, 1, Duration::from_secs(5));
+    let mut env = CartPole::new();
+    env.reset(Some(3), &mut [0.0; 4]);
+    run(&mut worker, &mut env, 20).expect("the stepping session serves");
+    let mut idle = Client::connect(&inst, &common::spec(2), ClientOptions::default()).unwrap();
+    let t0 = std::time::Instant::now();
+    match Client::connect(&inst, &common::spec(3), ClientOptions::default()) {
+        Err(ClientError::Rejected { code, .. }) => {
+            assert_eq!(code, rsca_ipc::ErrorCode::TooManySessions)
+        }
+        r => panic!("a third session was accepted: {:?}", r.map(|c| c.id())),
+    }
+    // After the timeout the idle slot is free again, and the idle client is told why.
+    let third = loop {
+        match Client::connect(&inst, &common::spec(4), ClientOptions::default()) {
+            Ok(c) => break c,
+            Err(ClientError::Rejected { code, .. })
+                if code == rsca_ipc::ErrorCode::TooManySessions
+                    && t0.elapsed() < Duration::from_secs(5) =>
+            {
+                std::thread::sleep(Duration::from_millis(50))
+            }
+            Err(e) => panic!("the idle session was not reclaimed: {e}"),
+        }
+    };
+    assert!(
+        t0.elapsed() >= Duration::from_millis(900),
+        "{:?}",
+        t0.elapsed()
+    );
+    match idle.reset(&[0.0; 4], None) {
+        Err(ClientError::Rejected { code, message }) => {
+            assert_eq!(code, rsca_ipc::ErrorCode::SessionClosed);
+            assert!(message.contains("reclaimed"), "{message}");
+        }
+        r => panic!("the reclaimed session answered: {r:?}"),
+    }
+    // The session that stepped, then paused past the timeout, still serves.
+    run(&mut worker, &mut env, 20).expect("a stepped session is not reclaimed");
+    drop(third);
+    signal(&daemon, "-TERM");
+    assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
+}

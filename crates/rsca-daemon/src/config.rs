@@ -55,6 +55,9 @@ pub struct DaemonConfig {
     /// (MEMORY_BUDGET) before anything is allocated. None: half the machine's memory, read at
     /// start ([`DaemonConfig::memory_budget_bytes`]).
     pub memory_budget_mb: Option<u64>,
+    /// A session that has not had a RESET or STEP this many seconds after it was accepted is
+    /// reclaimed (its client told, a closing counters record published); 0 = never; 300.
+    pub idle_timeout_s: u64,
 }
 
 impl Default for DaemonConfig {
@@ -72,6 +75,7 @@ impl Default for DaemonConfig {
             state_dir: None,
             checkpoint_every: 1000,
             memory_budget_mb: None,
+            idle_timeout_s: 300,
         }
     }
 }

@@ -66,6 +66,8 @@ pub struct DaemonReport {
     /// checkpoints that could not be written (logged) or were skipped because the writer
     /// was behind
     pub checkpoint_failures: u64,
+    /// sessions reclaimed for never stepping within `idle_timeout_s`
+    pub idle_reclaimed: u64,
 }
 
 struct Shared {
@@ -77,6 +79,9 @@ struct Shared {
     counters_interval: Duration,
     checkpoints: AtomicU64,
     checkpoint_failures: AtomicU64,
+    idle_reclaimed: AtomicU64,
+    /// `idle_timeout_s` (None: never)
+    idle_timeout: Option<Duration>,
 }
 
 /// A named session's checkpointing: where its snapshots go and how often.
@@ -389,8 +394,23 @@ fn serve_session(
     let id = ep.id();
     let (mut obs, mut act) = (Vec::new(), Vec::new());
     let mut tally = Tally::new();
+    // A client that opens sessions and never steps them would hold their slots and memory.
+    let mut stepped = false;
     while !stop.load(Ordering::Acquire) && !shared.stop.load(Ordering::Acquire) {
         tally.publish(&shared, id, &session, false);
+        if let Some(idle) = shared.idle_timeout
+            && !stepped
+            && tally.started.elapsed() >= idle
+        {
+            let msg = format!(
+                "no RESET or STEP in {} s: session reclaimed",
+                idle.as_secs()
+            );
+            info!(session = %id, "{msg}");
+            shared.idle_reclaimed.fetch_add(1, Ordering::Relaxed);
+            let _ = ep.reclaim(&msg);
+            break;
+        }
         match ep.wait(strategy, Duration::from_millis(50)) {
             Ok(true) => {}
             Ok(false) => {
@@ -434,6 +454,7 @@ fn serve_session(
                     ep.reply_closed()
                 }
                 Ok((kind, reward, terminated, truncated, difficulty, has_act)) => {
+                    stepped = true;
                     let client_action = has_act.then_some(&act[..]);
                     let req = match kind {
                         ObsKind::Reset => Request::Reset {
@@ -556,6 +577,9 @@ impl Daemon {
             counters_interval: Duration::from_millis(config.counters_interval_ms),
             checkpoints: AtomicU64::new(0),
             checkpoint_failures: AtomicU64::new(0),
+            idle_reclaimed: AtomicU64::new(0),
+            idle_timeout: (config.idle_timeout_s > 0)
+                .then(|| Duration::from_secs(config.idle_timeout_s)),
         });
         let store = match &config.state_dir {
             Some(d) => Some(Store::open(d).map_err(|e| DaemonError::Config(e.to_string()))?),
@@ -727,6 +751,7 @@ impl Daemon {
         }
         report.checkpoints = shared.checkpoints.load(Ordering::Relaxed);
         report.checkpoint_failures = shared.checkpoint_failures.load(Ordering::Relaxed);
+        report.idle_reclaimed = shared.idle_reclaimed.load(Ordering::Relaxed);
         report.decisions = shared.decisions.load(Ordering::Relaxed);
         report.deadline_misses = shared.deadline_misses.load(Ordering::Relaxed);
         Ok(report)

@@ -228,6 +228,19 @@ fn unavailable(instance: &str, reason: impl Into<String>) -> ClientError {
     }
 }
 
+/// The error of an unsolicited SHUTDOWN: the daemon stops (`SHUTTING_DOWN`), or it reclaimed
+/// this session (`SESSION_CLOSED`, e.g. opened and never stepped within its idle timeout).
+fn ended(instance: &str, h: &ActHeader) -> ClientError {
+    if ErrorCode::from_u32(h.error_code) == Some(ErrorCode::SessionClosed) {
+        ClientError::Rejected {
+            code: ErrorCode::SessionClosed,
+            message: h.message_text(),
+        }
+    } else {
+        unavailable(instance, "the daemon is shutting down")
+    }
+}
+
 impl Client {
     /// Opens a session: validates `spec` (with the protocol's default [`Limits`]), creates the
     /// session's services and ports, sends the hello and waits for the daemon's answer.
@@ -657,7 +670,7 @@ impl Client {
                 let h = *sample.user_header();
                 let status = Status::from_u32(h.status);
                 if status == Some(Status::Shutdown) {
-                    let e = unavailable(&self.instance, "the daemon is shutting down");
+                    let e = ended(&self.instance, &h);
                     self.over = Some(e.clone());
                     return Err(e);
                 }
@@ -759,7 +772,7 @@ impl Client {
                 }
                 Err(e)
             }
-            Status::Shutdown => Err(unavailable(&self.instance, "the daemon is shutting down")),
+            Status::Shutdown => Err(ended(&self.instance, &h)),
         }
     }
 }

@@ -859,6 +859,18 @@ impl SessionEndpoint {
         self.answer(h, &[])
     }
 
+    /// Ends the session from the daemon's side: an unsolicited SHUTDOWN with
+    /// [`ErrorCode::SessionClosed`] and `message` (the client's next call fails with it).
+    pub fn reclaim(&mut self, message: &str) -> Result<(), ServerError> {
+        self.closed = true;
+        if self.shared.over.swap(true, Ordering::AcqRel) {
+            return Ok(());
+        }
+        let mut h = ActHeader::status(0, Status::Shutdown, Some(ErrorCode::SessionClosed));
+        h.set_message(message);
+        self.shared.send(&h, &[])
+    }
+
     /// Answers the pending CLOSE with CLOSED.
     pub fn reply_closed(&mut self) -> Result<(), ServerError> {
         self.closed = true;

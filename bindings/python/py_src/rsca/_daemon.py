@@ -35,7 +35,8 @@ class Daemon:
     ``telemetry``, ``counters_interval_ms``, ``default_deadline_us``, ``session_wait``
     (``"block"``, ``"spin"`` or ``"hybrid"``), ``state_dir``, ``checkpoint_every``,
     ``memory_budget_mb`` (the bound on all sessions' declared buffers together; default half
-    the machine's memory); an unknown one is a :class:`rsca.SpecError`.
+    the machine's memory), ``idle_timeout_s`` (a session never stepped this long after it
+    opened is reclaimed; 300, 0 = never); an unknown one is a :class:`rsca.SpecError`.
     """
 
     def __init__(
