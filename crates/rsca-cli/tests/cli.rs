@@ -419,24 +419,19 @@ fn bad_demo_flags_are_clear_errors() {
 #[test]
 fn bench_soak_json_reports_every_interval_and_the_rss() {
     let _one_at_a_time = exclusive();
-    let o = rsca()
-        .args([
-            "bench",
-            "soak",
-            "--json",
-            "--clients",
-            "2",
-            "--minutes",
-            "0.1",
-            "--churn-s",
-            "2",
-            "--warmup",
-            "50",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = json_of(&[
+        "bench",
+        "soak",
+        "--json",
+        "--clients",
+        "2",
+        "--minutes",
+        "0.1",
+        "--churn-s",
+        "2",
+        "--warmup",
+        "50",
+    ]);
     let iv = v["intervals"].as_array().unwrap();
     assert_eq!(iv.len(), 3);
     // Every interval: both clients opened a session and stepped at ~100 Hz.
@@ -477,22 +472,17 @@ fn bench_soak_json_reports_every_interval_and_the_rss() {
 #[test]
 fn bench_capacity_json_sorts_each_trials_misses() {
     let _one_at_a_time = exclusive();
-    let o = rsca()
-        .args([
-            "bench",
-            "capacity",
-            "--json",
-            "--clients",
-            "2",
-            "--seconds",
-            "2",
-            "--warmup",
-            "50",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = json_of(&[
+        "bench",
+        "capacity",
+        "--json",
+        "--clients",
+        "2",
+        "--seconds",
+        "2",
+        "--warmup",
+        "50",
+    ]);
     for gate in ["rsca_gate", "always_slow"] {
         let g = &v[gate];
         let trials = g["trials"].as_array().unwrap();
@@ -513,4 +503,15 @@ fn bench_capacity_json_sorts_each_trials_misses() {
         let clean = x == 0 && t["errors"] == 0;
         assert_eq!(g["max_clients"], if clean { 2 } else { 0 }, "{g}");
     }
+}
+
+/// Runs `rsca ARGS`, which must succeed, and parses its stdout as one JSON object.
+fn json_of(args: &[&str]) -> serde_json::Value {
+    let o = rsca().args(args).output().unwrap();
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("one JSON object")
 }

@@ -209,11 +209,7 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
     rsca_ipc::quiet_iceoryx2_log();
     let inst = instance();
     let state = tempfile::tempdir().unwrap();
-    let toml = format!(
-        "state_dir = {:?}\ncheckpoint_every = 100\n",
-        state.path().join("sessions")
-    );
-    let start = || serve_config(&inst, state.path(), &toml);
+    let start = || serve_checkpointing(&inst, state.path());
     let mut daemon = start();
     let mut sp = deterministic_spec(8);
     sp.name = Some("pole-1".into());
@@ -264,14 +260,8 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
 
     // The same two phases in one uninterrupted in-process session.
     let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
-    let mut local = local_session(&sp);
-    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
-        local_step(&mut local, &trainer, o, r, te, tr, re)
-    });
+    let (here, local) = uninterrupted(&sp, &trainer);
     let store = rsca_daemon::checkpoint::Store::open(state.path().join("sessions")).unwrap();
-    let here = drive(22, 200, &mut |o, r, te, tr, re| {
-        local_step(&mut local, &trainer, o, r, te, tr, re)
-    });
     // The checkpoint written at the second CLOSE holds the whole history.
     let saved = checkpoint_at(&store, "pole-1", local.agent().counters().decisions);
     assert!(remote.iter().any(|r| r.1) && remote.iter().any(|r| !r.1));
@@ -725,11 +715,7 @@ fn resume_auto_starts_a_new_name_fresh_and_then_resumes_it_bit_identically() {
     rsca_ipc::quiet_iceoryx2_log();
     let inst = instance();
     let state = tempfile::tempdir().unwrap();
-    let toml = format!(
-        "state_dir = {:?}\ncheckpoint_every = 100\n",
-        state.path().join("sessions")
-    );
-    let start = || serve_config(&inst, state.path(), &toml);
+    let start = || serve_checkpointing(&inst, state.path());
     // One script, run twice: the same spec both times.
     let mut sp = deterministic_spec(8);
     sp.name = Some("auto-1".into());
@@ -752,17 +738,8 @@ fn resume_auto_starts_a_new_name_fresh_and_then_resumes_it_bit_identically() {
     client.close().unwrap();
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
-    // The same two phases in one uninterrupted in-process session.
     let trainer = rsca_daemon::trainer::Trainer::start(1, 4).unwrap();
-    let mut fresh = sp.clone();
-    fresh.resume = Resume::No;
-    let mut local = local_session(&fresh);
-    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
-        local_step(&mut local, &trainer, o, r, te, tr, re)
-    });
-    let here = drive(22, 200, &mut |o, r, te, tr, re| {
-        local_step(&mut local, &trainer, o, r, te, tr, re)
-    });
+    let (here, _) = uninterrupted(&sp, &trainer);
     assert!(remote.iter().any(|r| r.1) && remote.iter().any(|r| !r.1));
     assert_eq!(
         remote, here,
@@ -802,19 +779,12 @@ fn a_hello_past_the_memory_budget_is_rejected_with_the_numbers_and_the_others_se
     // The first session is unharmed, and once it has gone its budget is free again.
     run(&mut first, &mut env, 50).expect("the first session still serves");
     first.close().unwrap();
-    let t0 = std::time::Instant::now();
-    let third = loop {
-        match Client::connect(&inst, &common::spec(3), ClientOptions::default()) {
-            Ok(c) => break c,
-            Err(ClientError::Rejected { code, .. })
-                if code == rsca_ipc::ErrorCode::MemoryBudget
-                    && t0.elapsed() < Duration::from_secs(3) =>
-            {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => panic!("after the first session closed: {e}"),
-        }
-    };
+    let third = connect_once_free(
+        &inst,
+        &common::spec(3),
+        rsca_ipc::ErrorCode::MemoryBudget,
+        Duration::from_secs(3),
+    );
     third.close().unwrap();
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));
@@ -840,18 +810,12 @@ fn a_session_never_stepped_is_reclaimed_after_the_idle_timeout_and_a_stepped_one
         r => panic!("a third session was accepted: {:?}", r.map(|c| c.id())),
     }
     // After the timeout the idle slot is free again, and the idle client is told why.
-    let third = loop {
-        match Client::connect(&inst, &common::spec(4), ClientOptions::default()) {
-            Ok(c) => break c,
-            Err(ClientError::Rejected { code, .. })
-                if code == rsca_ipc::ErrorCode::TooManySessions
-                    && t0.elapsed() < Duration::from_secs(5) =>
-            {
-                std::thread::sleep(Duration::from_millis(50))
-            }
-            Err(e) => panic!("the idle session was not reclaimed: {e}"),
-        }
-    };
+    let third = connect_once_free(
+        &inst,
+        &common::spec(4),
+        rsca_ipc::ErrorCode::TooManySessions,
+        Duration::from_secs(5),
+    );
     assert!(
         t0.elapsed() >= Duration::from_millis(900),
         "{:?}",

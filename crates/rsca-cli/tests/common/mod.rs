@@ -314,3 +314,51 @@ pub fn checkpoint_at(
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// `rsca serve` keeping named sessions' checkpoints in `state/sessions`, every 100 decisions.
+pub fn serve_checkpointing(instance: &str, state: &Path) -> Reaped {
+    let toml = format!(
+        "state_dir = {:?}\ncheckpoint_every = 100\n",
+        state.join("sessions")
+    );
+    serve_config(instance, state, &toml)
+}
+
+/// What the resume tests compare a resumed session with: its two phases (250 decisions from
+/// CartPole seed 21, then 200 from seed 22) in one uninterrupted in-process session. Returns
+/// the second phase's rows and the session.
+pub fn uninterrupted(
+    sp: &SessionSpec,
+    trainer: &rsca_daemon::trainer::Trainer,
+) -> (Vec<Row>, rsca_daemon::session::Session) {
+    let mut fresh = sp.clone();
+    fresh.resume = rsca_ipc::Resume::No;
+    let mut local = local_session(&fresh);
+    let _ = drive(21, 250, &mut |o, r, te, tr, re| {
+        local_step(&mut local, trainer, o, r, te, tr, re)
+    });
+    let here = drive(22, 200, &mut |o, r, te, tr, re| {
+        local_step(&mut local, trainer, o, r, te, tr, re)
+    });
+    (here, local)
+}
+
+/// Connects with `spec`, retrying while the daemon refuses it with `code` (a slot or budget
+/// still held by a session that is going), for at most `bound`.
+pub fn connect_once_free(
+    instance: &str,
+    spec: &SessionSpec,
+    code: rsca_ipc::ErrorCode,
+    bound: Duration,
+) -> Client {
+    let t0 = Instant::now();
+    loop {
+        match Client::connect(instance, spec, ClientOptions::default()) {
+            Ok(c) => return c,
+            Err(ClientError::Rejected { code: c, .. }) if c == code && t0.elapsed() < bound => {
+                std::thread::sleep(Duration::from_millis(20))
+            }
+            Err(e) => panic!("still refused after {:?}: {e}", t0.elapsed()),
+        }
+    }
+}
