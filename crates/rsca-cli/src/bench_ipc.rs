@@ -56,6 +56,11 @@ pub struct CapacityArgs {
     /// the 10 ms period as independent simulators would.
     #[arg(long)]
     aligned: bool,
+    /// Run each trial nominal, then shifted by `rsca demo`'s default change (gravity ×10, one
+    /// that hurts the L-layer), then nominal again, so that the RSCA gate really switches;
+    /// without it every trial holds g = 15 throughout.
+    #[arg(long)]
+    shift: bool,
 }
 
 fn fresh_instance(tag: &str) -> Result<String> {
@@ -184,6 +189,8 @@ struct Trial {
     lapses: Attribution,
     /// the canary's largest oversleep in the trial
     max_stall: Duration,
+    /// the gate per phase (all in `shifted` without `--shift`)
+    phases: [crate::serve::PhaseTally; 3],
     errors: usize,
     /// round trip, client side, µs
     rtt: Histogram<u64>,
@@ -206,6 +213,7 @@ impl Trial {
             "host_misses": self.lapses.host, "rsca_misses": self.lapses.rsca,
             "errors": self.errors, "rtt_p99_us": self.rtt.value_at_quantile(0.99),
             "canary_max_oversleep_us": self.max_stall.as_micros() as u64,
+            "phases": crate::demo::phases_json(&self.phases),
         })
     }
 
@@ -246,10 +254,22 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
         seconds: a.seconds,
         warmup: a.warmup,
         calibration_steps: rsca_ipc::SessionSpec::default().calibration_steps,
-        // A trial measures the sessions from their hello on, warm-ups included.
-        warm_up_first: false,
-        shift: Shift::new("gravity", 15.0 / CartPole::NOMINAL_GRAVITY)?,
-        schedule: Schedule::Held,
+        // Without --shift a trial measures the sessions from their hello on, warm-ups
+        // included: within 30 s at 100 Hz a session never leaves its 5,000-decision
+        // calibration window, so the gate is not consulted. With --shift each session warms
+        // up first (as fast as it can, outside the paced trial), and the trial measures the
+        // gate deciding through nominal, shifted and nominal phases.
+        warm_up_first: a.shift,
+        shift: if a.shift {
+            Shift::parse(crate::demo::DEFAULT_SHIFT).map_err(anyhow::Error::msg)?
+        } else {
+            Shift::new("gravity", 15.0 / CartPole::NOMINAL_GRAVITY)?
+        },
+        schedule: if a.shift {
+            Schedule::Phases
+        } else {
+            Schedule::Held
+        },
         deadline_us: Some(10_000),
         gate: GateConfig {
             kind: gate,
@@ -267,6 +287,7 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
         misses: 0,
         lapses: log.attribute(results.iter().flat_map(|r| r.lapses.iter().copied())),
         max_stall: log.max_oversleep,
+        phases: crate::demo::total_phases(&results),
         errors: 0,
         rtt: hist()?,
         server: hist()?,
@@ -346,6 +367,7 @@ pub fn capacity(a: &CapacityArgs) -> Result<()> {
         "always_slow": {"max_clients": sn, "p99_us": sp, "host_misses": sum(&st, "host_misses"),
                         "rsca_misses": sum(&st, "rsca_misses"), "trials": st},
         "seconds_per_trial": a.seconds,
+        "shift": if a.shift { crate::demo::DEFAULT_SHIFT } else { "gravity=15 held" },
         "ticks": if a.aligned { "aligned" } else { "staggered" },
     });
     if a.json {

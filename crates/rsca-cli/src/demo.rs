@@ -187,7 +187,8 @@ fn phase_json(t: &PhaseTally) -> Value {
     })
 }
 
-fn phases_json(p: &[PhaseTally; 3]) -> Value {
+/// `{"nominal": {slow_share, mean_alpha, steps}, "shifted": …, "back": …}`.
+pub(crate) fn phases_json(p: &[PhaseTally; 3]) -> Value {
     let mut m = serde_json::Map::new();
     for ph in Phase::ALL {
         m.insert(ph.name().into(), phase_json(&p[ph as usize]));
@@ -195,7 +196,8 @@ fn phases_json(p: &[PhaseTally; 3]) -> Value {
     Value::Object(m)
 }
 
-fn total_phases(results: &[ClientResult]) -> [PhaseTally; 3] {
+/// The clients' phase tallies added up.
+pub(crate) fn total_phases(results: &[ClientResult]) -> [PhaseTally; 3] {
     let mut t = [PhaseTally::default(); 3];
     for r in results {
         for (all, p) in t.iter_mut().zip(&r.phases) {

@@ -505,6 +505,36 @@ fn bench_capacity_json_sorts_each_trials_misses() {
     }
 }
 
+#[test]
+fn bench_capacity_shift_warms_up_first_and_reports_the_gate_per_phase() {
+    let _one_at_a_time = exclusive();
+    let v = json_of(&[
+        "bench",
+        "capacity",
+        "--json",
+        "--clients",
+        "2",
+        "--seconds",
+        "3",
+        "--warmup",
+        "50",
+        "--shift",
+    ]);
+    assert_eq!(v["shift"], "gravity=10");
+    for gate in ["rsca_gate", "always_slow"] {
+        let t = &v[gate]["trials"][0];
+        // Warmed up before the trial: every phase of it is gated (~100 decisions per client).
+        for phase in ["nominal", "shifted", "back"] {
+            let p = &t["phases"][phase];
+            assert!(p["steps"].as_u64().unwrap() > 100, "{gate} {phase}: {t}");
+        }
+        for phase in ["nominal", "shifted", "back"] {
+            let share = t["phases"][phase]["slow_share"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&share), "{gate} {phase}: {t}");
+        }
+    }
+}
+
 /// Runs `rsca ARGS`, which must succeed, and parses its stdout as one JSON object.
 fn json_of(args: &[&str]) -> serde_json::Value {
     let o = rsca().args(args).output().unwrap();
