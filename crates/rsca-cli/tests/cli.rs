@@ -472,17 +472,7 @@ fn bench_soak_json_reports_every_interval_and_the_rss() {
 #[test]
 fn bench_capacity_json_sorts_each_trials_misses() {
     let _one_at_a_time = exclusive();
-    let v = json_of(&[
-        "bench",
-        "capacity",
-        "--json",
-        "--clients",
-        "2",
-        "--seconds",
-        "2",
-        "--warmup",
-        "50",
-    ]);
+    let v = capacity_json(2, &[]);
     for gate in ["rsca_gate", "always_slow"] {
         let g = &v[gate];
         let trials = g["trials"].as_array().unwrap();
@@ -508,18 +498,7 @@ fn bench_capacity_json_sorts_each_trials_misses() {
 #[test]
 fn bench_capacity_shift_warms_up_first_and_reports_the_gate_per_phase() {
     let _one_at_a_time = exclusive();
-    let v = json_of(&[
-        "bench",
-        "capacity",
-        "--json",
-        "--clients",
-        "2",
-        "--seconds",
-        "3",
-        "--warmup",
-        "50",
-        "--shift",
-    ]);
+    let v = capacity_json(3, &["--shift"]);
     assert_eq!(v["shift"], "gravity=10");
     for gate in ["rsca_gate", "always_slow"] {
         let t = &v[gate]["trials"][0];
@@ -544,4 +523,23 @@ fn json_of(args: &[&str]) -> serde_json::Value {
         String::from_utf8_lossy(&o.stderr)
     );
     serde_json::from_slice(&o.stdout).expect("one JSON object")
+}
+
+/// One `rsca bench capacity --json` trial per gate: 2 clients for `seconds`, 50 warm-up
+/// transitions, plus `extra` flags.
+fn capacity_json(seconds: u32, extra: &[&str]) -> serde_json::Value {
+    let seconds = seconds.to_string();
+    let mut args = vec![
+        "bench",
+        "capacity",
+        "--json",
+        "--clients",
+        "2",
+        "--seconds",
+        &seconds,
+        "--warmup",
+        "50",
+    ];
+    args.extend_from_slice(extra);
+    json_of(&args)
 }
