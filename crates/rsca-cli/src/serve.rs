@@ -93,15 +93,15 @@ fn daemon_config(a: &ServeArgs) -> Result<DaemonConfig> {
     set(&mut c.counters_interval_ms, &a.counters_interval_ms);
     set(&mut c.cleanup_interval_ms, &a.cleanup_interval_ms);
     set(&mut c.idle_timeout_s, &a.idle_timeout_s);
-    if a.state_dir.is_some() {
-        c.state_dir = a.state_dir.clone();
+    // Fields that are optional in the file: a flag sets them, its absence keeps the file's.
+    fn set_some<T: Clone>(field: &mut Option<T>, flag: &Option<T>) {
+        if flag.is_some() {
+            field.clone_from(flag);
+        }
     }
-    if a.default_deadline_us.is_some() {
-        c.default_deadline_us = a.default_deadline_us;
-    }
-    if a.memory_budget_mb.is_some() {
-        c.memory_budget_mb = a.memory_budget_mb;
-    }
+    set_some(&mut c.state_dir, &a.state_dir);
+    set_some(&mut c.default_deadline_us, &a.default_deadline_us);
+    set_some(&mut c.memory_budget_mb, &a.memory_budget_mb);
     if let Some(w) = &a.session_wait {
         c.session_wait = match w.as_str() {
             "block" => SessionWait::Block,
