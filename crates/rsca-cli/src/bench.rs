@@ -32,6 +32,8 @@ pub enum BenchCommand {
     Capacity(crate::bench_ipc::CapacityArgs),
     /// Many minutes of paced clients with session churn: misses, latency over time, RSS.
     Soak(crate::soak::SoakArgs),
+    /// Paced clients' round trips without and with a rogue client that floods hellos.
+    Rogue(crate::rogue::RogueArgs),
 }
 
 #[derive(Args)]
@@ -217,6 +219,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         Some(BenchCommand::Ipc(x)) => return crate::bench_ipc::ipc(x),
         Some(BenchCommand::Capacity(x)) => return crate::bench_ipc::capacity(x),
         Some(BenchCommand::Soak(x)) => return crate::soak::soak(x),
+        Some(BenchCommand::Rogue(x)) => return crate::rogue::rogue_bench(x),
         None => {}
     }
     let n = a.n.max(1);

@@ -6,6 +6,7 @@ mod bench_ipc;
 mod demo;
 mod experiment;
 mod gate_args;
+mod rogue;
 mod serve;
 mod sessions;
 mod soak;
@@ -415,6 +416,8 @@ fn run() -> Result<()> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
         .with_writer(std::io::stderr)
+        // Colour only on a terminal: a log redirected to a file or a journal stays plain.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     rsca_ipc::quiet_iceoryx2_log();
     let cli = Cli::parse();

@@ -34,6 +34,9 @@ pub struct ServeArgs {
     /// Concurrent sessions accepted.
     #[arg(long)]
     max_sessions: Option<usize>,
+    /// Concurrent sessions of one client process.
+    #[arg(long)]
+    max_sessions_per_client: Option<usize>,
     /// Background trainer threads.
     #[arg(long)]
     trainer_threads: Option<usize>,
@@ -86,6 +89,7 @@ fn daemon_config(a: &ServeArgs) -> Result<DaemonConfig> {
     }
     set(&mut c.instance, &a.instance);
     set(&mut c.max_sessions, &a.max_sessions);
+    set(&mut c.max_sessions_per_client, &a.max_sessions_per_client);
     set(&mut c.trainer_threads, &a.trainer_threads);
     set(&mut c.trainer_queue, &a.trainer_queue);
     set(&mut c.checkpoint_every, &a.checkpoint_every);

@@ -45,6 +45,17 @@ fn age(saved_unix_ms: u64) -> String {
     }
 }
 
+/// A failed-write mark (`<unix ms> <error>`) as `<age>: <error>`.
+fn failure_text(mark: &str) -> String {
+    match mark
+        .split_once(' ')
+        .map(|(ms, err)| (ms.parse::<u64>(), err))
+    {
+        Some((Ok(ms), err)) => format!("{} ({err})", age(ms)),
+        _ => mark.to_string(),
+    }
+}
+
 fn show(c: &Checkpoint, src: Source, bytes: u64) -> String {
     let st = &c.state;
     let spec = &c.spec;
@@ -138,6 +149,12 @@ pub fn sessions(a: &SessionsArgs) -> Result<()> {
     match &a.command {
         SessionsCommand::Ls => {
             let list = store.list()?;
+            if !store.writable() {
+                println!(
+                    "{} is not writable: a daemon cannot save checkpoints here, so these may be older than their sessions",
+                    dir.display()
+                );
+            }
             if list.is_empty() {
                 println!("no checkpoints in {}", dir.display());
                 return Ok(());
@@ -147,9 +164,15 @@ pub fn sessions(a: &SessionsArgs) -> Result<()> {
                 "name", "steps", "episodes", "fitted", "buffer", "saved", "bytes"
             );
             for e in list {
+                // The newest file on disk predates a write that failed.
+                let failed = e
+                    .last_failure
+                    .as_deref()
+                    .map(|f| format!("; last write failed: {}", failure_text(f)))
+                    .unwrap_or_default();
                 match &e.status {
                     Ok((c, src)) => println!(
-                        "{:<24} {:>9} {:>8} {:>7} {:>15} {:>14} {:>10}  {}",
+                        "{:<24} {:>9} {:>8} {:>7} {:>15} {:>14} {:>10}  {}{failed}",
                         e.name,
                         c.state.counters.steps,
                         c.state.counters.episodes,
@@ -164,7 +187,7 @@ pub fn sessions(a: &SessionsArgs) -> Result<()> {
                         }
                     ),
                     Err(err) => println!(
-                        "{:<24} {:>9} {:>8} {:>7} {:>15} {:>14} {:>10}  unusable: {err}",
+                        "{:<24} {:>9} {:>8} {:>7} {:>15} {:>14} {:>10}  unusable: {err}{failed}",
                         e.name, "-", "-", "-", "-", "-", e.bytes
                     ),
                 }
@@ -174,6 +197,9 @@ pub fn sessions(a: &SessionsArgs) -> Result<()> {
             let (c, src) = store.load(name)?;
             let bytes = std::fs::metadata(store.path(name)).map_or(0, |m| m.len());
             print!("{}", show(&c, src, bytes));
+            if let Some(f) = store.last_failure(name) {
+                println!("last write      failed {}", failure_text(&f));
+            }
         }
         SessionsCommand::Rm { name } => {
             if store.remove(name)? {

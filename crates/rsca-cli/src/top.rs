@@ -94,13 +94,23 @@ fn total_triggers(c: &SessionCounters) -> [u64; 4] {
     t
 }
 
+/// Failed checkpoint writes so far, `!` while the last one failed (`rsca sessions ls` names
+/// the error).
+fn checkpoint_health(c: &SessionCounters) -> String {
+    if c.checkpoint_failing != 0 {
+        format!("{}!", c.checkpoint_failures)
+    } else {
+        c.checkpoint_failures.to_string()
+    }
+}
+
 fn table(
     rows: &BTreeMap<SessionId, Row>,
     totals: &BTreeMap<SessionId, SessionCounters>,
     secs: f64,
 ) -> String {
     let mut s = format!(
-        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>7} {:>6} {:>6} {:>6} {:>7}\n",
+        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>7}\n",
         "session",
         "steps/s",
         "slow%",
@@ -119,6 +129,7 @@ fn table(
         "errors",
         "swaps",
         "eps",
+        "ckpt fail",
         "state"
     );
     for (id, r) in rows {
@@ -126,7 +137,7 @@ fn table(
         let q = |p| r.lat.as_ref().map_or(0, |h| h.value_at_quantile(p));
         let t = totals.get(id).copied().unwrap_or_default();
         s += &format!(
-            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9.2e} {:>9.2e} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>7} {:>6} {:>6} {:>6} {:>7}\n",
+            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9.2e} {:>9.2e} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>7}\n",
             id.to_string(),
             r.steps as f64 / secs,
             100.0 * r.slow as f64 / n,
@@ -145,6 +156,7 @@ fn table(
             t.errors,
             t.weight_swaps,
             t.episodes,
+            checkpoint_health(&t),
             state(r.warming_up)
         );
     }
@@ -295,5 +307,16 @@ mod tests {
         };
         assert_eq!(total_triggers(&c), [1, 3, 6, 0]);
         assert_eq!(fired(total_triggers(&c)), "S 60%");
+    }
+
+    #[test]
+    fn checkpoint_failures_show_their_count_and_whether_the_last_write_failed() {
+        let mut c = SessionCounters::default();
+        assert_eq!(checkpoint_health(&c), "0");
+        c.checkpoint_failures = 3;
+        c.checkpoint_failing = 1;
+        assert_eq!(checkpoint_health(&c), "3!");
+        c.checkpoint_failing = 0;
+        assert_eq!(checkpoint_health(&c), "3");
     }
 }

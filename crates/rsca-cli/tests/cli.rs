@@ -543,3 +543,41 @@ fn capacity_json(seconds: u32, extra: &[&str]) -> serde_json::Value {
     args.extend_from_slice(extra);
     json_of(&args)
 }
+
+#[test]
+fn bench_rogue_reports_both_phases_and_what_the_rogue_was_told() {
+    let v = json_of(&[
+        "bench",
+        "rogue",
+        "--json",
+        "--clients",
+        "2",
+        "--seconds",
+        "1",
+        "--max-sessions",
+        "6",
+    ]);
+    assert_eq!(v["worker_errors"], 0, "{v}");
+    assert_eq!(
+        v["rogue"]["sessions_held"], 4,
+        "the free slots and no more: {v}"
+    );
+    assert!(
+        v["rogue"]["refused"]["TooManySessions"].as_u64().unwrap() > 0,
+        "{v}"
+    );
+    for phase in ["without_rogue", "with_rogue"] {
+        // 2 clients at 100 Hz for 1 s each phase.
+        let n = v[phase]["n"].as_u64().unwrap();
+        assert!((150..=210).contains(&n), "{phase}: {v}");
+        let (p50, p99) = (
+            v[phase]["p50_us"].as_u64().unwrap(),
+            v[phase]["p99_us"].as_u64().unwrap(),
+        );
+        assert!(p50 >= 1 && p99 >= p50, "{phase}: {v}");
+    }
+    let ratio = v["p99_ratio"].as_f64().unwrap();
+    let want = v["with_rogue"]["p99_us"].as_f64().unwrap()
+        / v["without_rogue"]["p99_us"].as_f64().unwrap();
+    assert!((ratio - want).abs() < 1e-9, "{v}");
+}

@@ -17,6 +17,13 @@
 //! renames the temp file into place and fsyncs the directory: a crash at any point leaves
 //! either the new file or the previous good one. A read refuses a foreign, torn, truncated or
 //! corrupted file with a typed error and falls back to `<name>.ckpt.prev`.
+//!
+//! A save that fails (a full disk, a read-only file system, a file-size limit) removes its
+//! temp file, so a full disk is not left fuller, and touches neither good file. It then leaves
+//! `<name>.ckpt.failed` (one line: when, and the OS error) if the directory still takes one, so
+//! `rsca sessions ls` can say that the newest checkpoint on disk is older than the session; the
+//! next save that succeeds removes it. A read-only directory takes no marker, so
+//! [`Store::writable`] is how a reader tells that case.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Read, Write};
@@ -249,6 +256,9 @@ pub struct Entry {
     pub bytes: u64,
     /// The checkpoint a load would use and where from, or why none is usable.
     pub status: Result<(Checkpoint, Source), CheckpointError>,
+    /// Why the last save of this name failed ([`Store::last_failure`]); `None` after a
+    /// save that succeeded.
+    pub last_failure: Option<String>,
 }
 
 /// The checkpoint files under one state directory.
@@ -258,17 +268,26 @@ pub struct Store {
 }
 
 impl Store {
-    /// Opens (creating it if needed) a state directory and removes temp files a crash left.
+    /// Opens (creating it if needed) a state directory. It leaves temp files alone: a reader
+    /// such as `rsca sessions ls` may look at the directory of a daemon that is writing.
     pub fn open(dir: impl Into<PathBuf>) -> Result<Store, CheckpointError> {
         let dir = dir.into();
         fs::create_dir_all(&dir).map_err(io_err(&dir))?;
-        for e in fs::read_dir(&dir).map_err(io_err(&dir))?.flatten() {
+        Ok(Store { dir })
+    }
+
+    /// Removes the temp files a crashed writer left; for the daemon that owns the directory,
+    /// at its start.
+    pub fn remove_temp_files(&self) {
+        let Ok(entries) = fs::read_dir(&self.dir) else {
+            return;
+        };
+        for e in entries.flatten() {
             let p = e.path();
             if p.to_string_lossy().ends_with(".ckpt.tmp") {
                 let _ = fs::remove_file(&p);
             }
         }
-        Ok(Store { dir })
     }
 
     /// The directory.
@@ -285,21 +304,67 @@ impl Store {
         self.dir.join(format!("{name}.ckpt.prev"))
     }
 
-    /// Writes `c` atomically (see the module doc); returns the file's size.
+    fn failed_path(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.ckpt.failed"))
+    }
+
+    /// Whether this process may create files in the directory (`access(2)` with `W_OK`, which
+    /// also answers for a read-only mount, where root's permission bits do not).
+    pub fn writable(&self) -> bool {
+        use std::os::unix::ffi::OsStrExt;
+        let Ok(c) = std::ffi::CString::new(self.dir.as_os_str().as_bytes()) else {
+            return false;
+        };
+        // SAFETY: `c` is a valid NUL-terminated path that outlives the call.
+        unsafe { libc::access(c.as_ptr(), libc::W_OK) == 0 }
+    }
+
+    /// Why `name`'s last save failed, if it did and the marker could be written.
+    pub fn last_failure(&self, name: &str) -> Option<String> {
+        fs::read_to_string(self.failed_path(name))
+            .ok()
+            .map(|s| s.trim().to_string())
+    }
+
+    /// Writes `c` atomically (see the module doc); returns the file's size. On failure the
+    /// temp file is removed and the failure marked (module doc); on success a mark is cleared.
     pub fn save(&self, c: &Checkpoint) -> Result<u64, CheckpointError> {
         check_name(&c.name)?;
+        let tmp = self.dir.join(format!("{}.ckpt.tmp", c.name));
+        match self.write(c, &tmp) {
+            Ok(n) => {
+                match fs::remove_file(self.failed_path(&c.name)) {
+                    Err(e) if e.kind() != io::ErrorKind::NotFound => {
+                        warn!(name = %c.name, error = %e, "could not clear the failed-write mark");
+                    }
+                    _ => {}
+                }
+                Ok(n)
+            }
+            Err(e) => {
+                let _ = fs::remove_file(&tmp);
+                let at = SystemTime::now()
+                    .duration_since(UNIX_EPOCH)
+                    .map_or(0, |d| d.as_millis());
+                // Best effort: a read-only or still-full directory takes no marker.
+                let _ = fs::write(self.failed_path(&c.name), format!("{at} {e}\n"));
+                Err(e)
+            }
+        }
+    }
+
+    fn write(&self, c: &Checkpoint, tmp: &Path) -> Result<u64, CheckpointError> {
         let bytes = encode(c)?;
         let path = self.path(&c.name);
-        let tmp = self.dir.join(format!("{}.ckpt.tmp", c.name));
         {
             let mut f = OpenOptions::new()
                 .write(true)
                 .create(true)
                 .truncate(true)
-                .open(&tmp)
-                .map_err(io_err(&tmp))?;
-            f.write_all(&bytes).map_err(io_err(&tmp))?;
-            f.sync_all().map_err(io_err(&tmp))?;
+                .open(tmp)
+                .map_err(io_err(tmp))?;
+            f.write_all(&bytes).map_err(io_err(tmp))?;
+            f.sync_all().map_err(io_err(tmp))?;
         }
         // Keep the current file as the fallback, but only if it is good: a corrupted current
         // file must not push out the last good one.
@@ -307,7 +372,7 @@ impl Store {
             let prev = self.prev_path(&c.name);
             fs::rename(&path, &prev).map_err(io_err(&prev))?;
         }
-        fs::rename(&tmp, &path).map_err(io_err(&path))?;
+        fs::rename(tmp, &path).map_err(io_err(&path))?;
         File::open(&self.dir)
             .and_then(|d| d.sync_all())
             .map_err(io_err(&self.dir))?;
@@ -360,6 +425,7 @@ impl Store {
             .map(|name| Entry {
                 bytes: fs::metadata(self.path(&name)).map_or(0, |m| m.len()),
                 status: self.load(&name),
+                last_failure: self.last_failure(&name),
                 name,
             })
             .collect())
@@ -376,6 +442,7 @@ impl Store {
                 Err(e) => return Err(io_err(&p)(e)),
             }
         }
+        let _ = fs::remove_file(self.failed_path(name));
         Ok(any)
     }
 }

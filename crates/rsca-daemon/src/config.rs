@@ -36,6 +36,9 @@ pub struct DaemonConfig {
     pub trainer_queue: usize,
     /// Concurrent sessions accepted; 128.
     pub max_sessions: usize,
+    /// Concurrent sessions of one client process (the pid of the hello's iceoryx2 node);
+    /// further hellos are REJECTED (CLIENT_SESSION_LIMIT); 64.
+    pub max_sessions_per_client: usize,
     /// Dead-client detection period, ms (DESIGN: ≤ 100); 100.
     pub cleanup_interval_ms: u64,
     /// Publish one telemetry record per step and per-session counters; true.
@@ -67,6 +70,7 @@ impl Default for DaemonConfig {
             trainer_threads: 1,
             trainer_queue: 64,
             max_sessions: 128,
+            max_sessions_per_client: 64,
             cleanup_interval_ms: 100,
             telemetry: true,
             counters_interval_ms: 1000,
@@ -87,6 +91,12 @@ impl DaemonConfig {
             return Err(format!(
                 "max_sessions must be in 1..=4096, got {}",
                 self.max_sessions
+            ));
+        }
+        if self.max_sessions_per_client == 0 || self.max_sessions_per_client > 4096 {
+            return Err(format!(
+                "max_sessions_per_client must be in 1..=4096, got {}",
+                self.max_sessions_per_client
             ));
         }
         if !(1..=100).contains(&self.cleanup_interval_ms) {

@@ -93,12 +93,24 @@ struct Saving {
     last_saved_at: u64,
     /// Set once the name may be taken by a new session (after CLOSE's checkpoint is on disk).
     released: Arc<AtomicBool>,
+    /// How this session's writes went, for its counters records.
+    health: Arc<WriteHealth>,
+}
+
+/// One named session's checkpoint writes as the writer thread saw them.
+#[derive(Default)]
+struct WriteHealth {
+    /// writes that failed
+    failures: AtomicU64,
+    /// the last write failed
+    failing: AtomicBool,
 }
 
 /// One snapshot for the writer, and who waits for it to be on disk.
 struct Save {
     checkpoint: Checkpoint,
     done: Option<crossbeam_channel::Sender<()>>,
+    health: Arc<WriteHealth>,
 }
 
 impl Saving {
@@ -141,6 +153,7 @@ impl Saving {
                         Save {
                             checkpoint: c,
                             done: Some(d),
+                            health: Arc::clone(&self.health),
                         },
                         Duration::from_secs(5),
                     )
@@ -152,6 +165,7 @@ impl Saving {
         let save = Save {
             checkpoint: Checkpoint::now(&self.name, &self.spec, session.agent().snapshot()),
             done,
+            health: Arc::clone(&self.health),
         };
         let sent = if last {
             self.writer
@@ -174,6 +188,7 @@ fn write_checkpoints(store: Store, rx: crossbeam_channel::Receiver<Save>, shared
     for Save {
         checkpoint: c,
         done,
+        health,
     } in rx
     {
         let r = store.save(&c);
@@ -183,11 +198,18 @@ fn write_checkpoints(store: Store, rx: crossbeam_channel::Receiver<Save>, shared
         match r {
             Ok(bytes) => {
                 shared.checkpoints.fetch_add(1, Ordering::Relaxed);
-                info!(name = %c.name, bytes, steps = c.state.counters.steps, "checkpoint saved");
+                if health.failing.swap(false, Ordering::AcqRel) {
+                    info!(name = %c.name, bytes, steps = c.state.counters.steps, "checkpoint saved again after failed writes");
+                } else {
+                    info!(name = %c.name, bytes, steps = c.state.counters.steps, "checkpoint saved");
+                }
             }
             Err(e) => {
                 shared.checkpoint_failures.fetch_add(1, Ordering::Relaxed);
-                warn!(name = %c.name, error = %e, "checkpoint failed");
+                health.failures.fetch_add(1, Ordering::Relaxed);
+                health.failing.store(true, Ordering::Release);
+                // The session serves on; its newest good checkpoint stays where it was.
+                warn!(name = %c.name, steps = c.state.counters.steps, error = %e, "checkpoint write failed; the session serves on and keeps its previous checkpoint");
             }
         }
     }
@@ -321,16 +343,19 @@ struct Tally {
     episodes: u64,
     /// µs; preallocated, so recording never allocates.
     latency: Option<Histogram<u64>>,
+    /// a named session's checkpoint writes
+    writes: Option<Arc<WriteHealth>>,
 }
 
 impl Tally {
-    fn new() -> Self {
+    fn new(writes: Option<Arc<WriteHealth>>) -> Self {
         let now = Instant::now();
         Tally {
             started: now,
             last_publish: now,
             episodes: 0,
             latency: Histogram::new_with_bounds(1, 60_000_000, 2).ok(),
+            writes,
         }
     }
 
@@ -361,9 +386,16 @@ impl Tally {
             latency_max_us: self.latency.as_ref().map_or(0.0, |h| h.max() as f32),
             age_s: self.started.elapsed().as_secs_f32(),
             closed: u32::from(closed),
-            reserved: 0,
+            checkpoint_failures: self.writes.as_ref().map_or(0, |w| {
+                u32::try_from(w.failures.load(Ordering::Relaxed)).unwrap_or(u32::MAX)
+            }),
             slow_disagreement: s.slow_disagreement,
             slow_surprise: s.slow_surprise,
+            checkpoint_failing: self
+                .writes
+                .as_ref()
+                .map_or(0, |w| u32::from(w.failing.load(Ordering::Acquire))),
+            reserved: 0,
         }
     }
 
@@ -393,7 +425,7 @@ fn serve_session(
 ) {
     let id = ep.id();
     let (mut obs, mut act) = (Vec::new(), Vec::new());
-    let mut tally = Tally::new();
+    let mut tally = Tally::new(saving.as_ref().map(|s| Arc::clone(&s.health)));
     // A client that opens sessions and never steps them would hold their slots and memory.
     let mut stepped = false;
     while !stop.load(Ordering::Acquire) && !shared.stop.load(Ordering::Acquire) {
@@ -539,6 +571,7 @@ impl Daemon {
             &config.instance,
             ServerOptions {
                 max_sessions: config.max_sessions,
+                max_sessions_per_client: config.max_sessions_per_client,
                 ..ServerOptions::default()
             },
         )?;
@@ -582,7 +615,11 @@ impl Daemon {
                 .then(|| Duration::from_secs(config.idle_timeout_s)),
         });
         let store = match &config.state_dir {
-            Some(d) => Some(Store::open(d).map_err(|e| DaemonError::Config(e.to_string()))?),
+            Some(d) => {
+                let store = Store::open(d).map_err(|e| DaemonError::Config(e.to_string()))?;
+                store.remove_temp_files();
+                Some(store)
+            }
             None => None,
         };
         let (ckpt_tx, writer) = match &store {
@@ -694,6 +731,7 @@ impl Daemon {
                             writer: tx.clone(),
                             last_saved_at: 0,
                             released: Arc::clone(&released),
+                            health: Arc::default(),
                         })
                     }
                     _ => None,

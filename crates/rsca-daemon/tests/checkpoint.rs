@@ -257,14 +257,53 @@ fn list_shows_every_name_with_its_status() {
     std::fs::write(dir.path().join("c.ckpt.tmp"), b"left by a crash").unwrap();
     let store = Store::open(dir.path()).unwrap();
     assert!(
+        dir.path().join("c.ckpt.tmp").exists(),
+        "a reader leaves temp files alone (a live daemon may be writing one)"
+    );
+    store.remove_temp_files();
+    assert!(
         !dir.path().join("c.ckpt.tmp").exists(),
-        "stale temp files are removed"
+        "the owning daemon removes stale temp files"
     );
     let l = store.list().unwrap();
     let names: Vec<_> = l.iter().map(|e| e.name.as_str()).collect();
     assert_eq!(names, ["a", "b"]);
     assert!(l[0].status.is_ok());
     assert!(l[1].status.is_err());
+}
+
+#[test]
+fn a_failed_save_keeps_the_good_files_and_marks_the_name_until_a_save_succeeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, first, second) = saved_twice(dir.path());
+    assert!(store.last_failure("s").is_none());
+    assert!(store.writable());
+    // A temp path that cannot be a file (a directory of that name) makes the write fail the
+    // way a full disk does: at the temp file, before either good file is touched.
+    std::fs::create_dir(dir.path().join("s.ckpt.tmp")).unwrap();
+    let err = store.save(&checkpoint("s", 90)).unwrap_err();
+    assert!(matches!(err, CheckpointError::Io { .. }), "{err}");
+    let mark = store.last_failure("s").expect("the failure is marked");
+    assert!(mark.contains("s.ckpt.tmp"), "{mark}");
+    let l = store.list().unwrap();
+    assert_eq!(l.len(), 1, "the mark is not a checkpoint of its own");
+    assert_eq!(l[0].last_failure.as_deref(), Some(mark.as_str()));
+    let (c, src) = store.load("s").unwrap();
+    assert_eq!(src, Source::Current);
+    assert!(c == second, "the newest good checkpoint is intact");
+    let (p, _) = Store::open(dir.path()).unwrap().load("s").unwrap();
+    assert!(p == second && first != second);
+    // Space comes back: the next save succeeds and clears the mark.
+    std::fs::remove_dir(dir.path().join("s.ckpt.tmp")).unwrap();
+    let third = checkpoint("s", 110);
+    store.save(&third).unwrap();
+    assert!(store.last_failure("s").is_none());
+    assert!(store.list().unwrap()[0].last_failure.is_none());
+    assert!(store.load("s").unwrap().0 == third);
+    // Removing a name removes its mark too.
+    std::fs::write(dir.path().join("s.ckpt.failed"), "1 old\n").unwrap();
+    assert!(store.remove("s").unwrap());
+    assert!(!dir.path().join("s.ckpt.failed").exists());
 }
 
 proptest! {

@@ -20,8 +20,10 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// [`ErrorCode::WrongProtocolVersion`]. History: 1 first release; 2 `SessionSpec::resume`;
 /// 3 the gate's `signal`, `calibration` and `quantile` in the spec, surprise, gate input and
 /// trigger in [`ActHeader`], [`TelemetryRecord`] (v2) and per-trigger Slow-Mode counts in
-/// [`SessionCounters`] (v2).
-pub const PROTOCOL_VERSION: u32 = 4;
+/// [`SessionCounters`] (v2); 4 `Resume` as an enum, ACCEPTED's `RESUMED` flag, error code 17
+/// (memory budget), SHUTDOWN for a reclaimed session; 5 error code 18 (sessions per client)
+/// and the checkpoint-write health in [`SessionCounters`] (v3).
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
@@ -220,11 +222,13 @@ pub enum ErrorCode {
     /// 17: the session's declared buffers would take the daemon's sessions past its memory
     /// budget (`memory_budget_mb`); the message gives the numbers.
     MemoryBudget = 17,
+    /// 18: the hello's client already holds `max_sessions_per_client` sessions (protocol 5).
+    ClientSessionLimit = 18,
 }
 
 impl ErrorCode {
     /// Every code, in numeric order.
-    pub const ALL: [ErrorCode; 17] = [
+    pub const ALL: [ErrorCode; 18] = [
         ErrorCode::WrongProtocolVersion,
         ErrorCode::BadMagic,
         ErrorCode::SpecUndecodable,
@@ -242,6 +246,7 @@ impl ErrorCode {
         ErrorCode::ClientActionInvalid,
         ErrorCode::TooManySessions,
         ErrorCode::MemoryBudget,
+        ErrorCode::ClientSessionLimit,
     ];
 
     /// The stable number.
@@ -274,6 +279,7 @@ impl ErrorCode {
             ErrorCode::ClientActionInvalid => "client action invalid",
             ErrorCode::TooManySessions => "too many sessions",
             ErrorCode::MemoryBudget => "memory budget exceeded",
+            ErrorCode::ClientSessionLimit => "too many sessions for this client",
         }
     }
 }
@@ -641,12 +647,12 @@ impl TelemetryRecord {
 
 /// A session's running totals as the daemon reports them on `counters`: published every
 /// counters period (1 s by default) while the session lives and once more, with `closed = 1`,
-/// when it ends. 104 bytes, align 8.
+/// when it ends. 112 bytes, align 8.
 ///
-/// Version 2 (protocol 3) appended the Slow-Mode decisions per trigger; the type name carries
-/// the version.
+/// Version 2 (protocol 3) appended the Slow-Mode decisions per trigger; version 3 (protocol 5)
+/// the checkpoint-write health. The type name carries the version.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rsca_counters_v2")]
+#[type_name("rsca_counters_v3")]
 #[repr(C)]
 pub struct SessionCounters {
     /// [`SessionId::hi`].
@@ -675,12 +681,18 @@ pub struct SessionCounters {
     pub age_s: f32,
     /// 1 on the session's last record (it was closed, its client died or the daemon stops).
     pub closed: u32,
-    /// Always 0.
-    pub reserved: u32,
+    /// Checkpoint writes of this (named) session that failed: a full disk, a read-only
+    /// directory, a file-size limit. Each is logged with the OS error.
+    pub checkpoint_failures: u32,
     /// Slow-Mode decisions whose gate input the disagreement D set.
     pub slow_disagreement: u64,
     /// Slow-Mode decisions whose gate input the surprise S set.
     pub slow_surprise: u64,
+    /// 1 while the session's last checkpoint write failed (the newest file on disk is older
+    /// than the session); a write that succeeds clears it.
+    pub checkpoint_failing: u32,
+    /// Always 0.
+    pub reserved: u32,
 }
 
 impl SessionCounters {
@@ -901,7 +913,7 @@ mod tests {
         assert_eq!(offset_of!(TelemetryRecord, surprise), 56);
         assert_eq!(offset_of!(TelemetryRecord, signal), 64);
         assert_eq!(offset_of!(TelemetryRecord, trigger), 72);
-        assert_eq!(size_of::<SessionCounters>(), 104);
+        assert_eq!(size_of::<SessionCounters>(), 112);
         assert_eq!(align_of::<SessionCounters>(), 8);
         assert_eq!(offset_of!(SessionCounters, latency_p50_us), 64);
         assert_eq!(offset_of!(SessionCounters, closed), 80);

@@ -48,6 +48,11 @@ use crate::wait::{WaitStrategy, pause};
 pub struct ServerOptions {
     /// Sessions hosted at once (accepted plus awaiting accept); 128.
     pub max_sessions: usize,
+    /// Sessions one client may hold at once (accepted plus awaiting accept); 64. A client is
+    /// the process that owns the hello's iceoryx2 node (the pid in its `UniqueNodeId`), so a
+    /// process cannot get round the limit by making a node per hello. The daemon's own process
+    /// (an embedded daemon's clients) is not limited.
+    pub max_sessions_per_client: usize,
     /// Clients that may be in the middle of their hello at once (hello publishers); 64.
     pub max_connecting: usize,
     /// What a spec may ask for.
@@ -61,6 +66,7 @@ impl Default for ServerOptions {
     fn default() -> Self {
         ServerOptions {
             max_sessions: 128,
+            max_sessions_per_client: 64,
             max_connecting: 64,
             limits: Limits::default(),
             handle_signals: true,
@@ -178,12 +184,41 @@ struct RejectionPorts {
     notifier: Notifier<Ipc>,
 }
 
+/// Who sent a hello, for [`ServerOptions::max_sessions_per_client`]: the process of the
+/// hello's node, or the node itself where iceoryx2 cannot tell the process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum Owner {
+    Process(i32),
+    Node(u128),
+}
+
+impl Owner {
+    fn of(node: &iceoryx2::identifiers::UniqueNodeId) -> Owner {
+        match node.pid::<Ipc>() {
+            Ok(p) => Owner::Process(p.value()),
+            Err(_) => Owner::Node(node.value()),
+        }
+    }
+}
+
+impl core::fmt::Display for Owner {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Owner::Process(p) => write!(f, "client process {p}"),
+            Owner::Node(n) => write!(f, "client node {n:x}"),
+        }
+    }
+}
+
 /// The daemon's endpoints of one instance: the hello channel and the session registry.
 pub struct Server {
     instance: String,
     opts: ServerOptions,
     pending: HashMap<SessionId, SessionSpec>,
     sessions: HashMap<SessionId, Weak<SessionShared>>,
+    /// The client (see [`ServerOptions::max_sessions_per_client`]) of every pending or live
+    /// session.
+    owners: HashMap<SessionId, Owner>,
     rejections: HashMap<SessionId, RejectionPorts>,
     shutting_down: bool,
     hello_sub: Subscriber<Ipc, [u8], HelloHeader>,
@@ -240,6 +275,7 @@ impl Server {
             opts,
             pending: HashMap::new(),
             sessions: HashMap::new(),
+            owners: HashMap::new(),
             rejections: HashMap::new(),
             shutting_down: false,
             hello_sub,
@@ -283,6 +319,9 @@ impl Server {
 
     fn prune(&mut self) {
         self.sessions.retain(|_, w| w.strong_count() > 0);
+        let (pending, sessions) = (&self.pending, &self.sessions);
+        self.owners
+            .retain(|id, _| pending.contains_key(id) || sessions.contains_key(id));
     }
 
     /// Takes one hello, decodes and validates it. A bad hello is answered with REJECTED on the
@@ -298,11 +337,15 @@ impl Server {
         };
         let header = *sample.user_header();
         let id = header.session_id();
-        let verdict = self.judge_hello(&header, sample.payload());
+        let owner = Owner::of(
+            &iceoryx2::service::header::payload_header::PayloadHeader::node_id(sample.header()),
+        );
+        let verdict = self.judge_hello(&header, sample.payload(), owner);
         drop(sample);
         match verdict {
             Ok(spec) => {
                 self.pending.insert(id, spec.clone());
+                self.owners.insert(id, owner);
                 Some(Ok(HelloRequest { id, spec }))
             }
             Err((code, message)) => {
@@ -318,6 +361,7 @@ impl Server {
         &mut self,
         header: &HelloHeader,
         bytes: &[u8],
+        owner: Owner,
     ) -> Result<SessionSpec, (ErrorCode, String)> {
         if header.magic != HELLO_MAGIC {
             return Err((
@@ -364,6 +408,18 @@ impl Server {
             return Err((
                 ErrorCode::TooManySessions,
                 format!("the daemon hosts {} sessions", self.opts.max_sessions),
+            ));
+        }
+        // An embedded daemon's own clients share its process and are not limited.
+        let own = owner == Owner::Process(std::process::id() as i32);
+        let held = self.owners.values().filter(|o| **o == owner).count();
+        if !own && held >= self.opts.max_sessions_per_client {
+            return Err((
+                ErrorCode::ClientSessionLimit,
+                format!(
+                    "{owner} holds {held} sessions, the limit per client is {}",
+                    self.opts.max_sessions_per_client
+                ),
             ));
         }
         Ok(spec)

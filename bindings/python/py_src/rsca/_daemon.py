@@ -31,7 +31,9 @@ class Daemon:
 
     Use it as a context manager, or call :meth:`stop`; a hosted daemon still running at
     interpreter exit is stopped then. Keyword arguments are ``rsca.toml`` fields, e.g.
-    ``trainer_threads``, ``trainer_queue``, ``max_sessions``, ``cleanup_interval_ms``,
+    ``trainer_threads``, ``trainer_queue``, ``max_sessions``, ``max_sessions_per_client``
+    (other processes' sessions each; this process's own are not limited),
+    ``cleanup_interval_ms``,
     ``telemetry``, ``counters_interval_ms``, ``default_deadline_us``, ``session_wait``
     (``"block"``, ``"spin"`` or ``"hybrid"``), ``state_dir``, ``checkpoint_every``,
     ``memory_budget_mb`` (the bound on all sessions' declared buffers together; default half
