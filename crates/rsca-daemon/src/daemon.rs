@@ -336,6 +336,39 @@ fn code_of(e: &SessionError) -> ErrorCode {
     }
 }
 
+/// At most one log line per period for a kind of event that a client can cause at will (a
+/// hello flood must not become a log flood); the line that is let through says how many were
+/// held back since the last one.
+struct LogBudget {
+    period: Duration,
+    last: Option<Instant>,
+    held_back: u64,
+}
+
+impl LogBudget {
+    fn new(period: Duration) -> Self {
+        LogBudget {
+            period,
+            last: None,
+            held_back: 0,
+        }
+    }
+
+    /// `Some(held back since the last line)` if this event may be logged.
+    fn admit(&mut self) -> Option<u64> {
+        let now = Instant::now();
+        if self
+            .last
+            .is_some_and(|t| now.duration_since(t) < self.period)
+        {
+            self.held_back += 1;
+            return None;
+        }
+        self.last = Some(now);
+        Some(std::mem::take(&mut self.held_back))
+    }
+}
+
 /// What a session thread tracks for its `counters` records.
 struct Tally {
     started: Instant,
@@ -646,6 +679,7 @@ impl Daemon {
             "sessions' declared buffers are bounded"
         );
         let mut last_cleanup = Instant::now();
+        let mut rejections = LogBudget::new(Duration::from_secs(1));
         info!(instance = %config.instance, "rsca daemon serving");
         'serve: while !stop.load(Ordering::Acquire) {
             let wakes = server.wait(&[], interval)?;
@@ -660,7 +694,9 @@ impl Daemon {
                 let req = match hello {
                     Ok(r) => r,
                     Err(rej) => {
-                        warn!(session = %rej.id, code = %rej.code, message = %rej.message, "hello rejected");
+                        if let Some(more) = rejections.admit() {
+                            warn!(session = %rej.id, code = %rej.code, message = %rej.message, suppressed = more, "hello rejected");
+                        }
                         report.rejected += 1;
                         continue;
                     }
@@ -793,5 +829,19 @@ impl Daemon {
         report.decisions = shared.decisions.load(Ordering::Relaxed);
         report.deadline_misses = shared.deadline_misses.load(Ordering::Relaxed);
         Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_log_budget_lets_one_line_through_per_period_and_counts_the_rest() {
+        let mut b = super::LogBudget::new(std::time::Duration::from_millis(50));
+        assert_eq!(b.admit(), Some(0));
+        assert_eq!(b.admit(), None);
+        assert_eq!(b.admit(), None);
+        std::thread::sleep(std::time::Duration::from_millis(60));
+        assert_eq!(b.admit(), Some(2));
+        assert_eq!(b.admit(), None);
     }
 }
