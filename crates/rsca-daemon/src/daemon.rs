@@ -583,11 +583,13 @@ fn serve_session(
             }
         }
     }
-    // Closed, client gone or daemon stopping: a named session keeps what it learned.
+    // Client gone or daemon stopping: a named session keeps what it learned, on disk before
+    // the thread ends and its name is free, so a client that reconnects at once resumes from
+    // this checkpoint and not an older one.
     if let Some(sv) = saving.as_mut()
         && !session.is_closed()
     {
-        sv.save(&session, &shared, true);
+        sv.save_and_release(&session, &shared);
     }
     tally.publish(&shared, id, &session, true);
     info!(session = %id, decisions = session.stats().decisions, "session ended");
