@@ -32,6 +32,12 @@ pub enum BenchCommand {
     Capacity(crate::bench_ipc::CapacityArgs),
     /// Many minutes of paced clients with session churn: misses, latency over time, RSS.
     Soak(crate::soak::SoakArgs),
+    /// A chaos soak: an `rsca serve` child and N client processes under continuous faults
+    /// (clients killed, stopped, restarted; the daemon killed); lost checkpoints and hangs.
+    Chaos(crate::chaos::ChaosArgs),
+    /// One client process of `bench chaos` (internal).
+    #[command(hide = true)]
+    ChaosClient(crate::chaos::ChaosClientArgs),
 }
 
 #[derive(Args)]
@@ -217,6 +223,8 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         Some(BenchCommand::Ipc(x)) => return crate::bench_ipc::ipc(x),
         Some(BenchCommand::Capacity(x)) => return crate::bench_ipc::capacity(x),
         Some(BenchCommand::Soak(x)) => return crate::soak::soak(x),
+        Some(BenchCommand::Chaos(x)) => return crate::chaos::chaos(x),
+        Some(BenchCommand::ChaosClient(x)) => return crate::chaos::client(x),
         None => {}
     }
     let n = a.n.max(1);

@@ -3,6 +3,7 @@
 
 mod bench;
 mod bench_ipc;
+mod chaos;
 mod demo;
 mod experiment;
 mod gate_args;
