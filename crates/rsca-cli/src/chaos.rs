@@ -196,7 +196,9 @@ pub fn schedule(
         }
         let kind = block.pop().unwrap_or(FaultKind::ClientKill);
         let stop_for = if kind == FaultKind::ClientStop {
-            Duration::from_secs_f64(rng.random_range(STOP_MIN.as_secs_f64()..STOP_MAX.as_secs_f64()))
+            Duration::from_secs_f64(
+                rng.random_range(STOP_MIN.as_secs_f64()..STOP_MAX.as_secs_f64()),
+            )
         } else {
             Duration::ZERO
         };
@@ -295,7 +297,10 @@ struct Emitter {
 
 impl Emitter {
     fn error(&mut self, phase: &str, e: &ClientError) {
-        *self.errors.entry(format!("{phase}:{}", error_kind(e))).or_default() += 1;
+        *self
+            .errors
+            .entry(format!("{phase}:{}", error_kind(e)))
+            .or_default() += 1;
     }
 
     /// Prints a line; exits the process if stdout is gone (the supervisor died).
@@ -373,7 +378,14 @@ impl Sim {
             c.reset(&self.obs, None)?
         } else {
             let (r, te, tr) = self.last;
-            c.step(&self.obs, r, te, tr, None, Some(self.env.difficulty() as f32))?
+            c.step(
+                &self.obs,
+                r,
+                te,
+                tr,
+                None,
+                Some(self.env.difficulty() as f32),
+            )?
         };
         let received = mono_ns();
         if reply.is_done() {
@@ -664,7 +676,12 @@ impl Tally {
                         *self.errors.entry(k.clone()).or_default() += n.as_u64().unwrap_or(0);
                     }
                 }
-                for l in v.get("late").and_then(Value::as_array).into_iter().flatten() {
+                for l in v
+                    .get("late")
+                    .and_then(Value::as_array)
+                    .into_iter()
+                    .flatten()
+                {
                     if let (Some(s), Some(r)) = (
                         l.get(0).and_then(Value::as_u64),
                         l.get(1).and_then(Value::as_u64),
@@ -685,10 +702,8 @@ impl Tally {
                     self.fresh += 1;
                 }
             }
-            Some("exit") => {
-                if v.get("reason").and_then(Value::as_str) != Some("quit") {
-                    self.gave_up += 1;
-                }
+            Some("exit") if v.get("reason").and_then(Value::as_str) != Some("quit") => {
+                self.gave_up += 1;
             }
             _ => {}
         }
@@ -863,6 +878,7 @@ fn spawn_daemon(
         .arg(state)
         .args(["--checkpoint-every", &checkpoint_every.to_string()])
         .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log)
@@ -895,7 +911,10 @@ fn spawn_client(
         .args(["--index", &slot.to_string()])
         .args(["--rate", &a.rate.to_string()])
         .args(["--warmup", &a.warmup.to_string()])
-        .args(["--sim-seed", &(a.seed.wrapping_mul(1000) + start).to_string()])
+        .args([
+            "--sim-seed",
+            &(a.seed.wrapping_mul(1000) + start).to_string(),
+        ])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(log)
@@ -1409,6 +1428,9 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
         for h in &hang_details {
             println!("  hang: {h}");
         }
+        if run.keep_dir {
+            println!("state dir and logs kept in {}", dir.display());
+        }
     }
     if failed {
         bail!(
@@ -1455,5 +1477,41 @@ mod tests {
                 assert!(f.stop_for >= STOP_MIN && f.stop_for < STOP_MAX);
             }
         }
+    }
+
+    #[test]
+    fn the_ledger_counts_a_checkpoint_that_goes_back_and_a_short_resume_as_lost() {
+        let mut b = Book::default();
+        b.observe("chaos-0", 1_000, 300, "t");
+        b.observe("chaos-0", 2_000, 600, "t");
+        assert_eq!(b.lost, 0);
+        b.observe("chaos-0", 3_000, 599, "t");
+        assert_eq!(b.lost, 1);
+        // Accepted after the 600-step save: resuming at 600 is right, at 300 lost steps.
+        b.check_resumes(&[
+            ("chaos-0".into(), 2_500, Some(600)),
+            ("chaos-0".into(), 2_500, Some(300)),
+            // Accepted before any save of 600: 300 is what it could have.
+            ("chaos-0".into(), 1_500, Some(300)),
+            ("chaos-0".into(), 2_500, None),
+        ]);
+        assert_eq!((b.lost, b.resumes_checked, b.resumes_unverified), (2, 3, 1));
+    }
+
+    #[test]
+    fn the_ledger_counts_a_garbage_file_as_corrupted_and_a_vanished_one_as_lost() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("store");
+        let mut b = Book::default();
+        // A name never saved and absent: nothing to say.
+        b.load(&store, "chaos-1", "t");
+        assert_eq!((b.lost, b.corrupted), (0, 0));
+        std::fs::write(store.path("chaos-1"), b"not a checkpoint").expect("write");
+        b.poll(&store, &["chaos-1".to_string()]);
+        assert_eq!((b.lost, b.corrupted), (0, 1));
+        // A name read once whose file is gone.
+        b.observe("chaos-2", 1, 10, "t");
+        b.check_all(&store, "t");
+        assert_eq!(b.lost, 1);
     }
 }

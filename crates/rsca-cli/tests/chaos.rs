@@ -24,14 +24,18 @@ fn three_minutes_of_chaos_lose_no_checkpoint_and_hang_no_client() {
         .rev()
         .find_map(|l| serde_json::from_str(l).ok())
         .unwrap_or_else(|| panic!("no JSON report; stderr: {stderr}"));
-    assert!(out.status.success(), "exit {:?}; stderr: {stderr}", out.status);
+    assert!(
+        out.status.success(),
+        "exit {:?}; stderr: {stderr}",
+        out.status
+    );
     let n = |k: &str| {
         v[k].as_u64()
             .unwrap_or_else(|| panic!("{k} missing in {v}"))
     };
     // 8 clients × 100 Hz × 180 s is 144,000; faults, warm-up fits and 2 shared cores take
-    // their share, a quarter is the floor.
-    assert!(n("decisions") > 36_000, "decisions {}", n("decisions"));
+    // their share (136,098 in the first run on a 2-core VM), half is the floor.
+    assert!(n("decisions") > 72_000, "decisions {}", n("decisions"));
     assert_eq!(n("lost_checkpoints"), 0, "{}", v["checkpoints"]);
     assert_eq!(n("corrupted_checkpoints"), 0, "{}", v["checkpoints"]);
     assert_eq!(n("hangs"), 0, "{}", v["hang_details"]);
@@ -43,8 +47,21 @@ fn three_minutes_of_chaos_lose_no_checkpoint_and_hang_no_client() {
     for g in gens {
         assert!(g["peak_rss_kb"].as_u64() > Some(0), "{g}");
     }
-    for kind in ["client_kill", "client_stop", "client_restart", "daemon_kill"] {
-        assert!(v["faults"][kind].as_u64() > Some(0), "no {kind}: {}", v["faults"]);
+    for kind in [
+        "client_kill",
+        "client_stop",
+        "client_restart",
+        "daemon_kill",
+    ] {
+        assert!(
+            v["faults"][kind].as_u64() > Some(0),
+            "no {kind}: {}",
+            v["faults"]
+        );
     }
-    assert!(t0.elapsed() < Duration::from_secs(300), "took {:?}", t0.elapsed());
+    assert!(
+        t0.elapsed() < Duration::from_secs(300),
+        "took {:?}",
+        t0.elapsed()
+    );
 }
