@@ -21,6 +21,7 @@
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, IsTerminal, Read, Write};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::Arc;
@@ -53,7 +54,11 @@ pub const HANG_BOUND: Duration = Duration::from_secs(10);
 pub const EXIT_BOUND: Duration = Duration::from_secs(10);
 /// Longest wait of a client for one reply or for the daemon's answer to its hello.
 pub const CLIENT_TIMEOUT: Duration = Duration::from_secs(2);
-/// How long a SIGSTOPped client stays stopped: at least this…
+/// How long a SIGSTOPped client stays stopped: at least this… The daemon has no liveness
+/// timeout for a client that is alive but silent (iceoryx2's dead-node detection sees only dead
+/// processes; `idle_timeout_s` reclaims only sessions that never stepped), so what a stop
+/// exercises is the client's own timers: a reply it waits for outlives its [`CLIENT_TIMEOUT`]
+/// while it is stopped, and its pacing must not burst to catch up afterwards.
 pub const STOP_MIN: Duration = Duration::from_secs(2);
 /// …and at most this.
 pub const STOP_MAX: Duration = Duration::from_secs(4);
@@ -553,6 +558,21 @@ fn signal(child: &mut Child, sig: libc::c_int) -> bool {
     unsafe { libc::kill(pid, sig) == 0 }
 }
 
+/// Makes `cmd`'s process receive SIGKILL when the supervisor dies (even by SIGKILL, when no
+/// `Drop` runs): no daemon or client outlives its run.
+fn die_with_parent(cmd: &mut Command) -> &mut Command {
+    // SAFETY: the closure runs in the child between fork and exec and calls only prctl(2),
+    // which is async-signal-safe; it allocates nothing and touches no lock.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        })
+    }
+}
+
 /// VmHWM of a process, kB (0 if unreadable).
 fn peak_rss_kb(pid: u32) -> u64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))
@@ -648,6 +668,17 @@ impl Drop for Run {
     }
 }
 
+/// One session a client opened, as it reported it.
+struct Connect {
+    name: String,
+    /// when the client got ACCEPTED, ms since the Unix epoch
+    accepted_ms: u64,
+    /// the daemon continued a checkpoint
+    resumed: bool,
+    /// the session's step counter in the daemon's telemetry record of its first decision
+    first_step: Option<u64>,
+}
+
 /// Client-side figures, summed over every child.
 #[derive(Default)]
 struct Tally {
@@ -659,8 +690,8 @@ struct Tally {
     /// (slot, sent ns, received ns) of late replies
     lapses: Vec<(usize, u64, u64)>,
     late_dropped: u64,
-    /// (name, ACCEPTED at unix ms, the session's first telemetry step) of each resume
-    resumes: Vec<(String, u64, Option<u64>)>,
+    /// every (re)connect of a client
+    connects: Vec<Connect>,
     gave_up: u64,
 }
 
@@ -691,16 +722,18 @@ impl Tally {
                 }
             }
             Some("connect") => {
-                if v.get("resumed").and_then(Value::as_bool) == Some(true) {
+                let resumed = v.get("resumed").and_then(Value::as_bool) == Some(true);
+                if resumed {
                     self.resumed += 1;
-                    self.resumes.push((
-                        session_name(slot),
-                        u("accepted_unix_ms"),
-                        v.get("first_step").and_then(Value::as_u64),
-                    ));
                 } else {
                     self.fresh += 1;
                 }
+                self.connects.push(Connect {
+                    name: session_name(slot),
+                    accepted_ms: u("accepted_unix_ms"),
+                    resumed,
+                    first_step: v.get("first_step").and_then(Value::as_u64),
+                });
             }
             Some("exit") if v.get("reason").and_then(Value::as_str) != Some("quit") => {
                 self.gave_up += 1;
@@ -719,11 +752,13 @@ struct NameBook {
     max_steps: u64,
     /// (saved_unix_ms, steps) of every checkpoint read
     saves: Vec<(u64, u64)>,
+    /// its file was found missing (and counted lost) and has not been read since
+    gone: bool,
 }
 
 /// The checkpoint ledger: every name's checkpoints as the supervisor read them with
-/// [`Store::load`] (polled every 250 ms when the file changed, and every name after each daemon
-/// kill and at the end). Definitions:
+/// [`Store::load`] (polled every 250 ms when the file changed or vanished, and every name after
+/// each daemon kill and at the end). Definitions:
 ///
 /// - **corrupted**: a load that, three times 50 ms apart, is refused while `<name>.ckpt`
 ///   exists: an error other than "not found", or a fallback to `<name>.ckpt.prev` (a save's two
@@ -731,12 +766,14 @@ struct NameBook {
 ///   current file is absent is counted apart, as `from_previous`, and its steps checked).
 /// - **lost**: (a) a name that has had a checkpoint read and then, three times 50 ms apart,
 ///   has none ("not found"); (b) a load showing fewer steps (`AgentCounters::steps`) than an
-///   earlier load of the same name (a checkpoint went backwards); (c) a resumed session whose
-///   step counter on its first decision (the daemon's telemetry record of it) is below the
-///   steps of a checkpoint of its name saved (`saved_unix_ms`) before the client got
-///   ACCEPTED: it continued from less than the last successful checkpoint. (c) is checked at
-///   the end, over every resume and every checkpoint read; a resume without a telemetry
-///   record (none within 0.5 s) is counted as `resumes_unverified`.
+///   earlier load of the same name (a checkpoint went backwards); (c) a session, resumed or
+///   started fresh, whose step counter on its first decision (the daemon's telemetry record
+///   of it; 0 for a fresh one without a record) is below the steps of a checkpoint of its
+///   name saved (`saved_unix_ms`) before the client got ACCEPTED: it continued from less than
+///   the last successful checkpoint, or (with `resume = auto`) started over although there
+///   was one. (c) is checked at the end, over every session and every checkpoint read; a
+///   resume without a telemetry record (none within 0.5 s) is counted as
+///   `resumes_unverified`. Each disappearance of a name's file counts once under (a).
 #[derive(Default)]
 struct Book {
     names: BTreeMap<String, NameBook>,
@@ -766,13 +803,17 @@ impl Book {
             ));
         }
         let n = self.names.entry(name.to_string()).or_default();
+        n.gone = false;
         n.max_steps = n.max_steps.max(steps);
         n.saves.push((saved_ms, steps));
     }
 
     /// Loads `name` (up to three tries, see [`Book`]) and books the result.
     fn load(&mut self, store: &Store, name: &str, context: &str) {
-        let had = self.names.get(name).is_some_and(|n| !n.saves.is_empty());
+        let had = self
+            .names
+            .get(name)
+            .is_some_and(|n| !n.saves.is_empty() && !n.gone);
         for attempt in 0..3 {
             let last = attempt == 2;
             match store.load(name) {
@@ -792,6 +833,7 @@ impl Book {
                 }
                 Err(CheckpointError::NotFound(_)) if last => {
                     if had {
+                        self.names.entry(name.to_string()).or_default().gone = true;
                         self.lost += 1;
                         self.problem(format!("{context}: checkpoint {name} is gone"));
                     }
@@ -807,10 +849,17 @@ impl Book {
         }
     }
 
-    /// Reads each of `names` whose current file changed since the last read.
+    /// Reads each of `names` whose current file changed since the last read, or vanished.
     fn poll(&mut self, store: &Store, names: &[String]) {
         for name in names {
             let Ok(m) = std::fs::metadata(store.path(name)) else {
+                if self
+                    .names
+                    .get(name)
+                    .is_some_and(|n| !n.saves.is_empty() && !n.gone)
+                {
+                    self.load(store, name, "poll");
+                }
                 continue;
             };
             let stamp = (m.modified().unwrap_or(UNIX_EPOCH), m.len());
@@ -835,14 +884,19 @@ impl Book {
         }
     }
 
-    /// Rule (c) of [`Book`] over every resume.
-    fn check_resumes(&mut self, resumes: &[(String, u64, Option<u64>)]) {
-        for (name, accepted_ms, first) in resumes {
-            let Some(first) = first else {
-                self.resumes_unverified += 1;
-                continue;
+    /// Rule (c) of [`Book`] over every session.
+    fn check_connects(&mut self, connects: &[Connect]) {
+        for c in connects {
+            let (name, accepted_ms) = (&c.name, &c.accepted_ms);
+            let first = match (c.first_step, c.resumed) {
+                (Some(f), _) => f,
+                (None, false) => 0,
+                (None, true) => {
+                    self.resumes_unverified += 1;
+                    continue;
+                }
             };
-            self.resumes_checked += 1;
+            self.resumes_checked += u64::from(c.resumed);
             let best = self.names.get(name).and_then(|n| {
                 n.saves
                     .iter()
@@ -851,11 +905,16 @@ impl Book {
                     .max()
             });
             if let Some(best) = best
-                && *first < best
+                && first < best
             {
                 self.lost += 1;
+                let how = if c.resumed {
+                    "resumed"
+                } else {
+                    "started fresh"
+                };
                 self.problem(format!(
-                    "{name} resumed at {first} steps (accepted at {accepted_ms} unix ms), below \
+                    "{name} {how} at {first} steps (accepted at {accepted_ms} unix ms), below \
                      a checkpoint of {best} saved before"
                 ));
             }
@@ -872,7 +931,7 @@ fn spawn_daemon(
     generation: usize,
 ) -> Result<Generation> {
     let log = std::fs::File::create(dir.join(format!("daemon-{generation}.log")))?;
-    let child = Command::new(exe)
+    let child = die_with_parent(&mut Command::new(exe))
         .arg("serve")
         .args(["--instance", instance, "--state-dir"])
         .arg(state)
@@ -906,7 +965,7 @@ fn spawn_client(
         .create(true)
         .append(true)
         .open(dir.join(format!("client-{slot}.log")))?;
-    let mut child = Command::new(exe)
+    let mut child = die_with_parent(&mut Command::new(exe))
         .args(["bench", "chaos-client", "--instance", instance])
         .args(["--index", &slot.to_string()])
         .args(["--rate", &a.rate.to_string()])
@@ -1321,7 +1380,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
     }
     book.poll(&store, &names);
     book.check_all(&store, "at the end");
-    book.check_resumes(&tally.resumes);
+    book.check_connects(&tally.connects);
     let log = canary.stop();
     // Late replies: during the client's own stop (its clock ran on while it could not read),
     // else the host's or rsca's.
@@ -1488,14 +1547,23 @@ mod tests {
         b.observe("chaos-0", 3_000, 599, "t");
         assert_eq!(b.lost, 1);
         // Accepted after the 600-step save: resuming at 600 is right, at 300 lost steps.
-        b.check_resumes(&[
-            ("chaos-0".into(), 2_500, Some(600)),
-            ("chaos-0".into(), 2_500, Some(300)),
+        let c = |accepted_ms, resumed, first_step| Connect {
+            name: "chaos-0".into(),
+            accepted_ms,
+            resumed,
+            first_step,
+        };
+        b.check_connects(&[
+            c(2_500, true, Some(600)),
+            c(2_500, true, Some(300)),
             // Accepted before any save of 600: 300 is what it could have.
-            ("chaos-0".into(), 1_500, Some(300)),
-            ("chaos-0".into(), 2_500, None),
+            c(1_500, true, Some(300)),
+            c(2_500, true, None),
+            // The first start, and a fresh start although 300 steps had been saved.
+            c(500, false, None),
+            c(1_500, false, Some(0)),
         ]);
-        assert_eq!((b.lost, b.resumes_checked, b.resumes_unverified), (2, 3, 1));
+        assert_eq!((b.lost, b.resumes_checked, b.resumes_unverified), (3, 3, 1));
     }
 
     #[test]
@@ -1509,9 +1577,12 @@ mod tests {
         std::fs::write(store.path("chaos-1"), b"not a checkpoint").expect("write");
         b.poll(&store, &["chaos-1".to_string()]);
         assert_eq!((b.lost, b.corrupted), (0, 1));
-        // A name read once whose file is gone.
+        // A name read once whose file is gone: lost, once.
         b.observe("chaos-2", 1, 10, "t");
         b.check_all(&store, "t");
-        assert_eq!(b.lost, 1);
+        let names = ["chaos-1".to_string(), "chaos-2".to_string()];
+        b.poll(&store, &names);
+        b.poll(&store, &names);
+        assert_eq!((b.lost, b.corrupted), (1, 1));
     }
 }
