@@ -34,6 +34,12 @@ pub enum BenchCommand {
     Soak(crate::soak::SoakArgs),
     /// Paced clients' round trips without and with a rogue client that floods hellos.
     Rogue(crate::rogue::RogueArgs),
+    /// A chaos soak: an `rsca serve` child and N client processes under continuous faults
+    /// (clients killed, stopped, restarted; the daemon killed); lost checkpoints and hangs.
+    Chaos(crate::chaos::ChaosArgs),
+    /// One client process of `bench chaos` (internal).
+    #[command(hide = true)]
+    ChaosClient(crate::chaos::ChaosClientArgs),
 }
 
 #[derive(Args)]
@@ -220,6 +226,8 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         Some(BenchCommand::Capacity(x)) => return crate::bench_ipc::capacity(x),
         Some(BenchCommand::Soak(x)) => return crate::soak::soak(x),
         Some(BenchCommand::Rogue(x)) => return crate::rogue::rogue_bench(x),
+        Some(BenchCommand::Chaos(x)) => return crate::chaos::chaos(x),
+        Some(BenchCommand::ChaosClient(x)) => return crate::chaos::client(x),
         None => {}
     }
     let n = a.n.max(1);
