@@ -158,10 +158,9 @@ fn max_sessions_per_client_counts_one_client_process_and_leaves_another_process_
             .unwrap(),
     );
     let out = child.stdout.take().unwrap();
-    let stepped = BufReader::new(out)
-        .lines()
-        .map_while(Result::ok)
-        .any(|l| l.contains("stepped"));
+    // Read to the end: a pipe closed early would fail the child's last prints.
+    let lines: Vec<String> = BufReader::new(out).lines().map_while(Result::ok).collect();
+    let stepped = lines.iter().any(|l| l.contains("stepped"));
     assert!(stepped, "the other process's session was served");
     assert!(wait_exit(&mut child, Duration::from_secs(10)).is_some_and(|s| s.success()));
     // Our sessions were unharmed, and closing one frees a slot of ours.

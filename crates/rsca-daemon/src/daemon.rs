@@ -446,6 +446,13 @@ impl Tally {
     }
 }
 
+/// A session thread's wait bound while messages come (it sees a stop this late at most).
+const BUSY_WAIT: Duration = Duration::from_millis(50);
+/// No message for this long: the session is quiet…
+const QUIET_AFTER: Duration = Duration::from_secs(1);
+/// …and waits this long at most, without spinning.
+const QUIET_WAIT: Duration = Duration::from_millis(250);
+
 /// One session's thread: wait on its listener, answer each message in order.
 fn serve_session(
     mut ep: SessionEndpoint,
@@ -461,6 +468,7 @@ fn serve_session(
     let mut tally = Tally::new(saving.as_ref().map(|s| Arc::clone(&s.health)));
     // A client that opens sessions and never steps them would hold their slots and memory.
     let mut stepped = false;
+    let mut last_message = Instant::now();
     while !stop.load(Ordering::Acquire) && !shared.stop.load(Ordering::Acquire) {
         tally.publish(&shared, id, &session, false);
         if let Some(idle) = shared.idle_timeout
@@ -476,8 +484,18 @@ fn serve_session(
             let _ = ep.reclaim(&msg);
             break;
         }
-        match ep.wait(strategy, Duration::from_millis(50)) {
-            Ok(true) => {}
+        // A session that has been quiet for a while waits without spinning and wakes less
+        // often: 28 idle sessions waking every 50 ms with a spin cost four paced sessions
+        // beside them 3–5× their round-trip p99 on 2 cores (`rsca bench rogue`). A message
+        // wakes the thread at once either way; only a stop is seen up to QUIET_WAIT later.
+        let quiet = last_message.elapsed() >= QUIET_AFTER;
+        let (how, bound) = if quiet {
+            (WaitStrategy::Block, QUIET_WAIT)
+        } else {
+            (strategy, BUSY_WAIT)
+        };
+        match ep.wait(how, bound) {
+            Ok(true) => last_message = Instant::now(),
             Ok(false) => {
                 if !ep.client_alive() {
                     break;

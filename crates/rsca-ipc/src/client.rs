@@ -14,7 +14,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::{AllocationStrategy, PortFactory};
+use iceoryx2::prelude::{AllocationStrategy, CallbackProgression, PortFactory};
 use rsca_core::agent::Timings;
 use rsca_core::spec::Mode;
 use rsca_core::uncertainty::Trigger;
@@ -28,6 +28,7 @@ use crate::protocol::{
     SessionId, Status, act_service_name, hello_service_name, mode_from_u32, obs_service_name,
     trigger_from_u32, validate_instance,
 };
+use crate::services::owners_alive;
 use crate::services::{
     ActService, EventService, HelloService, ObsService, create_node, ipc_err, service_name,
     session_event, session_pubsub,
@@ -644,6 +645,25 @@ impl Client {
     /// Whether the daemon still has its ports: runs iceoryx2's dead-node cleanup first, so a
     /// killed daemon's ports disappear.
     fn daemon_alive(&self) -> bool {
+        // The cleanup costs a TOML parse per node on the machine; a late reply from a daemon
+        // whose process lives (a long plan, a paced rejection) needs none.
+        let live = match &self.hello {
+            Some(h) => owners_alive(|f| {
+                h.service.dynamic_config().list_subscribers(|d| {
+                    f(d.node_id);
+                    CallbackProgression::Continue
+                })
+            }),
+            None => owners_alive(|f| {
+                self.act_service.dynamic_config().list_publishers(|d| {
+                    f(d.node_id);
+                    CallbackProgression::Continue
+                })
+            }),
+        };
+        if live {
+            return true;
+        }
         self.node.try_cleanup_dead_nodes();
         match &self.hello {
             // Before ACCEPTED the daemon is the hello subscriber.

@@ -33,6 +33,7 @@ pub mod bench;
 pub mod canary;
 pub mod client;
 pub mod conformance;
+pub mod pacing;
 pub mod protocol;
 pub mod server;
 mod services;

@@ -29,12 +29,14 @@ use rsca_core::agent::Decision;
 use thiserror::Error;
 
 use crate::Ipc;
+use crate::pacing::RefusalPacer;
 use crate::protocol::{
     ActHeader, ErrorCode, HELLO_MAGIC, HelloHeader, InstanceNameError, MAX_REPLY_ACTION,
     MAX_SPEC_BYTES, ObsHeader, ObsKind, ObsMessage, PROTOCOL_VERSION, SESSION_BUFFER, SessionId,
     Status, act_service_name, decision_header, hello_service_name, obs_service_name,
     validate_instance, validate_obs_message,
 };
+use crate::services::process_alive;
 use crate::services::{
     ActService, EventService, HelloService, ObsService, create_node, hello_event_create,
     hello_pubsub_create, ipc_err, service_name, session_event, session_pubsub,
@@ -175,6 +177,20 @@ impl SessionShared {
 /// the client dropped its subscriber (it got the answer) or this long.
 const REJECTION_LINGER: Duration = Duration::from_secs(5);
 
+/// The dead-node cleanup's period when no known client process has died.
+const FULL_CLEANUP_EVERY: Duration = Duration::from_secs(2);
+
+/// Rejections waiting at once ([`crate::pacing`]); beyond it a refusal is answered at once.
+const MAX_DEFERRED: usize = 256;
+
+/// A REJECTED that the pacing holds back until `due`.
+struct Deferred {
+    id: SessionId,
+    code: ErrorCode,
+    message: String,
+    due: Instant,
+}
+
 /// The ports of one rejection, kept until the client has read it.
 struct RejectionPorts {
     since: Instant,
@@ -219,6 +235,10 @@ pub struct Server {
     /// The client (see [`ServerOptions::max_sessions_per_client`]) of every pending or live
     /// session.
     owners: HashMap<SessionId, Owner>,
+    /// Refusals per client, and the answers they made wait ([`crate::pacing`]).
+    pacer: RefusalPacer<Owner>,
+    deferred: Vec<Deferred>,
+    last_full_cleanup: Instant,
     rejections: HashMap<SessionId, RejectionPorts>,
     shutting_down: bool,
     hello_sub: Subscriber<Ipc, [u8], HelloHeader>,
@@ -276,6 +296,9 @@ impl Server {
             pending: HashMap::new(),
             sessions: HashMap::new(),
             owners: HashMap::new(),
+            pacer: RefusalPacer::default(),
+            deferred: Vec::new(),
+            last_full_cleanup: Instant::now(),
             rejections: HashMap::new(),
             shutting_down: false,
             hello_sub,
@@ -328,6 +351,7 @@ impl Server {
     /// session's `act` channel here and returned as `Err` for the daemon's log; a good one is
     /// returned as `Ok` and awaits [`Server::accept`] or [`Server::reject`]. `None`: no hello.
     pub fn poll_hello(&mut self) -> Option<Result<HelloRequest, RejectedHello>> {
+        self.send_due_rejections();
         if !self.rejections.is_empty() {
             self.reap_rejections();
         }
@@ -349,12 +373,56 @@ impl Server {
                 Some(Ok(HelloRequest { id, spec }))
             }
             Err((code, message)) => {
-                // Best effort: a hello from something that made no session services
-                // has nobody to answer.
-                let _ = self.send_rejection(id, code, &message);
+                self.refuse(id, owner, code, &message);
                 Some(Err(RejectedHello { id, code, message }))
             }
         }
+    }
+
+    /// Answers REJECTED now, or later if `owner` has been refused many times in a row
+    /// ([`crate::pacing`]). Best effort: a hello from something that made no session
+    /// services has nobody to answer.
+    fn refuse(&mut self, id: SessionId, owner: Owner, code: ErrorCode, message: &str) {
+        let now = Instant::now();
+        let delay = self.pacer.refuse(owner, now);
+        if delay.is_zero() || self.deferred.len() >= MAX_DEFERRED {
+            let _ = self.send_rejection(id, code, message);
+        } else {
+            self.deferred.push(Deferred {
+                id,
+                code,
+                message: message.to_string(),
+                due: now + delay,
+            });
+        }
+    }
+
+    /// Sends the paced rejections whose time has come (all of them with `all`).
+    fn send_due_rejections_at(&mut self, all: bool) {
+        if self.deferred.is_empty() {
+            return;
+        }
+        let now = Instant::now();
+        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.deferred)
+            .into_iter()
+            .partition(|d| all || d.due <= now);
+        self.deferred = later;
+        for d in due {
+            let _ = self.send_rejection(d.id, d.code, &d.message);
+        }
+    }
+
+    fn send_due_rejections(&mut self) {
+        self.send_due_rejections_at(false);
+    }
+
+    /// Time until the next paced rejection is due, if one waits.
+    fn next_due(&self) -> Option<Duration> {
+        let now = Instant::now();
+        self.deferred
+            .iter()
+            .map(|d| d.due.saturating_duration_since(now))
+            .min()
     }
 
     fn judge_hello(
@@ -602,7 +670,13 @@ impl Server {
         self.pending
             .remove(&id)
             .ok_or(ServerError::UnknownSession(id))?;
-        self.send_rejection(id, code, message)
+        match self.owners.remove(&id) {
+            Some(owner) => {
+                self.refuse(id, owner, code, message);
+                Ok(())
+            }
+            None => self.send_rejection(id, code, message),
+        }
     }
 
     /// Waits until a hello or a message of one of `sessions` is pending, a session's client
@@ -648,6 +722,8 @@ impl Server {
         } else {
             SignalHandlingMode::Disabled
         };
+        // Wake in time to send a paced rejection.
+        let timeout = self.next_due().map_or(timeout, |d| d.min(timeout));
         let ws = WaitSetBuilder::new()
             .signal_handling_mode(mode)
             .create::<Ipc>()
@@ -688,7 +764,20 @@ impl Server {
     /// accept) whose client is gone: died, or dropped its ports without CLOSE. Call it
     /// periodically (≤ 100 ms). Each id is reported once.
     pub fn cleanup_dead_clients(&mut self) -> Vec<SessionId> {
-        self.node.try_cleanup_dead_nodes();
+        // iceoryx2's cleanup reads the details file of every node on the machine (a TOML
+        // parse each), which with tens of sessions took more CPU than the daemon's main
+        // thread did otherwise. A client's process is known from its hello, so the cleanup
+        // runs when one of them has died (or an owner is known only by its node), and
+        // otherwise every FULL_CLEANUP_EVERY, for nodes this check cannot see.
+        let now = Instant::now();
+        let someone_died = self.owners.values().any(|o| match o {
+            Owner::Process(pid) => !process_alive(*pid),
+            Owner::Node(_) => true,
+        });
+        if someone_died || now.duration_since(self.last_full_cleanup) >= FULL_CLEANUP_EVERY {
+            self.node.try_cleanup_dead_nodes();
+            self.last_full_cleanup = now;
+        }
         self.reap_rejections();
         self.prune();
         let mut gone = Vec::new();
@@ -720,6 +809,7 @@ impl Server {
     /// sessions were told.
     pub fn shutdown(&mut self) -> usize {
         self.shutting_down = true;
+        self.send_due_rejections_at(true);
         for (id, _) in std::mem::take(&mut self.pending) {
             let _ = self.send_rejection(id, ErrorCode::ShuttingDown, "the daemon is shutting down");
         }

@@ -151,3 +151,26 @@ pub(crate) fn record_pubsub<T: core::fmt::Debug + iceoryx2::prelude::ZeroCopySen
         .history_size(0)
         .enable_safe_overflow(true)
 }
+
+/// Whether a process exists (`kill(pid, 0)`; EPERM: it exists, another user's).
+pub(crate) fn process_alive(pid: i32) -> bool {
+    // SAFETY: signal 0 sends nothing; it only checks that the process exists.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
+/// Whether every port reported by `list` belongs to a live process (false when there is none
+/// or a process cannot be told): then the iceoryx2 dead-node cleanup, which parses the
+/// details file of every node on the machine, can be skipped.
+pub(crate) fn owners_alive(
+    list: impl FnOnce(&mut dyn FnMut(iceoryx2::identifiers::UniqueNodeId)),
+) -> bool {
+    let (mut any, mut all) = (false, true);
+    list(&mut |node| {
+        any = true;
+        all &= node
+            .pid::<crate::Ipc>()
+            .is_ok_and(|p| process_alive(p.value()));
+    });
+    any && all
+}
