@@ -639,6 +639,18 @@ struct GenerationReport {
     uptime_s: f64,
     peak_rss_kb: u64,
     end: &'static str,
+    /// For a generation that ended on its own: its exit status and the last lines of its log.
+    crash: Option<(String, Vec<String>)>,
+}
+
+/// The last `n` lines of a daemon generation's log (what it said before it ended).
+fn log_tail(path: &Path, n: usize) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..]
+        .iter()
+        .map(|l| l.to_string())
+        .collect()
 }
 
 /// Every child of the run and its directory; dropping it SIGKILLs and reaps the children that
@@ -1117,14 +1129,16 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
                 last_rss = now;
                 g.peak_rss_kb = g.peak_rss_kb.max(peak_rss_kb(g.child.id()));
             }
-            if let Ok(Some(_)) = g.child.try_wait() {
+            if let Ok(Some(status)) = g.child.try_wait() {
                 daemon_crashes += 1;
                 if let Some(g) = run.daemon.take() {
+                    let log = dir.join(format!("daemon-{}.log", generations.len()));
                     generations.push(GenerationReport {
                         pid: g.child.id(),
                         uptime_s: g.started.elapsed().as_secs_f64(),
                         peak_rss_kb: g.peak_rss_kb,
                         end: "crashed",
+                        crash: Some((status.to_string(), log_tail(&log, 20))),
                     });
                 }
                 book.check_all(&store, "after a daemon crash");
@@ -1152,6 +1166,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
                         uptime_s: g.started.elapsed().as_secs_f64(),
                         peak_rss_kb: g.peak_rss_kb,
                         end: "killed",
+                        crash: None,
                     });
                 }
                 *fault_counts.entry(f.kind.name()).or_default() += 1;
@@ -1376,6 +1391,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
             uptime_s: g.started.elapsed().as_secs_f64(),
             peak_rss_kb: g.peak_rss_kb,
             end: "stopped",
+            crash: None,
         });
     }
     book.poll(&store, &names);
@@ -1401,7 +1417,9 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
         }
     }
     let who = log.attribute(lapses.iter().copied());
-    let failed = book.lost > 0 || book.corrupted > 0 || hangs > 0;
+    // A daemon that ended on its own is a failure of the run too: it is restarted so the
+    // rest of the run still measures, and its exit status and log tail are reported.
+    let failed = book.lost > 0 || book.corrupted > 0 || hangs > 0 || daemon_crashes > 0;
     run.keep_dir = a.keep_dir || failed;
     let v = json!({
         "minutes": a.minutes, "sessions": a.sessions, "seed": a.seed, "rate_hz": a.rate,
@@ -1427,6 +1445,8 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
         "daemon_crashes": daemon_crashes, "daemon_clean_exit": daemon_clean_exit,
         "daemon_generations": generations.iter().map(|g| json!({
             "pid": g.pid, "uptime_s": g.uptime_s, "peak_rss_kb": g.peak_rss_kb, "end": g.end,
+            "exit": g.crash.as_ref().map(|c| c.0.clone()),
+            "log_tail": g.crash.as_ref().map(|c| c.1.clone()),
         })).collect::<Vec<_>>(),
         "late_replies": {
             "total": tally.lapses.len() as u64 + tally.late_dropped,
@@ -1467,6 +1487,12 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
                 "  daemon generation {k}: pid {} up {:.1} s, peak RSS {} kB, {}",
                 g.pid, g.uptime_s, g.peak_rss_kb, g.end
             );
+            if let Some((status, tail)) = &g.crash {
+                println!("    {status}; its log ended with:");
+                for l in tail {
+                    println!("    | {l}");
+                }
+            }
         }
         println!(
             "late replies: {} ({} rsca's, {} the host's, {} during the client's own stop)",
@@ -1493,7 +1519,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
     }
     if failed {
         bail!(
-            "chaos: {} checkpoints lost, {} corrupted, {hangs} clients hung (run dir kept: {})",
+            "chaos: {} checkpoints lost, {} corrupted, {hangs} clients hung, {daemon_crashes} daemon crashes (run dir kept: {})",
             book.lost,
             book.corrupted,
             dir.display()

@@ -446,6 +446,9 @@ impl Tally {
     }
 }
 
+/// Consecutive failed hello waits after which the daemon gives up (1 s of them).
+const MAX_WAIT_FAILURES: u32 = 100;
+
 /// A session thread's wait bound while messages come (it sees a stop this late at most).
 const BUSY_WAIT: Duration = Duration::from_millis(50);
 /// No message for this long: the session is quiet…
@@ -700,9 +703,24 @@ impl Daemon {
         );
         let mut last_cleanup = Instant::now();
         let mut rejections = LogBudget::new(Duration::from_secs(1));
+        let mut wait_failures = 0u32;
         info!(instance = %config.instance, "rsca daemon serving");
         'serve: while !stop.load(Ordering::Acquire) {
-            let wakes = server.wait(&[], interval)?;
+            // A wait that fails (a WaitSet that cannot be made for a moment) is retried: the
+            // daemon's sessions run on their own threads and must not die with it.
+            let wakes = match server.wait(&[], interval) {
+                Ok(w) => {
+                    wait_failures = 0;
+                    w
+                }
+                Err(e) if wait_failures < MAX_WAIT_FAILURES => {
+                    wait_failures += 1;
+                    warn!(error = %e, wait_failures, "hello wait failed; retrying");
+                    std::thread::sleep(Duration::from_millis(10));
+                    Vec::new()
+                }
+                Err(e) => return Err(e.into()),
+            };
             for w in wakes {
                 match w {
                     Wake::Terminate => break 'serve,

@@ -384,7 +384,13 @@ impl Server {
     /// services has nobody to answer.
     fn refuse(&mut self, id: SessionId, owner: Owner, code: ErrorCode, message: &str) {
         let now = Instant::now();
-        let delay = self.pacer.refuse(owner, now);
+        // An embedded daemon's own process is not paced (as it is not limited).
+        let own = owner == Owner::Process(std::process::id() as i32);
+        let delay = if own {
+            Duration::ZERO
+        } else {
+            self.pacer.refuse(owner, now)
+        };
         if delay.is_zero() || self.deferred.len() >= MAX_DEFERRED {
             let _ = self.send_rejection(id, code, message);
         } else {
