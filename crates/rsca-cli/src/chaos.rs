@@ -575,15 +575,7 @@ fn die_with_parent(cmd: &mut Command) -> &mut Command {
 
 /// VmHWM of a process, kB (0 if unreadable).
 fn peak_rss_kb(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|v| v.parse().ok())
-        })
-        .unwrap_or(0)
+    crate::soak::status_kb(&pid.to_string(), "VmHWM")
 }
 
 /// A line from a client child.

@@ -43,17 +43,23 @@ pub struct SoakArgs {
     warmup: u32,
 }
 
-/// Resident set size of this process, kB (Linux; 0 elsewhere).
-fn rss_kb() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
+/// A `kB` field of `/proc/<pid>/status` (`pid` "self" for this process), e.g. `VmRSS`,
+/// `VmHWM`; 0 if unreadable (not Linux, the process gone).
+pub(crate) fn status_kb(pid: &str, field: &str) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
         .ok()
         .and_then(|s| {
             s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
+                .find(|l| l.strip_prefix(field).is_some_and(|r| r.starts_with(':')))
                 .and_then(|l| l.split_whitespace().nth(1))
                 .and_then(|v| v.parse().ok())
         })
         .unwrap_or(0)
+}
+
+/// Resident set size of this process, kB.
+fn rss_kb() -> u64 {
+    status_kb("self", "VmRSS")
 }
 
 #[derive(Default)]

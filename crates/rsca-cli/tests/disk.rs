@@ -123,6 +123,19 @@ struct Pair {
 }
 
 impl Pair {
+    /// Both sessions, their CartPoles reset with `seed` and `seed + 1`.
+    fn connect(inst: &str, seed: u64) -> Pair {
+        let mut p = Pair {
+            named: connect_spec(inst, &named_spec(), Duration::from_secs(5)),
+            other: connect_spec(inst, &common::spec(12), Duration::from_secs(5)),
+            env: CartPole::new(),
+            other_env: CartPole::new(),
+        };
+        p.env.reset(Some(seed), &mut [0.0; 4]);
+        p.other_env.reset(Some(seed + 1), &mut [0.0; 4]);
+        p
+    }
+
     /// Steps both; both must serve every step.
     fn step(&mut self, n: usize) {
         run(&mut self.named, &mut self.env, n).expect("the session whose writes fail serves on");
@@ -229,14 +242,7 @@ fn on_tmpfs(inst: &str, state: &Path, log: &Path, fs: &Tmpfs) {
     let mut daemon = serve(inst, state, log, false);
     let sub = CountersSubscriber::new(inst).unwrap();
     let mut seen = None;
-    let mut p = Pair {
-        named: connect_spec(inst, &named_spec(), Duration::from_secs(5)),
-        other: connect_spec(inst, &common::spec(12), Duration::from_secs(5)),
-        env: CartPole::new(),
-        other_env: CartPole::new(),
-    };
-    p.env.reset(Some(1), &mut [0.0; 4]);
-    p.other_env.reset(Some(2), &mut [0.0; 4]);
+    let mut p = Pair::connect(inst, 1);
     let id = p.named.id();
     p.step(100);
     let first = until(Duration::from_secs(5), "a first checkpoint", || {
@@ -315,14 +321,7 @@ fn without_mount(inst: &str, state: &Path, log: &Path) {
     let store = Store::open(state).unwrap();
     // A first daemon writes good checkpoints.
     let mut daemon = serve(inst, state, log, false);
-    let mut p = Pair {
-        named: connect_spec(inst, &named_spec(), Duration::from_secs(5)),
-        other: connect_spec(inst, &common::spec(12), Duration::from_secs(5)),
-        env: CartPole::new(),
-        other_env: CartPole::new(),
-    };
-    p.env.reset(Some(1), &mut [0.0; 4]);
-    p.other_env.reset(Some(2), &mut [0.0; 4]);
+    let mut p = Pair::connect(inst, 1);
     p.step(200);
     p.named.close().unwrap();
     p.other.close().unwrap();
@@ -334,15 +333,8 @@ fn without_mount(inst: &str, state: &Path, log: &Path) {
     let mut daemon = serve(inst, state, log, true);
     let sub = CountersSubscriber::new(inst).unwrap();
     let mut seen = None;
-    let mut p = Pair {
-        named: connect_spec(inst, &named_spec(), Duration::from_secs(5)),
-        other: connect_spec(inst, &common::spec(12), Duration::from_secs(5)),
-        env: CartPole::new(),
-        other_env: CartPole::new(),
-    };
+    let mut p = Pair::connect(inst, 3);
     limit_file_size(&daemon, 4096);
-    p.env.reset(Some(3), &mut [0.0; 4]);
-    p.other_env.reset(Some(4), &mut [0.0; 4]);
     let id = p.named.id();
     p.step(100);
     failing(&sub, &mut seen, id, 2, log, "File too large");
@@ -365,14 +357,7 @@ fn without_mount(inst: &str, state: &Path, log: &Path) {
     std::fs::set_permissions(state, std::fs::Permissions::from_mode(0o555)).unwrap();
     let mut daemon = serve(inst, state, log, false);
     let mut seen = None;
-    let mut p = Pair {
-        named: connect_spec(inst, &named_spec(), Duration::from_secs(5)),
-        other: connect_spec(inst, &common::spec(12), Duration::from_secs(5)),
-        env: CartPole::new(),
-        other_env: CartPole::new(),
-    };
-    p.env.reset(Some(5), &mut [0.0; 4]);
-    p.other_env.reset(Some(6), &mut [0.0; 4]);
+    let mut p = Pair::connect(inst, 5);
     let id = p.named.id();
     p.step(100);
     failing(&sub, &mut seen, id, 1, log, "Permission denied");
