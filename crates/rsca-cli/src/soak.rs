@@ -68,6 +68,8 @@ struct Interval {
     misses: u64,
     late: u64,
     errors: u64,
+    /// the first few client errors' texts, so that a count is never all the report says
+    error_texts: Vec<String>,
     sessions: u64,
     rtt: Option<Histogram<u64>>,
     /// (sent, received) of the interval's lapses, for the canary's attribution
@@ -142,6 +144,11 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
                             .as_ref()
                             .map_or(0, |h| h.count_between((1e6 / a.rate) as u64, u64::MAX));
                         iv.errors += u64::from(r.error.is_some());
+                        if let Some(e) = &r.error
+                            && iv.error_texts.len() < 8
+                        {
+                            iv.error_texts.push(e.clone());
+                        }
                         iv.sessions += 1;
                         iv.lapses.extend_from_slice(&r.lapses);
                         match (&mut iv.rtt, &r.rtt) {
@@ -203,7 +210,7 @@ pub fn soak(a: &SoakArgs) -> Result<()> {
             "t_s": (k as f64 + 1.0) * a.churn_s,
             "steps": iv.steps, "deadline_misses": iv.misses, "late_replies": iv.late,
             "host_misses": who.host, "rsca_misses": who.rsca,
-            "errors": iv.errors, "sessions": iv.sessions,
+            "errors": iv.errors, "error_texts": iv.error_texts, "sessions": iv.sessions,
             "rtt_p50_us": q(0.5), "rtt_p99_us": q(0.99), "rtt_p999_us": q(0.999),
             "rtt_max_us": iv.rtt.as_ref().map_or(0, |h| h.max()),
         }));

@@ -442,7 +442,7 @@ fn bench_soak_json_reports_every_interval_and_the_rss() {
     }
     assert_eq!(v["sessions_accepted"], 6);
     assert_eq!(v["sessions_opened"], 6);
-    assert_eq!(v["errors"], 0);
+    assert_eq!(v["errors"], 0, "{v}");
     assert_eq!(v["clients_lost"], 0);
     assert!(v["rss_end_kb"].as_u64().unwrap() > 0);
     assert!(v["rss_growth_pct"].as_f64().unwrap().is_finite());
