@@ -1076,6 +1076,9 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
     let mut daemon_crashes = 0u64;
     let (tx, rx) = mpsc::channel::<Msg>();
     let t0 = Instant::now();
+    // Client `i`'s `starts`-th process.
+    let respawn =
+        |i: usize, starts: u64| spawn_client(&exe, a, &instance, &dir, i, starts, t0, &tx);
     run.daemon = Some(spawn_daemon(
         &exe,
         &instance,
@@ -1085,7 +1088,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
         0,
     )?);
     for i in 0..a.sessions {
-        let p = spawn_client(&exe, a, &instance, &dir, i, 0, t0, &tx)?;
+        let p = respawn(i, 0)?;
         run.slots.push(Slot {
             proc: Some(p),
             state: SlotState::Running,
@@ -1185,16 +1188,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
                 FaultKind::ClientKill => {
                     let _ = p.child.kill();
                     let _ = p.child.wait();
-                    slot.proc = Some(spawn_client(
-                        &exe,
-                        a,
-                        &instance,
-                        &dir,
-                        f.client,
-                        slot.starts,
-                        t0,
-                        &tx,
-                    )?);
+                    slot.proc = Some(respawn(f.client, slot.starts)?);
                     slot.starts += 1;
                 }
                 FaultKind::ClientStop => {
@@ -1246,16 +1240,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
                     slot.proc = None;
                     slot.state = SlotState::Running;
                     if restart {
-                        slot.proc = Some(spawn_client(
-                            &exe,
-                            a,
-                            &instance,
-                            &dir,
-                            i,
-                            slot.starts,
-                            t0,
-                            &tx,
-                        )?);
+                        slot.proc = Some(respawn(i, slot.starts)?);
                         slot.starts += 1;
                     }
                 }
@@ -1277,16 +1262,7 @@ pub fn chaos(a: &ChaosArgs) -> Result<()> {
                         let _ = p.child.kill();
                         let _ = p.child.wait();
                     }
-                    slot.proc = Some(spawn_client(
-                        &exe,
-                        a,
-                        &instance,
-                        &dir,
-                        i,
-                        slot.starts,
-                        t0,
-                        &tx,
-                    )?);
+                    slot.proc = Some(respawn(i, slot.starts)?);
                     slot.starts += 1;
                 }
             }
