@@ -6,6 +6,7 @@ use rsca_ipc::{ClientError, ErrorCode};
 
 pyo3::import_exception!(rsca._errors, RscaError);
 pyo3::import_exception!(rsca._errors, SpecError);
+pyo3::import_exception!(rsca._errors, OnnxError);
 pyo3::import_exception!(rsca._errors, DaemonUnavailable);
 pyo3::import_exception!(rsca._errors, ProtocolError);
 pyo3::import_exception!(rsca._errors, Timeout);
@@ -27,6 +28,21 @@ fn protocol_error(msg: String, code: Option<ErrorCode>) -> PyErr {
     })
 }
 
+/// An `OnnxError` whose `reason` is the case the daemon's message starts with
+/// (`onnx too large: …` → `"too_large"`).
+fn onnx_error(msg: String, daemon_message: &str) -> PyErr {
+    let reason = daemon_message
+        .strip_prefix("onnx ")
+        .and_then(|rest| rest.split_once(':'))
+        .map(|(case, _)| case.replace(' ', "_"));
+    Python::attach(|py| {
+        let err = OnnxError::new_err(msg);
+        // As for `code`: a failed setattr still raises the exception, without the attribute.
+        let _ = err.value(py).setattr("reason", reason);
+        err
+    })
+}
+
 /// Maps a client error to the matching Python exception.
 pub fn client_error(e: ClientError) -> PyErr {
     let text = e.to_string();
@@ -34,6 +50,10 @@ pub fn client_error(e: ClientError) -> PyErr {
         ClientError::DaemonUnavailable { .. } => DaemonUnavailable::new_err(text),
         ClientError::Timeout(_) => Timeout::new_err(text),
         ClientError::Spec(_) | ClientError::Instance(_) => SpecError::new_err(text),
+        ClientError::Rejected {
+            code: ErrorCode::OnnxInvalid,
+            ref message,
+        } => onnx_error(text, message),
         ClientError::Rejected { code, .. } => match code {
             ErrorCode::SpecInvalid | ErrorCode::SpecUndecodable | ErrorCode::SpecTooLarge => {
                 SpecError::new_err(text)

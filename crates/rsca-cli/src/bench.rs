@@ -7,7 +7,10 @@
 //! gate's input costs per step; `signals_nominal_m2` / `_m8` the same once online learning
 //! has moved the ensemble away from the nominal model that S is measured against (the row
 //! runs through that second ensemble, then S's window median); `surprise_extra_us` gives each
-//! one's median minus the disagreement alone's.
+//! one's median minus the disagreement alone's. `onnx_policy` is one evaluation of a
+//! CartPole-sized ONNX L-layer (4 → 64 → 64 → 2, ReLU, argmax) through tract, as a session
+//! with `l_layer = { onnx = … }` runs it every step; the file is rsca-onnx's hand-encoded
+//! fixture, written to a temp dir and loaded as the daemon loads one.
 
 use std::time::Instant;
 
@@ -200,6 +203,36 @@ fn signals_nominal_entry(n: usize, obs_dim: usize, space: ActionSpace, m: usize)
     Ok(e)
 }
 
+/// One step's ONNX L-layer evaluation: the bench's file written, loaded (checked, optimised)
+/// once, then π_L(s) timed.
+fn onnx_policy_entry(n: usize) -> Result<Entry> {
+    let dir = std::env::temp_dir().join(format!("rsca-bench-onnx-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join("cartpole_mlp.onnx");
+    std::fs::write(&path, rsca_onnx::fixture::cartpole_mlp())
+        .with_context(|| format!("writing {}", path.display()))?;
+    let space = ActionSpace::Discrete { n: 2 };
+    let loaded = rsca_onnx::load(
+        &path,
+        &path.to_string_lossy(),
+        4,
+        &space,
+        rsca_onnx::DEFAULT_MAX_BYTES,
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    let policy = loaded?;
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let obs: Vec<f32> = (0..4).map(|_| rng.random_range(-0.05..0.05)).collect();
+    let mut out = [0.0f32];
+    let mut sink = 0.0;
+    let e = measure(n * 10, 200, || {
+        policy.act(&space, &obs, &mut out);
+        sink += out[0];
+    })?;
+    std::hint::black_box(sink);
+    Ok(e)
+}
+
 /// CartPole random-policy transitions from the built-in simulator.
 fn cartpole_data(n: usize, seed: u64) -> Result<Replay> {
     let mut env = rsca_envs::make("CartPole-v1")?;
@@ -258,6 +291,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         ("uncertainty_m8", uncertainty_entry(n, 11, hop.clone(), 8)?),
         ("signals_m8", signals_entry(n, 11, hop.clone(), 8)?),
         ("signals_nominal_m8", signals_nominal_entry(n, 11, hop, 8)?),
+        ("onnx_policy", onnx_policy_entry(n)?),
     ];
     let median = |k: &str, v: &[(&str, Entry)]| {
         v.iter()

@@ -68,6 +68,9 @@ pub struct ServeArgs {
     /// Seconds after which a session that never had a RESET or STEP is reclaimed (0 = never).
     #[arg(long)]
     idle_timeout_s: Option<u64>,
+    /// Largest ONNX L-layer file a session may name, bytes (default 64 MiB).
+    #[arg(long)]
+    max_onnx_bytes: Option<u64>,
     /// Print the effective configuration (file, then flags) and exit.
     #[arg(long)]
     print_config: bool,
@@ -97,6 +100,7 @@ fn daemon_config(a: &ServeArgs) -> Result<DaemonConfig> {
     set(&mut c.counters_interval_ms, &a.counters_interval_ms);
     set(&mut c.cleanup_interval_ms, &a.cleanup_interval_ms);
     set(&mut c.idle_timeout_s, &a.idle_timeout_s);
+    set(&mut c.max_onnx_bytes, &a.max_onnx_bytes);
     // Fields that are optional in the file: a flag sets them, its absence keeps the file's.
     fn set_some<T: Clone>(field: &mut Option<T>, flag: &Option<T>) {
         if flag.is_some() {

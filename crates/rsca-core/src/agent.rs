@@ -1099,6 +1099,7 @@ impl RscaAgent {
             }
             (LPolicy::Mlp(p), _) => p.act(obs, &mut self.pol_scratch, &mut self.l_action),
             (LPolicy::Linear(p), _) => p.act(obs, &mut self.l_action),
+            (LPolicy::External(p), _) => p.act(&self.action, obs, &mut self.l_action),
             (LPolicy::Client, _) => {} // unreachable: checked by the caller
         }
         let policy_us = t_pol.elapsed().as_secs_f32() * 1e6;

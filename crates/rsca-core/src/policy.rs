@@ -9,10 +9,16 @@
 //! - [`LinearPolicy`] — weights given in config (the paper's "manually constructed policies", §5.1).
 //! - `client` — the simulator side supplies its own policy's action every step
 //!   (see [`crate::agent`]).
+//! - [`ExternalPolicy`] — a policy evaluated outside rsca-core (an ONNX file the daemon loads
+//!   with tract, crate `rsca-onnx`). The core stays pure: it knows the policy only as a trait
+//!   object and, for checkpoints, as the [`ExternalSource`] it was loaded from.
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use std::fmt;
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -46,6 +52,18 @@ pub enum PolicyError {
     /// Hyper-parameters out of range.
     #[error("distillation parameter {0} out of range")]
     Param(&'static str),
+    /// An external L-layer's file is not the one its checkpoint was made with.
+    #[error(
+        "external L-layer {path:?} changed since the checkpoint (size, hash {was:?} then, {now:?} now)"
+    )]
+    ExternalChanged {
+        /// the file
+        path: String,
+        /// (size, hash) stored in the checkpoint
+        was: (u64, u64),
+        /// (size, hash) of the file now
+        now: (u64, u64),
+    },
 }
 
 /// Distillation hyper-parameters.
@@ -383,6 +401,107 @@ impl LinearPolicy {
     }
 }
 
+/// A policy evaluated outside rsca-core: the daemon implements it for an ONNX file
+/// (crate `rsca-onnx`), so the core needs neither I/O nor an inference engine.
+///
+/// `act` runs on the session's hot path. It must write a valid action into `out`
+/// (`ActionSpace::dim()` floats: a Discrete index, or a Box action within the bounds) for any
+/// finite `obs` of the length the policy was checked against, and it must not panic: an
+/// implementation that fails internally writes a fallback action and counts the failure.
+pub trait ExternalPolicy: Send + Sync + fmt::Debug {
+    /// π_L(s) into `out`.
+    fn act(&self, obs: &[f32], out: &mut [f32]);
+}
+
+/// Where an external L-layer came from: what a checkpoint stores instead of the model, so a
+/// resumed session reloads the same file and can tell when it changed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ExternalSource {
+    /// The file format (`"onnx"`).
+    pub format: String,
+    /// The path the session was opened with (as the client sent it).
+    pub path: String,
+    /// The file's size in bytes when it was loaded.
+    pub size: u64,
+    /// A 64-bit content hash of the file (FNV-1a), with `size` the change check on resume.
+    pub hash: u64,
+}
+
+/// An external L-layer: its source, and the loaded evaluator once the host has bound one.
+///
+/// A decoded checkpoint holds only the source (the evaluator is not serialisable); the host
+/// loads the file again and binds it with [`ExternalL::bind`] before the agent acts.
+#[derive(Clone)]
+pub struct ExternalL {
+    source: ExternalSource,
+    eval: Option<Arc<dyn ExternalPolicy>>,
+}
+
+impl ExternalL {
+    /// A loaded policy and the source it was loaded from.
+    pub fn new(source: ExternalSource, eval: Arc<dyn ExternalPolicy>) -> Self {
+        ExternalL {
+            source,
+            eval: Some(eval),
+        }
+    }
+
+    /// The source (what a checkpoint stores).
+    pub fn source(&self) -> &ExternalSource {
+        &self.source
+    }
+
+    /// Whether an evaluator is bound (false right after a checkpoint was decoded).
+    pub fn is_bound(&self) -> bool {
+        self.eval.is_some()
+    }
+
+    /// Binds a freshly loaded evaluator of the same source; refuses one loaded from a file
+    /// whose path, size or hash differ (the file changed since the checkpoint).
+    pub fn bind(&mut self, loaded: &ExternalL) -> Result<(), PolicyError> {
+        if loaded.source != self.source {
+            return Err(PolicyError::ExternalChanged {
+                path: self.source.path.clone(),
+                was: (self.source.size, self.source.hash),
+                now: (loaded.source.size, loaded.source.hash),
+            });
+        }
+        self.eval.clone_from(&loaded.eval);
+        Ok(())
+    }
+
+    /// π_L(s). Unbound (a checkpoint decoded but not yet bound, a host bug): the Box action
+    /// clipped from zero, or Discrete action 0, so the step still answers.
+    pub fn act(&self, action: &ActionSpace, obs: &[f32], out: &mut [f32]) {
+        match &self.eval {
+            Some(e) => e.act(obs, out),
+            None => {
+                out.iter_mut().for_each(|x| *x = 0.0);
+                if !action.is_discrete() {
+                    action.clip(out);
+                }
+            }
+        }
+    }
+}
+
+impl fmt::Debug for ExternalL {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ExternalL")
+            .field("source", &self.source)
+            .field("bound", &self.eval.is_some())
+            .finish()
+    }
+}
+
+/// Two external L-layers are equal when they come from the same file content (the evaluator
+/// is a function of it).
+impl PartialEq for ExternalL {
+    fn eq(&self, other: &Self) -> bool {
+        self.source == other.source
+    }
+}
+
 /// The L-layer an agent uses. Internally tagged (`kind`) in human-readable formats,
 /// externally tagged in binary ones (as [`ActionSpace`](crate::ActionSpace)).
 #[derive(Debug, Clone, PartialEq)]
@@ -393,6 +512,8 @@ pub enum LPolicy {
     Linear(LinearPolicy),
     /// The caller supplies the action with every step.
     Client,
+    /// A policy evaluated outside the core (an ONNX file); serialised as its source only.
+    External(ExternalL),
 }
 
 #[derive(Serialize, Deserialize)]
@@ -401,13 +522,16 @@ enum TaggedPolicy {
     Mlp(MlpPolicy),
     Linear(LinearPolicy),
     Client,
+    External(ExternalSource),
 }
 
+// Variants are appended only: an older checkpoint's index means the same variant here.
 #[derive(Serialize, Deserialize)]
 enum BinaryPolicy {
     Mlp(MlpPolicy),
     Linear(LinearPolicy),
     Client,
+    External(ExternalSource),
 }
 
 impl Serialize for LPolicy {
@@ -417,26 +541,31 @@ impl Serialize for LPolicy {
             (LPolicy::Mlp(p), true) => TaggedPolicy::Mlp(p).serialize(s),
             (LPolicy::Linear(p), true) => TaggedPolicy::Linear(p).serialize(s),
             (LPolicy::Client, true) => TaggedPolicy::Client.serialize(s),
+            (LPolicy::External(p), true) => TaggedPolicy::External(p.source).serialize(s),
             (LPolicy::Mlp(p), false) => BinaryPolicy::Mlp(p).serialize(s),
             (LPolicy::Linear(p), false) => BinaryPolicy::Linear(p).serialize(s),
             (LPolicy::Client, false) => BinaryPolicy::Client.serialize(s),
+            (LPolicy::External(p), false) => BinaryPolicy::External(p.source).serialize(s),
         }
     }
 }
 
 impl<'de> Deserialize<'de> for LPolicy {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let unbound = |source| LPolicy::External(ExternalL { source, eval: None });
         Ok(if d.is_human_readable() {
             match TaggedPolicy::deserialize(d)? {
                 TaggedPolicy::Mlp(p) => LPolicy::Mlp(p),
                 TaggedPolicy::Linear(p) => LPolicy::Linear(p),
                 TaggedPolicy::Client => LPolicy::Client,
+                TaggedPolicy::External(s) => unbound(s),
             }
         } else {
             match BinaryPolicy::deserialize(d)? {
                 BinaryPolicy::Mlp(p) => LPolicy::Mlp(p),
                 BinaryPolicy::Linear(p) => LPolicy::Linear(p),
                 BinaryPolicy::Client => LPolicy::Client,
+                BinaryPolicy::External(s) => unbound(s),
             }
         })
     }

@@ -609,6 +609,7 @@ impl Calibrator {
             match &self.policy {
                 LPolicy::Mlp(p) => p.act(t.obs, &mut pol, &mut centre),
                 LPolicy::Linear(p) => p.act(t.obs, &mut centre),
+                LPolicy::External(p) => p.act(&space, t.obs, &mut centre),
                 LPolicy::Client => centre.copy_from_slice(t.action),
             }
             let m = self.candidates.fill(&space, &centre, &mut rng, &mut cands);

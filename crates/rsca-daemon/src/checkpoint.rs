@@ -43,7 +43,11 @@ pub const MAGIC: [u8; 8] = *b"RSCACKPT";
 /// needs a new number: an old file must be refused by its header, not misread. History: 1 first
 /// release; 2 the ensemble's nominal reference (calibration) and the agent's `last_signal`,
 /// `last_surprise`, `transition_ready` and `prev_signal_obs`, and the gate's `signal`,
-/// `calibration` and `quantile` in the spec.
+/// `calibration` and `quantile` in the spec. A variant appended to an enum keeps every older
+/// file's bytes meaning what they meant, so it needs no new number: the ONNX L-layer (the
+/// spec's `l_layer` variant 2 and rsca-core's `LPolicy::External`, stored as its path, size
+/// and content hash) was added to version 2 so. An older build reading such a file refuses it
+/// as `Invalid` (unknown variant), not misreads it.
 pub const FORMAT_VERSION: u32 = 2;
 /// Header bytes before the payload.
 pub const HEADER_LEN: usize = 32;

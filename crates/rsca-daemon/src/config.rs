@@ -61,6 +61,9 @@ pub struct DaemonConfig {
     /// A session that has not had a RESET or STEP this many seconds after it was accepted is
     /// reclaimed (its client told, a closing counters record published); 0 = never; 300.
     pub idle_timeout_s: u64,
+    /// Largest ONNX L-layer file a session may name, bytes; larger ones are REJECTED
+    /// (ONNX_INVALID, `onnx too large`) before they are read; 64 MiB (docs/security.md).
+    pub max_onnx_bytes: u64,
 }
 
 impl Default for DaemonConfig {
@@ -80,6 +83,7 @@ impl Default for DaemonConfig {
             checkpoint_every: 1000,
             memory_budget_mb: None,
             idle_timeout_s: 300,
+            max_onnx_bytes: rsca_onnx::DEFAULT_MAX_BYTES,
         }
     }
 }
@@ -116,6 +120,9 @@ impl DaemonConfig {
         }
         if self.memory_budget_mb == Some(0) {
             return Err("memory_budget_mb must be >= 1 when set".into());
+        }
+        if self.max_onnx_bytes == 0 {
+            return Err("max_onnx_bytes must be >= 1".into());
         }
         Ok(())
     }

@@ -292,6 +292,18 @@ pub fn settings_from_spec(
             LinearPolicy::new(weights.clone(), bias.clone(), obs_dim, spec.action.clone())
                 .map_err(|e| SessionError::Spec(e.to_string()))?,
         ),
+        // Read, checked and optimised here, once, on the main thread at session open (a few
+        // ms for a small MLP); a relative path is the daemon's working directory's.
+        LLayerSpec::Onnx { path } => LPolicy::External(
+            rsca_onnx::load(
+                std::path::Path::new(path),
+                path,
+                obs_dim,
+                &spec.action,
+                config.max_onnx_bytes,
+            )
+            .map_err(|e| SessionError::Onnx(e.to_string()))?,
+        ),
     };
     let agent = AgentConfig {
         seed: spec.seed,
@@ -325,6 +337,7 @@ pub fn settings_from_spec(
 fn code_of(e: &SessionError) -> ErrorCode {
     match e {
         SessionError::Spec(_) | SessionError::GroupMismatch(_) => ErrorCode::SpecInvalid,
+        SessionError::Onnx(_) => ErrorCode::OnnxInvalid,
         SessionError::StepBeforeReset => ErrorCode::StepBeforeReset,
         SessionError::ObsLength { .. } => ErrorCode::ObsLengthMismatch,
         SessionError::NonFinite(_) => ErrorCode::NonFinite,

@@ -48,6 +48,11 @@ pub enum SessionError {
     /// The session was closed.
     #[error("session closed")]
     Closed,
+    /// The spec's ONNX L-layer file cannot be used; the text starts with `onnx <case>:`
+    /// (rsca-onnx's `OnnxError`, or `onnx changed:` on a resume whose file is not the
+    /// checkpoint's).
+    #[error("{0}")]
+    Onnx(String),
     /// A model group's members must share their spaces.
     #[error("model group {0:?} has other observation/action spaces")]
     GroupMismatch(String),

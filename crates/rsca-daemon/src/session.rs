@@ -150,6 +150,20 @@ impl Session {
                 "the checkpoint was made for other observation/action spaces".into(),
             ));
         }
+        let mut state = state;
+        // An ONNX L-layer is stored as its source only: bind the file loaded for this open,
+        // if it is the one the checkpoint was made with.
+        match (&mut state.policy, &settings.l_layer) {
+            (LPolicy::External(stored), LPolicy::External(loaded)) => stored
+                .bind(loaded)
+                .map_err(|e| SessionError::Onnx(format!("onnx changed: {e}")))?,
+            (LPolicy::External(_), _) | (_, LPolicy::External(_)) => {
+                return Err(SessionError::Spec(
+                    "the checkpoint's L-layer is not the spec's".into(),
+                ));
+            }
+            _ => {}
+        }
         let mut s = Session::new(settings, groups)?;
         s.agent = RscaAgent::restore(state)
             .map_err(|e| SessionError::Spec(format!("checkpoint: {e}")))?;

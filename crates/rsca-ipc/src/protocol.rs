@@ -22,8 +22,9 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// trigger in [`ActHeader`], [`TelemetryRecord`] (v2) and per-trigger Slow-Mode counts in
 /// [`SessionCounters`] (v2); 4 `Resume` as an enum, ACCEPTED's `RESUMED` flag, error code 17
 /// (memory budget), SHUTDOWN for a reclaimed session; 5 error code 18 (sessions per client)
-/// and the checkpoint-write health in [`SessionCounters`] (v3).
-pub const PROTOCOL_VERSION: u32 = 5;
+/// and the checkpoint-write health in [`SessionCounters`] (v3); 6 the ONNX L-layer
+/// (`LLayerSpec::Onnx`, variant 2) and error code 19 (`OnnxInvalid`).
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
@@ -224,11 +225,15 @@ pub enum ErrorCode {
     MemoryBudget = 17,
     /// 18: the hello's client already holds `max_sessions_per_client` sessions (protocol 5).
     ClientSessionLimit = 18,
+    /// 19: the spec's ONNX L-layer file cannot be used (protocol 6); the message starts with
+    /// `onnx <case>:` — `missing`, `unreadable`, `too large`, `malformed`, `input shape`,
+    /// `output shape` — then the path.
+    OnnxInvalid = 19,
 }
 
 impl ErrorCode {
     /// Every code, in numeric order.
-    pub const ALL: [ErrorCode; 18] = [
+    pub const ALL: [ErrorCode; 19] = [
         ErrorCode::WrongProtocolVersion,
         ErrorCode::BadMagic,
         ErrorCode::SpecUndecodable,
@@ -247,6 +252,7 @@ impl ErrorCode {
         ErrorCode::TooManySessions,
         ErrorCode::MemoryBudget,
         ErrorCode::ClientSessionLimit,
+        ErrorCode::OnnxInvalid,
     ];
 
     /// The stable number.
@@ -280,6 +286,7 @@ impl ErrorCode {
             ErrorCode::TooManySessions => "too many sessions",
             ErrorCode::MemoryBudget => "memory budget exceeded",
             ErrorCode::ClientSessionLimit => "too many sessions for this client",
+            ErrorCode::OnnxInvalid => "ONNX L-layer file refused",
         }
     }
 }

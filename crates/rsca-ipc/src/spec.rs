@@ -49,8 +49,11 @@ impl Resume {
 }
 
 /// The L-layer a session uses.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+///
+/// On the wire (postcard) an externally tagged enum: variant index `0` client, `1` linear,
+/// `2` onnx (the path as a string). In JSON and TOML: `"client"`,
+/// `{ linear = { weights = […], bias = […] } }`, `{ onnx = "policy.onnx" }`.
+#[derive(Debug, Clone, PartialEq)]
 pub enum LLayerSpec {
     /// The client sends its own policy's action with every RESET and non-final STEP.
     Client,
@@ -61,6 +64,73 @@ pub enum LLayerSpec {
         /// `[rows]`.
         bias: Vec<f32>,
     },
+    /// An ONNX policy file the daemon loads and evaluates itself (protocol 6). The path is
+    /// opened by the daemon: absolute, or relative to the daemon's working directory (the
+    /// Python client sends absolute paths). Never the file's bytes: a hello stays small.
+    Onnx {
+        /// The file's path.
+        path: String,
+    },
+}
+
+/// Longest ONNX path a spec may carry, in bytes (Linux's `PATH_MAX`).
+pub const MAX_ONNX_PATH_BYTES: usize = 4096;
+
+// The wire form: derived, so each variant's index is its position (append only).
+#[derive(Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum BinaryLLayer {
+    Client,
+    Linear { weights: Vec<f32>, bias: Vec<f32> },
+    Onnx { path: String },
+}
+
+// The human form: `{ onnx = "policy.onnx" }` reads better in a TOML file than a table.
+#[derive(Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum HumanLLayer {
+    Client,
+    Linear { weights: Vec<f32>, bias: Vec<f32> },
+    Onnx(String),
+}
+
+impl Serialize for LLayerSpec {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let l = self.clone();
+        if s.is_human_readable() {
+            match l {
+                LLayerSpec::Client => HumanLLayer::Client,
+                LLayerSpec::Linear { weights, bias } => HumanLLayer::Linear { weights, bias },
+                LLayerSpec::Onnx { path } => HumanLLayer::Onnx(path),
+            }
+            .serialize(s)
+        } else {
+            match l {
+                LLayerSpec::Client => BinaryLLayer::Client,
+                LLayerSpec::Linear { weights, bias } => BinaryLLayer::Linear { weights, bias },
+                LLayerSpec::Onnx { path } => BinaryLLayer::Onnx { path },
+            }
+            .serialize(s)
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for LLayerSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Ok(if d.is_human_readable() {
+            match HumanLLayer::deserialize(d)? {
+                HumanLLayer::Client => LLayerSpec::Client,
+                HumanLLayer::Linear { weights, bias } => LLayerSpec::Linear { weights, bias },
+                HumanLLayer::Onnx(path) => LLayerSpec::Onnx { path },
+            }
+        } else {
+            match BinaryLLayer::deserialize(d)? {
+                BinaryLLayer::Client => LLayerSpec::Client,
+                BinaryLLayer::Linear { weights, bias } => LLayerSpec::Linear { weights, bias },
+                BinaryLLayer::Onnx { path } => LLayerSpec::Onnx { path },
+            }
+        })
+    }
 }
 
 /// One session's configuration, sent in the hello.
@@ -191,6 +261,19 @@ impl SessionSpec {
                 return Err(SpecError::OutOfRange {
                     field: "l_layer",
                     why: "linear weights and bias must be finite",
+                });
+            }
+        }
+        if let LLayerSpec::Onnx { path } = &self.l_layer {
+            limit(
+                "l_layer onnx path (bytes)",
+                path.len() as u64,
+                MAX_ONNX_PATH_BYTES as u64,
+            )?;
+            if path.is_empty() || path.contains('\0') {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer",
+                    why: "an onnx path must be non-empty and contain no NUL byte",
                 });
             }
         }
@@ -609,6 +692,8 @@ mod golden {
     /// Where `warmup_steps` and `calibration_steps` (each 1000: the varint `e8 07`) sit in it.
     const WARMUP_AT: usize = 102;
     const CALIBRATION_STEPS_AT: usize = 104;
+    /// Where the L-layer's variant index sits in it (`00`: client).
+    const L_LAYER_AT: usize = 97;
 
     /// The documented example: `SessionSpec::default()` with the paper's gate input spelled
     /// out (disagreement, no calibration, q = 0.99, sampled selection) and a calibration
@@ -683,6 +768,32 @@ mod golden {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn an_onnx_l_layer_travels_as_variant_2_then_its_path() {
+        let mut s = documented();
+        s.l_layer = LLayerSpec::Onnx {
+            path: "p.onnx".into(),
+        };
+        let b = s.encode().unwrap();
+        // The client L-layer's single byte `00` becomes `02`, the length 6, then the path.
+        let mut want = documented_bytes();
+        let at = L_LAYER_AT;
+        assert_eq!(want[at], 0);
+        want.splice(at..at + 1, [2u8, 6, b'p', b'.', b'o', b'n', b'n', b'x']);
+        assert_eq!(b, want);
+        assert_eq!(SessionSpec::decode(&b).unwrap(), s);
+        assert!(s.validate(&Limits::default()).is_ok());
+        // JSON and TOML: `{ onnx = "p.onnx" }`.
+        let json = serde_json::to_value(&s).unwrap();
+        assert_eq!(json["l_layer"], serde_json::json!({"onnx": "p.onnx"}));
+        let back: SessionSpec = serde_json::from_value(json).unwrap();
+        assert_eq!(back, s);
+        for bad in [String::new(), "a\0b".into(), "x".repeat(MAX_ONNX_PATH_BYTES + 1)] {
+            s.l_layer = LLayerSpec::Onnx { path: bad };
+            assert!(s.validate(&Limits::default()).is_err());
+        }
     }
 
     #[test]

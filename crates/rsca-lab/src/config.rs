@@ -61,6 +61,20 @@ pub enum Schedule {
     RandomPerEpisode,
 }
 
+/// The L-layer of a sweep's agents.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LabLLayer {
+    /// SPEC §5: an MLP distilled from CEM at nominal difficulty, with DAgger (`pretrain`).
+    #[default]
+    Distill,
+    /// `l_layer = { onnx = "policy.onnx" }`: the file's policy instead, loaded as the daemon
+    /// loads one (rsca-onnx, shapes checked against the environment's spaces, the default
+    /// 64 MiB limit); pre-training then fits the ensemble and calibrates with it and distils
+    /// nothing. A relative path is the working directory's.
+    Onnx(String),
+}
+
 /// A forward–backward sweep (§4.2) on a built-in environment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -99,6 +113,8 @@ pub struct SweepConfig {
     pub compare_full_ensemble: bool,
     /// Planning task (default: the environment's); copied into `agent.task`.
     pub task: Option<Task>,
+    /// The L-layer: distilled (default) or an ONNX file.
+    pub l_layer: LabLLayer,
     /// Pre-training.
     pub pretrain: PretrainConfig,
     /// The agent (gate, planner, ensemble, replay, noise); `agent.task` is set from `task`.
@@ -123,6 +139,7 @@ impl Default for SweepConfig {
             failure_threshold: None,
             compare_full_ensemble: true,
             task: None,
+            l_layer: LabLLayer::Distill,
             pretrain: PretrainConfig::default(),
             agent: AgentConfig::default(),
         }

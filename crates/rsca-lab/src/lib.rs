@@ -50,6 +50,9 @@ pub enum LabError {
     /// Replay buffer.
     #[error("replay: {0}")]
     Replay(#[from] rsca_core::replay::ReplayError),
+    /// The sweep's ONNX L-layer file cannot be used.
+    #[error(transparent)]
+    Onnx(#[from] rsca_onnx::OnnxError),
     /// A plot could not be drawn.
     #[error("plot: {0}")]
     Plot(#[from] plot::PlotError),

@@ -18,7 +18,7 @@ use rsca_envs::Env;
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
-use crate::config::SweepConfig;
+use crate::config::{LabLLayer, SweepConfig};
 
 /// The pre-trained models of one seed and what their training measured.
 #[derive(Debug, Clone)]
@@ -29,8 +29,8 @@ pub struct Pretrained {
     /// [project] the nominal model S is measured against (random-policy data and L-layer
     /// episodes of its own; see step 5 of [`pretrain`]); frozen in every agent
     pub nominal: Arc<Ensemble>,
-    /// the distilled L-layer
-    pub policy: MlpPolicy,
+    /// the L-layer: distilled, or the sweep's ONNX file
+    pub policy: LPolicy,
     /// what pre-training measured
     pub report: PretrainReport,
 }
@@ -46,9 +46,10 @@ pub struct PretrainReport {
     pub nominal_l_transitions: usize,
     /// [project] the nominal model's fit
     pub nominal_fit: FitReport,
-    /// (state, CEM action) pairs the L-layer imitated
+    /// (state, CEM action) pairs the L-layer imitated (0 with an ONNX L-layer)
     pub distill_pairs: usize,
-    /// mean return of CEM while collecting the first distillation round
+    /// mean return of CEM while collecting the first distillation round (0 with an ONNX
+    /// L-layer: no round runs)
     pub cem_nominal_return: f64,
     /// mean return of the distilled L-layer alone at nominal difficulty
     pub l_layer_nominal_return: f64,
@@ -119,6 +120,144 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     )?;
     let fit = ensemble.fit(&data)?;
 
+    // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger);
+    // or the sweep's ONNX file, which needs none.
+    let (policy, cem_return, distill_pairs) = match &config.l_layer {
+        LabLLayer::Distill => distilled(config, seed, &mut env, &ensemble, &mut rng, cap)?,
+        LabLLayer::Onnx(path) => {
+            let p = rsca_onnx::load(
+                std::path::Path::new(path),
+                path,
+                o,
+                &space,
+                rsca_onnx::DEFAULT_MAX_BYTES,
+            )?;
+            (LPolicy::External(p), 0.0, 0)
+        }
+    };
+    let mut pol_scratch = PolicyScratch::new();
+
+    // 4. The L-layer alone at nominal difficulty.
+    let mut total = 0.0;
+    let episodes = config.pretrain.eval_episodes.max(1);
+    for e in 0..episodes {
+        env.reset(
+            Some(seed.wrapping_mul(31).wrapping_add(100 + e as u64)),
+            &mut obs,
+        );
+        let mut t = 0;
+        loop {
+            act(&policy, &space, &obs, &mut pol_scratch, &mut a);
+            let out = env.step(&a, &mut obs)?;
+            total += out.reward;
+            t += 1;
+            if out.terminated || out.truncated || t >= cap {
+                break;
+            }
+        }
+    }
+    // 5. [project] The nominal model and the calibration. The surprise signal asks "is this
+    // the world the L-layer was calibrated for?", so its model must know that world where the
+    // L-layer goes: the random-policy fit does not (MountainCar's random play never climbs the
+    // right hill the L-layer swings up every episode, and there the fit is off by 3-6 target
+    // stds, which set the reference's tail and hid a doubled gravity below it). The nominal
+    // model is a second fit, with the same configuration, on the random-policy transitions
+    // plus L-layer episodes of its own. The paper's ensemble (planner, D, online learning)
+    // stays the random-policy fit. Then the calibration: the L-layer plays nominal episodes no
+    // fit saw, from the states the gate will see, and the reference is measured on them with
+    // the gate's candidates around the L-layer's action: D's from the paper's ensemble, S's
+    // (and e_d) from the nominal model. (Tried and left out: a burn-in of online updates on
+    // L-layer data. It made CartPole's one-step error 10x larger and MountainCar's
+    // disagreement 500x larger, and it changed the paper's pre-training.)
+    let mut play = |r: &mut Replay, n: usize, first_episode: u64| -> Result<(), LabError> {
+        let mut e = first_episode;
+        let target = r.len() + n;
+        while r.len() < target {
+            env.reset(Some(seed.wrapping_mul(37).wrapping_add(e)), &mut obs);
+            e += 1;
+            let mut t = 0;
+            loop {
+                act(&policy, &space, &obs, &mut pol_scratch, &mut a);
+                let out = env.step(&a, &mut next)?;
+                r.push(
+                    &obs,
+                    &a,
+                    &next,
+                    out.reward as f32,
+                    out.terminated,
+                    env.difficulty(),
+                )?;
+                t += 1;
+                if out.terminated || out.truncated || t >= cap || r.len() >= target {
+                    break;
+                }
+                obs.copy_from_slice(&next);
+            }
+        }
+        Ok(())
+    };
+    let n_cal = config.pretrain.calibration_steps.max(1);
+    let mut mixed = Replay::new(n + n_cal, o, ad)?;
+    mixed.extend_from(&data)?;
+    play(&mut mixed, n_cal, 90_000)?;
+    let mut nominal_cfg = ensemble.config().clone();
+    nominal_cfg.seed = nominal_cfg.seed.wrapping_add(0x6e6f_6d69);
+    let mut nominal = Ensemble::new(
+        o,
+        space.clone(),
+        config.agent.task.needs_learned_reward(),
+        nominal_cfg,
+    )?;
+    let nominal_fit = nominal.fit(&mixed)?;
+    let mut cal = Replay::new(n_cal, o, ad)?;
+    play(&mut cal, n_cal, 50_000)?;
+    let calibrator = Calibrator::new(
+        policy.clone(),
+        config.agent.candidates(),
+        seed,
+    );
+    let rows: Vec<usize> = (0..cal.len()).collect();
+    let of_paper = calibrator.reference_on(&ensemble, &cal, &rows)?;
+    let of_nominal = calibrator.reference_on(&nominal, &cal, &rows)?;
+    let reference = Reference {
+        disagreement: of_paper.disagreement,
+        ..of_nominal
+    };
+    ensemble.set_reference(reference.clone())?;
+    nominal.set_reference(reference.clone())?;
+
+    let report = PretrainReport {
+        transitions: n,
+        fit,
+        nominal_l_transitions: n_cal,
+        nominal_fit,
+        distill_pairs,
+        cem_nominal_return: cem_return,
+        l_layer_nominal_return: total / episodes as f64,
+        reference,
+    };
+    Ok(Pretrained {
+        ensemble,
+        nominal: Arc::new(nominal),
+        policy,
+        report,
+    })
+}
+
+/// Step 3 of [`pretrain`] for the distilled L-layer: CEM acts (round 0), then the L-layer acts
+/// and CEM labels (DAgger). Returns the policy, CEM's mean return in round 0 and the number of
+/// (state, action) pairs imitated.
+fn distilled(
+    config: &SweepConfig,
+    seed: u64,
+    env: &mut Box<dyn Env>,
+    ensemble: &Ensemble,
+    rng: &mut ChaCha8Rng,
+    cap: usize,
+) -> Result<(LPolicy, f64, usize), LabError> {
+    let (o, space) = (env.obs_dim(), env.action_space());
+    let ad = space.dim();
+    let (mut obs, mut next) = (vec![0.0f32; o], vec![0.0f32; o]);
     // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger).
     let mut planner = Planner::new(
         config.agent.planner.clone(),
@@ -145,14 +284,14 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
         while steps < config.pretrain.distill_steps {
             match &current {
                 Some(p) => p.act(&obs, &mut pol_scratch, &mut l_guess),
-                None => random_action(&space, &mut rng, &mut l_guess),
+                None => random_action(&space, rng, &mut l_guess),
             }
             planner.plan(
-                &ensemble,
+                ensemble,
                 &mut scratch,
                 &obs,
                 &l_guess,
-                &mut rng,
+                rng,
                 &mut cem_a,
             );
             xs.extend_from_slice(&obs);
@@ -188,112 +327,18 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
         current = Some(p);
     }
     let policy = current.ok_or_else(|| LabError::Invalid("no distillation round ran".into()))?;
+    Ok((LPolicy::Mlp(policy), cem_return, ys.len() / ad))
+}
 
-    // 4. The L-layer alone at nominal difficulty.
-    let mut total = 0.0;
-    let episodes = config.pretrain.eval_episodes.max(1);
-    for e in 0..episodes {
-        env.reset(
-            Some(seed.wrapping_mul(31).wrapping_add(100 + e as u64)),
-            &mut obs,
-        );
-        let mut t = 0;
-        loop {
-            policy.act(&obs, &mut pol_scratch, &mut a);
-            let out = env.step(&a, &mut obs)?;
-            total += out.reward;
-            t += 1;
-            if out.terminated || out.truncated || t >= cap {
-                break;
-            }
-        }
+/// π_L(s) of a lab L-layer (distilled or ONNX).
+fn act(p: &LPolicy, space: &ActionSpace, obs: &[f32], s: &mut PolicyScratch, out: &mut [f32]) {
+    match p {
+        LPolicy::Mlp(m) => m.act(obs, s, out),
+        LPolicy::Linear(l) => l.act(obs, out),
+        LPolicy::External(e) => e.act(space, obs, out),
+        // Not a lab L-layer: the lab never builds one.
+        LPolicy::Client => out.iter_mut().for_each(|x| *x = 0.0),
     }
-    // 5. [project] The nominal model and the calibration. The surprise signal asks "is this
-    // the world the L-layer was calibrated for?", so its model must know that world where the
-    // L-layer goes: the random-policy fit does not (MountainCar's random play never climbs the
-    // right hill the L-layer swings up every episode, and there the fit is off by 3-6 target
-    // stds, which set the reference's tail and hid a doubled gravity below it). The nominal
-    // model is a second fit, with the same configuration, on the random-policy transitions
-    // plus L-layer episodes of its own. The paper's ensemble (planner, D, online learning)
-    // stays the random-policy fit. Then the calibration: the L-layer plays nominal episodes no
-    // fit saw, from the states the gate will see, and the reference is measured on them with
-    // the gate's candidates around the L-layer's action: D's from the paper's ensemble, S's
-    // (and e_d) from the nominal model. (Tried and left out: a burn-in of online updates on
-    // L-layer data. It made CartPole's one-step error 10x larger and MountainCar's
-    // disagreement 500x larger, and it changed the paper's pre-training.)
-    let mut play = |r: &mut Replay, n: usize, first_episode: u64| -> Result<(), LabError> {
-        let mut e = first_episode;
-        let target = r.len() + n;
-        while r.len() < target {
-            env.reset(Some(seed.wrapping_mul(37).wrapping_add(e)), &mut obs);
-            e += 1;
-            let mut t = 0;
-            loop {
-                policy.act(&obs, &mut pol_scratch, &mut a);
-                let out = env.step(&a, &mut next)?;
-                r.push(
-                    &obs,
-                    &a,
-                    &next,
-                    out.reward as f32,
-                    out.terminated,
-                    env.difficulty(),
-                )?;
-                t += 1;
-                if out.terminated || out.truncated || t >= cap || r.len() >= target {
-                    break;
-                }
-                obs.copy_from_slice(&next);
-            }
-        }
-        Ok(())
-    };
-    let n_cal = config.pretrain.calibration_steps.max(1);
-    let mut mixed = Replay::new(n + n_cal, o, ad)?;
-    mixed.extend_from(&data)?;
-    play(&mut mixed, n_cal, 90_000)?;
-    let mut nominal_cfg = ensemble.config().clone();
-    nominal_cfg.seed = nominal_cfg.seed.wrapping_add(0x6e6f_6d69);
-    let mut nominal = Ensemble::new(
-        o,
-        space.clone(),
-        config.agent.task.needs_learned_reward(),
-        nominal_cfg,
-    )?;
-    let nominal_fit = nominal.fit(&mixed)?;
-    let mut cal = Replay::new(n_cal, o, ad)?;
-    play(&mut cal, n_cal, 50_000)?;
-    let calibrator = Calibrator::new(
-        LPolicy::Mlp(policy.clone()),
-        config.agent.candidates(),
-        seed,
-    );
-    let rows: Vec<usize> = (0..cal.len()).collect();
-    let of_paper = calibrator.reference_on(&ensemble, &cal, &rows)?;
-    let of_nominal = calibrator.reference_on(&nominal, &cal, &rows)?;
-    let reference = Reference {
-        disagreement: of_paper.disagreement,
-        ..of_nominal
-    };
-    ensemble.set_reference(reference.clone())?;
-    nominal.set_reference(reference.clone())?;
-
-    let report = PretrainReport {
-        transitions: n,
-        fit,
-        nominal_l_transitions: n_cal,
-        nominal_fit,
-        distill_pairs: ys.len() / ad,
-        cem_nominal_return: cem_return,
-        l_layer_nominal_return: total / episodes as f64,
-        reference,
-    };
-    Ok(Pretrained {
-        ensemble,
-        nominal: Arc::new(nominal),
-        policy,
-        report,
-    })
 }
 
 /// An agent of `config` around pre-trained models: the paper's ensemble (which learns
@@ -311,8 +356,8 @@ pub fn agent(config: AgentConfig, env: &dyn Env, pre: &Pretrained) -> Result<Rsc
 }
 
 /// The L-layer as an agent component.
-pub fn as_l_policy(p: &MlpPolicy) -> LPolicy {
-    LPolicy::Mlp(p.clone())
+pub fn as_l_policy(p: &LPolicy) -> LPolicy {
+    p.clone()
 }
 
 /// Boxed env helper used by the protocol runners.

@@ -25,7 +25,14 @@ from __future__ import annotations
 
 from ._client import Client, default_gate, default_instance, paper_gate
 from ._daemon import Daemon, services, serving
-from ._errors import DaemonUnavailable, ProtocolError, RscaError, SpecError, Timeout
+from ._errors import (
+    DaemonUnavailable,
+    OnnxError,
+    ProtocolError,
+    RscaError,
+    SpecError,
+    Timeout,
+)
 from ._rsca import PROTOCOL_VERSION, Reply
 
 __version__ = "0.1.0"
@@ -35,6 +42,7 @@ __all__ = [
     "Client",
     "Daemon",
     "DaemonUnavailable",
+    "OnnxError",
     "ProtocolError",
     "Reply",
     "RscaError",

@@ -174,7 +174,13 @@ class Client(_rsca._Client):
         planner: CEM fields (``samples``, ``elites``, ``iterations``, ``horizon``, …).
         l_layer: ``"client"`` (you pass ``action=`` with every reset/step: your policy's
             action for that observation), a callable ``policy(obs) -> action`` (called for
-            you), or a linear policy ``(weights, bias)`` that the daemon evaluates.
+            you), a linear policy ``(weights, bias)`` that the daemon evaluates, or an ONNX
+            policy file (a ``pathlib.Path`` or a str ending in ``.onnx``) that the daemon
+            loads once and evaluates itself: one f32 input ``[1, obs_dim]`` (a symbolic batch
+            is fixed to 1), first output ``[1, n]`` logits for Discrete ``n`` (argmax) or
+            ``[1, d]`` for a Box of dimension ``d`` (clipped to the bounds). The path is made
+            absolute here and the daemon opens it; a file it cannot use raises
+            :class:`rsca.OnnxError` (a :class:`rsca.SpecError`) whose ``reason`` says why.
         seed: the session's random streams.
         name: a label for monitors and checkpoints.
         model_group: sessions with the same group share one ensemble.

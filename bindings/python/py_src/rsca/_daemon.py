@@ -38,7 +38,8 @@ class Daemon:
     (``"block"``, ``"spin"`` or ``"hybrid"``), ``state_dir``, ``checkpoint_every``,
     ``memory_budget_mb`` (the bound on all sessions' declared buffers together; default half
     the machine's memory), ``idle_timeout_s`` (a session never stepped this long after it
-    opened is reclaimed; 300, 0 = never); an unknown one is a :class:`rsca.SpecError`.
+    opened is reclaimed; 300, 0 = never), ``max_onnx_bytes`` (the largest ONNX L-layer file
+    a session may name; 64 MiB); an unknown one is a :class:`rsca.SpecError`.
     """
 
     def __init__(

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-__all__ = ["DaemonUnavailable", "ProtocolError", "RscaError", "SpecError", "Timeout"]
+__all__ = [
+    "DaemonUnavailable",
+    "OnnxError",
+    "ProtocolError",
+    "RscaError",
+    "SpecError",
+    "Timeout",
+]
 
 
 class RscaError(Exception):
@@ -15,6 +22,18 @@ class SpecError(RscaError, ValueError):
     Raised before anything is sent: wrong shape or dtype, NaN/inf values, a space the protocol
     cannot carry, or a spec the daemon rejected (SPEC_INVALID).
     """
+
+
+class OnnxError(SpecError):
+    """The daemon refused the session's ONNX L-layer file (ONNX_INVALID).
+
+    ``reason`` says which case: ``"missing"``, ``"unreadable"`` (a directory, a FIFO, no
+    permission), ``"too_large"`` (over the daemon's ``max_onnx_bytes``), ``"malformed"`` (not
+    a model the daemon can load), ``"input_shape"``, ``"output_shape"``, or ``"changed"`` (a
+    resumed session whose file is not the one its checkpoint was made with).
+    """
+
+    reason: str | None = None
 
 
 class DaemonUnavailable(RscaError):

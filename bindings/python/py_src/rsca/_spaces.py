@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 from ._errors import SpecError
@@ -88,10 +89,27 @@ def task_for_env(env: Any) -> str:
     return _TASKS.get(name, "learned")
 
 
+def _onnx_path(p: Any) -> str:
+    """An ONNX path as the daemon will open it: absolute, resolved here (the daemon would
+    resolve a relative path against its own working directory, not the client's)."""
+    text = os.fspath(p)
+    if not isinstance(text, str) or not text:
+        raise SpecError(f"an ONNX L-layer path must be a non-empty str or path, got {p!r}")
+    return os.path.abspath(os.path.expanduser(text))
+
+
 def l_layer_of(l_layer: Any, obs_dim: int, action: dict[str, Any]) -> dict[str, Any] | str:
-    """``"client"`` or a linear L-layer ``{"linear": {"weights", "bias"}}`` for the spec."""
+    """The spec's ``l_layer``: ``"client"``, a linear L-layer ``{"linear": {"weights",
+    "bias"}}``, or an ONNX file ``{"onnx": "/abs/policy.onnx"}`` (from a ``pathlib.Path``, a
+    str ending in ``.onnx``, or ``{"onnx": path}``)."""
     if l_layer is None or l_layer == "client" or callable(l_layer):
         return "client"
+    if isinstance(l_layer, os.PathLike) or (
+        isinstance(l_layer, str) and l_layer.lower().endswith(".onnx")
+    ):
+        return {"onnx": _onnx_path(l_layer)}
+    if isinstance(l_layer, dict) and "onnx" in l_layer:
+        return {"onnx": _onnx_path(l_layer["onnx"])}
     if isinstance(l_layer, dict) and "linear" in l_layer:
         l_layer = l_layer["linear"]
     if isinstance(l_layer, dict):
@@ -99,7 +117,10 @@ def l_layer_of(l_layer: Any, obs_dim: int, action: dict[str, Any]) -> dict[str, 
     elif isinstance(l_layer, (tuple, list)) and len(l_layer) == 2:
         weights, bias = l_layer
     else:
-        raise SpecError("l_layer must be 'client', a callable policy, or (weights, bias)")
+        raise SpecError(
+            "l_layer must be 'client', a callable policy, (weights, bias), "
+            "or an ONNX file (a path ending in .onnx)"
+        )
     rows = action["n"] if action["kind"] == "discrete" else len(action["low"])
     w = [float(x) for x in _flat(weights)]
     b = [float(x) for x in _flat(bias)]
