@@ -790,7 +790,11 @@ mod golden {
         assert_eq!(json["l_layer"], serde_json::json!({"onnx": "p.onnx"}));
         let back: SessionSpec = serde_json::from_value(json).unwrap();
         assert_eq!(back, s);
-        for bad in [String::new(), "a\0b".into(), "x".repeat(MAX_ONNX_PATH_BYTES + 1)] {
+        for bad in [
+            String::new(),
+            "a\0b".into(),
+            "x".repeat(MAX_ONNX_PATH_BYTES + 1),
+        ] {
             s.l_layer = LLayerSpec::Onnx { path: bad };
             assert!(s.validate(&Limits::default()).is_err());
         }

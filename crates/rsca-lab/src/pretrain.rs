@@ -211,11 +211,7 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     let nominal_fit = nominal.fit(&mixed)?;
     let mut cal = Replay::new(n_cal, o, ad)?;
     play(&mut cal, n_cal, 50_000)?;
-    let calibrator = Calibrator::new(
-        policy.clone(),
-        config.agent.candidates(),
-        seed,
-    );
+    let calibrator = Calibrator::new(policy.clone(), config.agent.candidates(), seed);
     let rows: Vec<usize> = (0..cal.len()).collect();
     let of_paper = calibrator.reference_on(&ensemble, &cal, &rows)?;
     let of_nominal = calibrator.reference_on(&nominal, &cal, &rows)?;
@@ -286,14 +282,7 @@ fn distilled(
                 Some(p) => p.act(&obs, &mut pol_scratch, &mut l_guess),
                 None => random_action(&space, rng, &mut l_guess),
             }
-            planner.plan(
-                ensemble,
-                &mut scratch,
-                &obs,
-                &l_guess,
-                rng,
-                &mut cem_a,
-            );
+            planner.plan(ensemble, &mut scratch, &obs, &l_guess, rng, &mut cem_a);
             xs.extend_from_slice(&obs);
             ys.extend_from_slice(&cem_a);
             let act = if current.is_some() { &l_guess } else { &cem_a };

@@ -121,9 +121,7 @@ fn node(op: &str, inputs: &[&str], output: &str) -> Vec<u8> {
 pub fn mlp(layers: &[(Vec<f32>, Vec<f32>)], act: Activation, batch: Batch) -> Vec<u8> {
     let mut graph = Vec::new();
     let mut h = "obs".to_string();
-    let mut width_in = layers
-        .first()
-        .map_or(0, |(w, b)| w.len() / b.len().max(1));
+    let mut width_in = layers.first().map_or(0, |(w, b)| w.len() / b.len().max(1));
     let in_dim = width_in;
     let mut inits = Vec::new();
     for (i, (w, b)) in layers.iter().enumerate() {

@@ -22,7 +22,7 @@ use rsca_core::ActionSpace;
 use rsca_core::policy::{ExternalL, ExternalPolicy, ExternalSource};
 use thiserror::Error;
 use tract_onnx::prelude::*;
-use tract_onnx::tract_hir::infer::{GenericFactoid, InferenceFact};
+use tract_onnx::tract_hir::infer::{Factoid, GenericFactoid, InferenceFact};
 
 /// The default limit on an ONNX file's size: 64 MiB (a CartPole MLP is a few KiB; the limit
 /// bounds what one hello can make the daemon read and parse).
@@ -249,12 +249,10 @@ fn build(
         ActionSpace::Discrete { n } => (*n, "Discrete logits"),
         ActionSpace::Box { low, .. } => (low.len(), "a Box action"),
     };
-    let typed = model
-        .into_optimized()
-        .map_err(|e| OnnxError::Malformed {
-            path: shown.to_string(),
-            why: format!("{e:#}").chars().take(400).collect(),
-        })?;
+    let typed = model.into_optimized().map_err(|e| OnnxError::Malformed {
+        path: shown.to_string(),
+        why: format!("{e:#}").chars().take(400).collect(),
+    })?;
     let out = typed.output_fact(0).map_err(malformed)?;
     let out_ok =
         out.datum_type == f32::datum_type() && out.shape.as_concrete() == Some(&[1, want][..]);
@@ -316,8 +314,8 @@ impl OnnxPolicy {
         };
         let first = out
             .first()
-            .ok_or_else(|| anyhow::anyhow!("the model returned no output"))?;
-        Ok(first.as_slice::<f32>()?.to_vec())
+            .ok_or_else(|| TractError::msg("the model returned no output"))?;
+        Ok(first.try_as_plain_ram()?.as_slice::<f32>()?.to_vec())
     }
 }
 
@@ -415,7 +413,9 @@ mod tests {
                 assert_eq!(pol.source().format, "onnx");
                 let mut out = [0.0f32];
                 for i in 0..50 {
-                    let x: Vec<f32> = (0..4).map(|j| ((i * 7 + j * 3) % 11) as f32 / 5.0 - 1.0).collect();
+                    let x: Vec<f32> = (0..4)
+                        .map(|j| ((i * 7 + j * 3) % 11) as f32 / 5.0 - 1.0)
+                        .collect();
                     pol.act(&space, &x, &mut out);
                     let z = reference(&l, act, &x);
                     let want = if z[1] > z[0] { 1.0 } else { 0.0 };
@@ -454,7 +454,10 @@ mod tests {
         let kind = |p: &Path, obs: usize, space: &ActionSpace, limit: u64| {
             load(p, "x", obs, space, limit).unwrap_err().kind()
         };
-        assert_eq!(kind(&dir.path().join("nope.onnx"), 4, &d2, DEFAULT_MAX_BYTES), "missing");
+        assert_eq!(
+            kind(&dir.path().join("nope.onnx"), 4, &d2, DEFAULT_MAX_BYTES),
+            "missing"
+        );
         assert_eq!(kind(dir.path(), 4, &d2, DEFAULT_MAX_BYTES), "unreadable");
         let fifo = dir.path().join("fifo");
         let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
@@ -465,7 +468,11 @@ mod tests {
         }
         let junk = write(&dir, "junk.onnx", b"this is not a protobuf \xff\xff\xff");
         assert_eq!(kind(&junk, 4, &d2, DEFAULT_MAX_BYTES), "malformed");
-        let good = write(&dir, "g.onnx", &mlp(&layers(&[4, 8, 2]), Activation::Relu, Batch::One));
+        let good = write(
+            &dir,
+            "g.onnx",
+            &mlp(&layers(&[4, 8, 2]), Activation::Relu, Batch::One),
+        );
         assert_eq!(kind(&good, 4, &d2, 100), "too_large");
         assert_eq!(kind(&good, 5, &d2, DEFAULT_MAX_BYTES), "input_shape");
         assert_eq!(
@@ -473,7 +480,12 @@ mod tests {
             "output_shape"
         );
         assert_eq!(
-            kind(&good, 4, &ActionSpace::uniform_box(-1.0, 1.0, 3), DEFAULT_MAX_BYTES),
+            kind(
+                &good,
+                4,
+                &ActionSpace::uniform_box(-1.0, 1.0, 3),
+                DEFAULT_MAX_BYTES
+            ),
             "output_shape"
         );
         // The messages start with what the REJECTED says first.
@@ -487,11 +499,19 @@ mod tests {
         assert_eq!(content_hash(b""), 0xcbf2_9ce4_8422_2325);
         let dir = tempfile::tempdir().unwrap();
         let d2 = ActionSpace::Discrete { n: 2 };
-        let p = write(&dir, "p.onnx", &mlp(&layers(&[4, 8, 2]), Activation::Relu, Batch::One));
+        let p = write(
+            &dir,
+            "p.onnx",
+            &mlp(&layers(&[4, 8, 2]), Activation::Relu, Batch::One),
+        );
         let a = load(&p, "p.onnx", 4, &d2, DEFAULT_MAX_BYTES).unwrap();
         let mut restored = a.clone();
         assert!(restored.bind(&a).is_ok());
-        write(&dir, "p.onnx", &mlp(&layers(&[4, 9, 2]), Activation::Relu, Batch::One));
+        write(
+            &dir,
+            "p.onnx",
+            &mlp(&layers(&[4, 9, 2]), Activation::Relu, Batch::One),
+        );
         let b = load(&p, "p.onnx", 4, &d2, DEFAULT_MAX_BYTES).unwrap();
         assert!(restored.bind(&b).is_err());
     }
