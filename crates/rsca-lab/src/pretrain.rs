@@ -320,7 +320,7 @@ fn distilled(
 }
 
 /// π_L(s) of a lab L-layer (distilled or ONNX).
-fn act(p: &LPolicy, space: &ActionSpace, obs: &[f32], s: &mut PolicyScratch, out: &mut [f32]) {
+pub fn act(p: &LPolicy, space: &ActionSpace, obs: &[f32], s: &mut PolicyScratch, out: &mut [f32]) {
     match p {
         LPolicy::Mlp(m) => m.act(obs, s, out),
         LPolicy::Linear(l) => l.act(obs, out),

@@ -18,7 +18,7 @@ fn median_surprise(pre: &Pretrained, model: &Ensemble, env_id: &str, episodes: u
     for e in 0..episodes {
         env.reset(Some(7_000 + e), &mut obs);
         for _ in 0..env.max_episode_steps() {
-            pre.policy.act(&obs, &mut ps, &mut a);
+            pretrain::act(&pre.policy, &env.action_space(), &obs, &mut ps, &mut a);
             let prev = obs.clone();
             let out = env.step(&a, &mut obs).unwrap();
             let sig = model.signals(&obs, &a, 1, Some((&prev, &a, &obs)), &mut sc);
