@@ -788,8 +788,9 @@ mod golden {
         // JSON and TOML: `{ onnx = "p.onnx" }`.
         let json = serde_json::to_value(&s).unwrap();
         assert_eq!(json["l_layer"], serde_json::json!({"onnx": "p.onnx"}));
-        let back: SessionSpec = serde_json::from_value(json).unwrap();
-        assert_eq!(back, s);
+        // (The whole spec does not round-trip through JSON: theta_shock's +inf is null.)
+        let back: LLayerSpec = serde_json::from_value(json["l_layer"].clone()).unwrap();
+        assert_eq!(back, s.l_layer);
         for bad in [
             String::new(),
             "a\0b".into(),
