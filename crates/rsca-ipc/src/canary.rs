@@ -1,4 +1,4 @@
-//! The stall canary: a thread with nothing to do but sleep to 1 ms deadlines and note how late
+//! The stall canary: a thread with nothing to do but sleep to 2 ms deadlines and note how late
 //! it woke.
 //!
 //! The shared 2-core VMs rsca is measured on lose tens of milliseconds to their host now and
@@ -9,8 +9,13 @@
 //! own, or another process competing for the same cores: the canary wakes on time through
 //! ordinary contention). [`CanaryLog::attribute`] does that sorting.
 //!
-//! The canary costs what 1,000 wake-ups a second cost (about 1 % of a core, measured on these
-//! 2-core VMs): [`CanaryLog::cpu_share`] reports the figure of each run.
+//! The canary costs what its wake-ups cost, and [`CanaryLog::cpu_share`] reports the figure of
+//! each run. The period is 2 ms, not 1 ms: on these 2-core VMs a sleeper that wakes every
+//! millisecond costs 1.0 % of a core at the floor (a C probe, `nanosleep` or an absolute
+//! `clock_nanosleep` alike) and 1.3–1.6 % under load, and one that wakes every 2 ms 0.4–0.5 %.
+//! What the longer period gives up is conservative: a host stall is seen as an oversleep of its
+//! length less the sleep it interrupted, so a 5–7 ms stall may now fall under [`STALL`] and its
+//! lapses count as rsca's, never the other way round.
 
 use std::io;
 use std::sync::Arc;
@@ -18,8 +23,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// The canary's sleep: it is due every millisecond.
-pub const PERIOD: Duration = Duration::from_millis(1);
+/// The canary's sleep: it is due every 2 ms (the module doc says why not every millisecond).
+pub const PERIOD: Duration = Duration::from_millis(2);
 /// An oversleep at least this long is a host stall.
 pub const STALL: Duration = Duration::from_millis(5);
 /// How far before or after a lapse's window a stall still explains it: the canary sees a stall
@@ -252,11 +257,16 @@ mod tests {
     #[test]
     fn the_canary_wakes_about_every_period() {
         let c = Canary::start().expect("spawn");
-        std::thread::sleep(Duration::from_millis(60));
+        std::thread::sleep(Duration::from_millis(120));
         let log = c.stop();
-        // Roughly one wake per millisecond (a loaded test machine wakes it late, not early).
-        assert!(log.wakes >= 10 && log.wakes <= 70, "wakes {}", log.wakes);
-        assert!(log.elapsed >= Duration::from_millis(60));
+        // Roughly one wake per period (a loaded test machine wakes it late, never early).
+        let periods = (log.elapsed.as_secs_f64() / PERIOD.as_secs_f64()) as u64;
+        assert!(
+            log.wakes >= 5 && log.wakes <= periods + 1,
+            "wakes {} in {periods} periods",
+            log.wakes
+        );
+        assert!(log.elapsed >= Duration::from_millis(120));
         assert_eq!(log.stall_count as usize, log.stalls.len());
         for s in &log.stalls {
             assert!(s.length() >= STALL);
