@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
-use rsca_core::agent::Timings;
+use rsca_core::agent::{Phase, Timings};
 use rsca_core::uncertainty::Trigger;
 use rsca_core::{ActionSpace, Mode};
 use rsca_ipc::{
@@ -59,6 +59,7 @@ struct Last {
     deadline_missed: bool,
     trained: bool,
     warming_up: bool,
+    phase: Phase,
     timings: Timings,
     round_trip_us: f64,
     action: Vec<f32>,
@@ -79,6 +80,7 @@ impl Last {
         self.deadline_missed = r.deadline_missed;
         self.trained = r.trained;
         self.warming_up = r.warming_up;
+        self.phase = r.phase;
         self.timings = r.timings;
         self.round_trip_us = round_trip.as_secs_f64() * 1e6;
         self.action.clear();
@@ -121,6 +123,10 @@ pub struct PyReply {
     /// calibration). The L-layer acted and the gate was not consulted; False from the first
     /// gated decision on.
     pub warming_up: bool,
+    /// Where the session is: `"warmup"` (its warm-up transitions and fit), `"distilling"`
+    /// (`l_layer="distill"`: CEM acts while the daemon distils the L-layer from it),
+    /// `"calibrating"` (the calibration window) or `"gating"` (the gate decides).
+    pub phase: &'static str,
     /// L-layer time inside the daemon, µs.
     pub policy_us: f32,
     /// U(s) time inside the daemon, µs.
@@ -154,7 +160,7 @@ impl PyReply {
 
     fn __repr__(&self) -> String {
         format!(
-            "Reply(seq={}, mode='{}', alpha={:.4}, uncertainty={:.4}, surprise={:.4}, signal={:.4}, trigger='{}', warming_up={}, done={}, round_trip_us={:.1})",
+            "Reply(seq={}, mode='{}', alpha={:.4}, uncertainty={:.4}, surprise={:.4}, signal={:.4}, trigger='{}', warming_up={}, phase='{}', done={}, round_trip_us={:.1})",
             self.seq,
             self.mode,
             self.alpha,
@@ -163,6 +169,7 @@ impl PyReply {
             self.signal,
             self.trigger,
             py_bool(self.warming_up),
+            self.phase,
             py_bool(self.done),
             self.round_trip_us
         )
@@ -549,6 +556,7 @@ impl PyClient {
             deadline_missed: l.deadline_missed,
             trained: l.trained,
             warming_up: l.warming_up,
+            phase: l.phase.name(),
             policy_us: l.timings.policy_us,
             uncertainty_us: l.timings.uncertainty_us,
             plan_us: l.timings.plan_us,

@@ -6,9 +6,10 @@
 //! most frequent trigger and its share of them (`D` disagreement, `S` surprise, `H` the
 //! L-layer's entropy), `-` when the planner never acted; `Σ fired` is the same over the whole
 //! session, from the counters (exact, where telemetry may drop records under load).
-//! `state` is `warm-up` while the session's latest record carries the daemon's warming-up flag
-//! (warm-up transitions, the fit, the calibration window: the L-layer acts, the gate waits),
-//! else `gated`.
+//! `phase` is the session's phase from its latest record's flags: `warmup` (warm-up
+//! transitions and the fit), `distilling` (an `l_layer = "distill"` session learning its
+//! L-layer from CEM), `calibrating` (the calibration window: the L-layer acts, the gate waits)
+//! or `gating`.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -16,9 +17,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use clap::Args;
 use hdrhistogram::Histogram;
+use rsca_core::agent::Phase;
 use rsca_ipc::protocol::{
-    ACT_FLAG_WARMING_UP, MODE_SLOW, TRIGGER_DISAGREEMENT, TRIGGER_ENTROPY, TRIGGER_NONE,
-    TRIGGER_SURPRISE,
+    MODE_SLOW, TRIGGER_DISAGREEMENT, TRIGGER_ENTROPY, TRIGGER_NONE, TRIGGER_SURPRISE, act_phase,
 };
 use rsca_ipc::{
     CountersSubscriber, SessionCounters, SessionId, TelemetryRecord, TelemetrySubscriber,
@@ -49,14 +50,15 @@ struct Row {
     misses: u64,
     last_step: u64,
     difficulty: f32,
-    /// The latest record's session was still warming up.
-    warming_up: bool,
+    /// The latest record's phase (warmup, distilling, calibrating, gating).
+    phase: Phase,
     lat: Option<Histogram<u64>>,
 }
 
 /// The `state` cell.
-fn state(warming_up: bool) -> &'static str {
-    if warming_up { "warm-up" } else { "gated" }
+/// The `phase` cell: where the session is in its life, from its latest record's flags.
+fn phase(p: Phase) -> &'static str {
+    p.name()
 }
 
 /// The `fired` cell from Slow-Mode decisions per trigger code: the most frequent trigger and
@@ -130,7 +132,7 @@ fn table(
         "swaps",
         "eps",
         "ckpt fail",
-        "state"
+        "phase"
     );
     for (id, r) in rows {
         let n = r.steps.max(1) as f64;
@@ -157,7 +159,7 @@ fn table(
             t.weight_swaps,
             t.episodes,
             checkpoint_health(&t),
-            state(r.warming_up)
+            phase(r.phase)
         );
     }
     s
@@ -192,7 +194,7 @@ pub fn top(a: &TopArgs) -> Result<()> {
                     misses: 0,
                     last_step: 0,
                     difficulty: f32::NAN,
-                    warming_up: false,
+                    phase: Phase::Warmup,
                     lat: Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
                 });
                 e.steps += 1;
@@ -212,7 +214,7 @@ pub fn top(a: &TopArgs) -> Result<()> {
                 e.misses += u64::from(r.deadline_missed);
                 e.last_step = r.step;
                 e.difficulty = r.difficulty;
-                e.warming_up = r.flags & ACT_FLAG_WARMING_UP != 0;
+                e.phase = act_phase(r.flags);
                 if let Some(h) = e.lat.as_mut() {
                     let _ = h.record((r.latency_us as u64).max(1));
                 }
@@ -265,8 +267,8 @@ mod tests {
     }
 
     #[test]
-    fn state_says_whether_the_session_still_warms_up() {
-        let row = |warming_up| Row {
+    fn phase_says_where_the_session_is_in_its_life() {
+        let row = |phase| Row {
             steps: 10,
             slow: 0,
             slow_by_trigger: [0; 4],
@@ -277,15 +279,20 @@ mod tests {
             misses: 0,
             last_step: 10,
             difficulty: 9.8,
-            warming_up,
+            phase,
             lat: None,
         };
         let warm = SessionId { hi: 1, lo: 1 };
         let gated = SessionId { hi: 2, lo: 2 };
-        let rows = BTreeMap::from([(warm, row(true)), (gated, row(false))]);
+        let distilling = SessionId { hi: 3, lo: 3 };
+        let rows = BTreeMap::from([
+            (warm, row(Phase::Warmup)),
+            (gated, row(Phase::Gating)),
+            (distilling, row(Phase::Distilling)),
+        ]);
         let t = table(&rows, &BTreeMap::new(), 1.0);
         let lines: Vec<&str> = t.lines().collect();
-        assert!(lines[0].ends_with("state"), "{t}");
+        assert!(lines[0].ends_with("phase"), "{t}");
         let last = |id: SessionId| {
             let l = lines
                 .iter()
@@ -293,8 +300,9 @@ mod tests {
                 .unwrap();
             l.split_whitespace().last().unwrap().to_string()
         };
-        assert_eq!(last(warm), "warm-up");
-        assert_eq!(last(gated), "gated");
+        assert_eq!(last(warm), "warmup");
+        assert_eq!(last(gated), "gating");
+        assert_eq!(last(distilling), "distilling");
     }
 
     #[test]

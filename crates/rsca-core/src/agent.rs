@@ -22,10 +22,11 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::dagger::{Dagger, DaggerConfig, DistillJob};
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
 use crate::planner::{CemConfig, Planner, PlannerError, WarmStart};
-use crate::policy::{LPolicy, PolicyScratch};
+use crate::policy::{LPolicy, MlpPolicy, PolicyError, PolicyScratch};
 use crate::replay::{Replay, ReplayError};
 use crate::spec::{ActionSpace, Mode, SpaceError, check_finite};
 use crate::task::{Task, TaskMismatch};
@@ -142,6 +143,58 @@ pub enum AgentError {
     /// A `client` L-layer needs the caller's action every step.
     #[error("the client L-layer needs an action with every step")]
     MissingClientAction,
+    /// The L-layer's distillation (its config, data or a fit handed back).
+    #[error("distillation: {0}")]
+    Distill(#[from] PolicyError),
+}
+
+/// Where an agent is in its life (reported with every decision): the session's own
+/// pre-training first (warm-up, distillation, calibration window), then the gate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// The gate decides (Alg. 1): pre-training is over.
+    #[default]
+    Gating,
+    /// Collecting `warmup_steps` transitions for the first ensemble fit; the L-layer acts (a
+    /// distilling agent: the client's action, else a random one).
+    Warmup,
+    /// [project] Distilling the L-layer from CEM with DAgger rounds ([`crate::dagger`]): CEM
+    /// plans every step; it acts in round 0, the L-layer so far in later rounds.
+    Distilling,
+    /// The calibration window (`calibration_steps`): the L-layer acts while the gate's signals
+    /// are recorded for the nominal reference.
+    Calibrating,
+}
+
+impl Phase {
+    /// Every phase, in the order of their wire codes (`Phase::ALL[code]`).
+    pub const ALL: [Phase; 4] = [
+        Phase::Gating,
+        Phase::Warmup,
+        Phase::Distilling,
+        Phase::Calibrating,
+    ];
+
+    /// The wire code (0 gating, 1 warmup, 2 distilling, 3 calibrating).
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// The phase of a wire code (`None` for codes ≥ 4).
+    pub fn from_code(code: u32) -> Option<Phase> {
+        Phase::ALL.get(code as usize).copied()
+    }
+
+    /// Its name: `gating`, `warmup`, `distilling`, `calibrating`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Gating => "gating",
+            Phase::Warmup => "warmup",
+            Phase::Distilling => "distilling",
+            Phase::Calibrating => "calibrating",
+        }
+    }
 }
 
 /// What an agent asks its host to train when it does not train itself (`online_training =
@@ -240,9 +293,11 @@ pub struct Decision {
     pub plan_iterations: u32,
     /// Whether an online update (or the warm-up fit) ran during this step.
     pub trained: bool,
-    /// The session's own pre-training is not over (the warm-up fit is pending, or the
-    /// calibration window is open): the L-layer acted and the gate was not consulted.
+    /// The session's own pre-training is not over (the warm-up fit is pending, the L-layer is
+    /// being distilled, or the calibration window is open): the gate was not consulted.
     pub warming_up: bool,
+    /// Which part of its life the agent made this decision in.
+    pub phase: Phase,
     /// The episode ended with this step: `action` is not meant to be applied.
     pub done: bool,
     /// The step's time budget cut the plan short (best plan so far) or skipped it (L-layer).
@@ -349,6 +404,10 @@ pub struct AgentState {
     pub pending: Option<TrainingKind>,
     /// Counters.
     pub counters: AgentCounters,
+    /// [project] The L-layer's distillation while it runs (`None` before a distilling agent's
+    /// last round is installed, and always for other agents; the distilled L-layer is then
+    /// `policy`).
+    pub distill: Option<Dagger>,
 }
 
 /// The RSCA agent: ensemble, replay, gate, planner and L-layer of one control loop.
@@ -412,6 +471,8 @@ pub struct RscaAgent {
     /// The warm-up fit was handed out and its result is not in yet.
     fit_handed_out: bool,
     counters: AgentCounters,
+    /// [project] The L-layer's distillation while it runs (see [`RscaAgent::new_distilling`]).
+    dagger: Option<Dagger>,
 }
 
 /// Why an agent refuses a fitted ensemble under `calibration = "nominal"`.
@@ -549,9 +610,103 @@ impl RscaAgent {
             pending: None,
             fit_handed_out: false,
             counters: AgentCounters::default(),
+            dagger: None,
             action,
             config,
         })
+    }
+
+    /// [project] An agent that learns its own L-layer (the daemon's `l_layer = "distill"`):
+    /// it warms up with the client's actions if it is sent them and random ones otherwise,
+    /// fits its ensemble (`warmup_steps`; 0 = `ensemble` arrives fitted), then distils an MLP
+    /// from CEM with DAgger rounds ([`crate::dagger`], SPEC §5) while CEM plans every step, then
+    /// (after the calibration window, under `calibration = "nominal"`) gates with it. Until
+    /// its last round is installed the L-layer is [`LPolicy::Client`] with optional actions,
+    /// and the online updates wait (the teacher's model stays the warm-up fit, as in the lab's
+    /// pre-training). Distillation rounds run inside the step with `online_training`, else on
+    /// the host ([`RscaAgent::take_distill_job`]).
+    pub fn new_distilling(
+        config: AgentConfig,
+        obs_dim: usize,
+        action: ActionSpace,
+        ensemble: impl Into<Arc<Ensemble>>,
+        distill: DaggerConfig,
+    ) -> Result<Self, AgentError> {
+        let seed = config.seed;
+        let mut a = RscaAgent::new(config, obs_dim, action, ensemble, LPolicy::Client)?;
+        if a.config.warmup_steps == 0 && !a.ensemble.is_fitted() {
+            return Err(AgentError::Config(
+                "a distilling agent needs warmup_steps >= 1 or a fitted ensemble".into(),
+            ));
+        }
+        a.dagger = Some(Dagger::new(
+            distill,
+            obs_dim,
+            a.action.clone(),
+            seed ^ 0x0d15_7111,
+        )?);
+        Ok(a)
+    }
+
+    /// Where the agent is in its life: the phase its next decision is made in.
+    pub fn phase(&self) -> Phase {
+        if self.fit_pending() {
+            Phase::Warmup
+        } else if self.dagger.is_some() {
+            Phase::Distilling
+        } else if self.calibrating() {
+            Phase::Calibrating
+        } else {
+            Phase::Gating
+        }
+    }
+
+    /// The distillation in progress (`None` once installed, or for agents that do not distil).
+    pub fn distillation(&self) -> Option<&Dagger> {
+        self.dagger.as_ref()
+    }
+
+    /// The L-layer.
+    pub fn policy(&self) -> &LPolicy {
+        &self.policy
+    }
+
+    /// The distillation round the host should run now, if any (only when `online_training`
+    /// is false): copies the pairs, so call it off the latency-critical part of a step. Give
+    /// the result to [`RscaAgent::set_distilled`]; meanwhile the agent keeps acting as the
+    /// round did (round 0: CEM) without recording.
+    pub fn take_distill_job(&mut self) -> Option<DistillJob> {
+        if self.config.online_training || self.fit_pending() {
+            return None;
+        }
+        let d = self.dagger.as_mut()?;
+        d.fit_due().then(|| d.job())
+    }
+
+    /// The host could not run the distillation it took: it is asked for again.
+    pub fn distill_job_dropped(&mut self) {
+        if let Some(d) = &mut self.dagger {
+            d.job_dropped();
+        }
+    }
+
+    /// Installs the MLP of distillation round `round` (from [`DistillJob::run`]); after the
+    /// last round it becomes the agent's L-layer, and the calibration window (if any) or the
+    /// gate follows.
+    pub fn set_distilled(&mut self, round: usize, policy: MlpPolicy) -> Result<(), AgentError> {
+        let d = self
+            .dagger
+            .as_mut()
+            .ok_or_else(|| AgentError::Config("this agent is not distilling".into()))?;
+        d.install(round, policy)?;
+        if d.is_done()
+            && let Some(p) = self.dagger.take().and_then(|d| d.policy().cloned())
+        {
+            self.policy = LPolicy::Mlp(p);
+            // The gate starts (or its calibration window opens) with the new L-layer.
+            self.planned_last_step = false;
+        }
+        Ok(())
     }
 
     /// The configuration.
@@ -596,6 +751,7 @@ impl RscaAgent {
             lar_decays: self.lar_decays,
             pending: self.pending,
             counters: self.counters,
+            distill: self.dagger.clone(),
         }
     }
 
@@ -629,6 +785,7 @@ impl RscaAgent {
             lar_decays,
             pending,
             counters,
+            distill,
         } = state;
         let mut a = RscaAgent::new(config, obs_dim, action, ensemble, policy)?;
         let ad = a.action.dim();
@@ -691,6 +848,17 @@ impl RscaAgent {
         a.lar_decays = lar_decays;
         a.pending = pending;
         a.counters = counters;
+        if let Some(mut d) = distill {
+            if !matches!(a.policy, LPolicy::Client) {
+                return Err(AgentError::Config(
+                    "a distillation in progress with an L-layer already set".into(),
+                ));
+            }
+            // A round whose fit was in flight when the state was taken is handed out again
+            // (inline: run at the next step).
+            d.check_restored(obs_dim, &a.action)?;
+            a.dagger = Some(d);
+        }
         Ok(a)
     }
     /// The ensemble.
@@ -815,7 +983,7 @@ impl RscaAgent {
     /// `warmup_steps`) or its calibration window (`calibration_steps`). The L-layer acts and
     /// the gate is not consulted meanwhile.
     pub fn is_warming_up(&self) -> bool {
-        self.fit_pending() || self.calibrating()
+        self.fit_pending() || self.dagger.is_some() || self.calibrating()
     }
 
     /// The warm-up fit has not happened yet.
@@ -831,6 +999,7 @@ impl RscaAgent {
             && self.config.gate.calibration == Calibration::Nominal
             && self.config.gate.kind.reads_signal()
             && self.ensemble.is_fitted()
+            && self.dagger.is_none()
             && self.reference.is_none()
     }
     /// The replay buffer.
@@ -879,14 +1048,19 @@ impl RscaAgent {
         self.transition_ready = false;
         self.planner.reset();
         let t0 = Instant::now();
+        let phase = self.phase();
         let mut d = self.decide(obs, client_action, budget.map(|b| (t0, b)));
+        d.phase = phase;
         d.timings.total_us = t0.elapsed().as_secs_f32() * 1e6;
         Ok(d)
     }
 
     fn check_client(&self, client_action: Option<&[f32]>) -> Result<(), AgentError> {
         match (client_action, &self.policy) {
-            (None, LPolicy::Client) => Err(AgentError::MissingClientAction),
+            // A distilling agent warms up with random actions when it is sent none.
+            (None, LPolicy::Client) if self.dagger.is_none() => {
+                Err(AgentError::MissingClientAction)
+            }
             (Some(a), _) => Ok(self.action.check(a)?),
             _ => Ok(()),
         }
@@ -958,6 +1132,15 @@ impl RscaAgent {
                     self.scales = Scales::new(&self.config.gate, self.reference_in_force());
                     trained = true;
                 }
+            } else if let Some(d) = &mut self.dagger {
+                // Distillation: a full round is fitted here, inside the step (deterministic);
+                // no online update meanwhile, the teacher's model stays the warm-up fit.
+                if d.fit_due() {
+                    let job = d.job();
+                    let p = job.run().inspect_err(|_| d.job_dropped())?;
+                    self.set_distilled(job.round, p)?;
+                    trained = true;
+                }
             } else if self
                 .counters
                 .steps
@@ -976,6 +1159,8 @@ impl RscaAgent {
             if self.replay.len() >= self.config.warmup_steps && !self.fit_handed_out {
                 self.pending = Some(TrainingKind::Fit);
             }
+        } else if self.dagger.is_some() {
+            // The host takes full rounds with take_distill_job; no online update meanwhile.
         } else if self
             .counters
             .steps
@@ -1002,12 +1187,16 @@ impl RscaAgent {
                 plan_iterations: 0,
                 trained,
                 warming_up: self.is_warming_up(),
+                phase: self.phase(),
                 done: true,
                 deadline_missed: false,
                 timings: Timings::default(),
             }
         } else {
-            self.decide(input.obs, input.client_action, budget.map(|b| (t0, b)))
+            let phase = self.phase();
+            let mut d = self.decide(input.obs, input.client_action, budget.map(|b| (t0, b)));
+            d.phase = phase;
+            d
         };
         d.trained = trained;
         d.timings.train_us = train_us;
@@ -1045,9 +1234,107 @@ impl RscaAgent {
             plan_iterations: 0,
             trained: false,
             warming_up: true,
+            phase: Phase::Warmup,
             done: false,
             deadline_missed: false,
             timings,
+        }
+    }
+
+    /// A decision of the distillation ([`crate::dagger`]): CEM plans from the L-layer's guess
+    /// and labels the state (Slow Mode forced); CEM's action is applied in round 0, the
+    /// guess in the DAgger rounds. While a full round waits for its fit (on the host), the
+    /// agent acts as the round did, without recording, and plans only if CEM acts. A plan the
+    /// budget cut short is applied but not recorded: labels are full plans. The gate's signals
+    /// are not measured.
+    fn distilling(&mut self, obs: &[f32], budget: Option<(Instant, Duration)>) -> Decision {
+        let ad = self.action.dim();
+        let Some(dg) = self.dagger.as_mut() else {
+            unreachable!("distilling() is called only while a distillation runs")
+        };
+        let t_pol = Instant::now();
+        dg.guess(
+            obs,
+            &mut self.pol_scratch,
+            &mut self.rng_plan,
+            &mut self.l_action,
+        );
+        let policy_us = t_pol.elapsed().as_secs_f32() * 1e6;
+        let collecting = !dg.round_full();
+        let cem_acts = dg.cem_acts();
+        let mut action = [0.0f32; MAX_ACTION_DIM];
+        let (mut plan_us, mut plan_iterations, mut deadline_missed) = (0.0, 0u32, false);
+        if collecting || cem_acts {
+            let iter_us = self.iter_us;
+            let over = move || {
+                budget.is_some_and(|(t0, b)| {
+                    t0.elapsed() + Duration::from_secs_f64(iter_us * 1e-6) > b
+                })
+            };
+            if !self.planned_last_step {
+                self.planner.reset();
+            }
+            let t_p = Instant::now();
+            let out = self.planner.plan_within(
+                &*self.ensemble,
+                &mut self.ens_scratch,
+                obs,
+                &self.l_action,
+                &mut self.rng_plan,
+                &mut action[..ad],
+                &mut || !over(),
+            );
+            plan_us = t_p.elapsed().as_secs_f32() * 1e6;
+            plan_iterations = out.iterations as u32;
+            deadline_missed = out.iterations < self.config.planner.iterations;
+            let per_iter = plan_us as f64 / out.iterations.max(1) as f64;
+            self.iter_us = if self.iter_us == 0.0 {
+                per_iter
+            } else {
+                let x = per_iter.clamp(0.5 * self.iter_us, 2.0 * self.iter_us);
+                0.95 * self.iter_us + 0.05 * x
+            };
+            if collecting && !deadline_missed {
+                dg.record(obs, &action[..ad]);
+            }
+            self.counters.h_calls += 1;
+        }
+        let mode = if cem_acts {
+            Mode::Slow
+        } else {
+            action[..ad].copy_from_slice(&self.l_action);
+            Mode::Fast
+        };
+        // CEM's warm start carries over only while CEM keeps planning from consecutive states.
+        self.planned_last_step = collecting || cem_acts;
+        self.prev_signal_obs.copy_from_slice(obs);
+        self.transition_ready = false;
+        self.prev_obs.copy_from_slice(obs);
+        self.prev_action.copy_from_slice(&action[..ad]);
+        self.counters.decisions += 1;
+        self.counters.deadline_misses += u64::from(deadline_missed);
+        Decision {
+            action,
+            action_len: ad,
+            mode,
+            proposed: mode,
+            alpha: self.gate.alpha(),
+            alpha_raw: 0.0,
+            uncertainty: 0.0,
+            surprise: 0.0,
+            signal: 0.0,
+            trigger: Trigger::None,
+            plan_iterations,
+            trained: false,
+            warming_up: true,
+            phase: Phase::Distilling,
+            done: false,
+            deadline_missed,
+            timings: Timings {
+                policy_us,
+                plan_us,
+                ..Timings::default()
+            },
         }
     }
 
@@ -1099,9 +1386,16 @@ impl RscaAgent {
             }
             (LPolicy::Mlp(p), _) => p.act(obs, &mut self.pol_scratch, &mut self.l_action),
             (LPolicy::Linear(p), _) => p.act(obs, &mut self.l_action),
-            (LPolicy::Client, _) => {} // unreachable: checked by the caller
+            (LPolicy::Client, _) => {
+                // Only a distilling agent gets here without a client action (check_client):
+                // its warm-up acts at random, from the planner's stream (unused until then).
+                crate::dagger::random_action(&self.action, &mut self.rng_plan, &mut self.l_action)
+            }
         }
         let policy_us = t_pol.elapsed().as_secs_f32() * 1e6;
+        if !self.fit_pending() && self.dagger.is_some() {
+            return self.distilling(obs, budget);
+        }
         if self.fit_pending() {
             // Nothing to measure with yet: the L-layer acts and the data is collected.
             self.prev_signal_obs.copy_from_slice(obs);
@@ -1287,6 +1581,7 @@ impl RscaAgent {
             plan_iterations,
             trained: false,
             warming_up: false,
+            phase: Phase::Gating,
             done: false,
             deadline_missed,
             timings: Timings {

@@ -14,6 +14,7 @@
 #![deny(missing_docs)]
 
 pub mod agent;
+pub mod dagger;
 pub mod ensemble;
 pub mod gate;
 pub mod metrics;

@@ -46,6 +46,9 @@ pub enum PolicyError {
     /// Hyper-parameters out of range.
     #[error("distillation parameter {0} out of range")]
     Param(&'static str),
+    /// The caller's stop condition held before the distillation finished.
+    #[error("distillation cancelled")]
+    Cancelled,
 }
 
 /// Distillation hyper-parameters.
@@ -177,6 +180,21 @@ pub fn distill(
     config: &DistillConfig,
     seed: u64,
 ) -> Result<MlpPolicy, PolicyError> {
+    distill_until(obs, actions, obs_dim, action, config, seed, &|| false)
+}
+
+/// [`distill`] that gives up with [`PolicyError::Cancelled`] once `stop()` holds (checked before
+/// every minibatch), so that a host shutting down never waits for a whole distillation.
+/// Without a stop it is [`distill`], bit for bit.
+pub fn distill_until(
+    obs: &[f32],
+    actions: &[f32],
+    obs_dim: usize,
+    action: &ActionSpace,
+    config: &DistillConfig,
+    seed: u64,
+    stop: &dyn Fn() -> bool,
+) -> Result<MlpPolicy, PolicyError> {
     if config.batch_size == 0 || config.epochs == 0 {
         return Err(PolicyError::Param("batch_size/epochs"));
     }
@@ -260,6 +278,9 @@ pub fn distill(
     for _ in 0..config.epochs {
         order.shuffle(&mut rng);
         for chunk in order.chunks(config.batch_size) {
+            if stop() {
+                return Err(PolicyError::Cancelled);
+            }
             let b = chunk.len();
             bx.clear();
             for &r in chunk {

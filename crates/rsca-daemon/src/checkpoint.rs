@@ -43,8 +43,10 @@ pub const MAGIC: [u8; 8] = *b"RSCACKPT";
 /// needs a new number: an old file must be refused by its header, not misread. History: 1 first
 /// release; 2 the ensemble's nominal reference (calibration) and the agent's `last_signal`,
 /// `last_surprise`, `transition_ready` and `prev_signal_obs`, and the gate's `signal`,
-/// `calibration` and `quantile` in the spec.
-pub const FORMAT_VERSION: u32 = 2;
+/// `calibration` and `quantile` in the spec; 3 the agent's distillation in progress
+/// (`AgentState::distill`, rsca-core's `Dagger`) and the `distill` L-layer in the spec (a
+/// distilled L-layer is the agent's `policy`, so a resumed session does not distil again).
+pub const FORMAT_VERSION: u32 = 3;
 /// Header bytes before the payload.
 pub const HEADER_LEN: usize = 32;
 /// Largest payload a reader accepts (a replay buffer of 1,000,000 transitions fits).

@@ -16,6 +16,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use rsca_core::agent::{AgentConfig, StepInput};
+use rsca_core::dagger::DaggerConfig;
 use rsca_core::ensemble::EnsembleConfig;
 use rsca_core::policy::{LPolicy, LinearPolicy};
 use rsca_ipc::protocol::{ObsKind, act_flags, mode_to_u32, trigger_to_u32};
@@ -286,12 +287,27 @@ pub fn settings_from_spec(
     config: &DaemonConfig,
 ) -> Result<SessionSettings, SessionError> {
     let obs_dim = spec.obs_dim as usize;
+    let mut distill = None;
     let l_layer = match &spec.l_layer {
         LLayerSpec::Client => LPolicy::Client,
         LLayerSpec::Linear { weights, bias } => LPolicy::Linear(
             LinearPolicy::new(weights.clone(), bias.clone(), obs_dim, spec.action.clone())
                 .map_err(|e| SessionError::Spec(e.to_string()))?,
         ),
+        &LLayerSpec::Distill {
+            distill_steps,
+            dagger_rounds,
+            epochs,
+        } => {
+            let mut d = DaggerConfig {
+                distill_steps: distill_steps as usize,
+                dagger_rounds: dagger_rounds as usize,
+                ..DaggerConfig::default()
+            };
+            d.distill.epochs = epochs as usize;
+            distill = Some(d);
+            LPolicy::Client
+        }
     };
     let agent = AgentConfig {
         seed: spec.seed,
@@ -316,6 +332,7 @@ pub fn settings_from_spec(
         action: spec.action.clone(),
         agent,
         l_layer,
+        distill,
         deadline,
         model_group: spec.model_group.clone(),
     })
@@ -428,7 +445,8 @@ impl Tally {
                 .writes
                 .as_ref()
                 .map_or(0, |w| u32::from(w.failing.load(Ordering::Acquire))),
-            reserved: 0,
+            // The phase of the session's next decision.
+            phase: session.agent().phase().code(),
         }
     }
 

@@ -6,18 +6,24 @@
 //! conditions), the ensemble is fitted off the hot path, and from then on the gate decides.
 //! Online updates also run on the trainer; the session swaps finished weights in at the start
 //! of a step and never waits for them.
+//!
+//! A session with `l_layer = "distill"` has no L-layer at first: its warm-up acts with the
+//! client's actions (or random ones), then CEM acts while the L-layer is distilled from it
+//! (rsca-core's `dagger`, the lab's implementation); each round's fit runs on the trainer like
+//! the warm-up fit, and the gate starts with the distilled MLP.
 
 use std::sync::Arc;
 use std::time::Duration;
 
 use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, AgentState, Decision, RscaAgent, StepInput};
+use rsca_core::dagger::DaggerConfig;
 use rsca_core::ensemble::Ensemble;
 use rsca_core::policy::LPolicy;
 
 use crate::SessionError;
 use crate::group::{Group, Groups};
-use crate::trainer::{Trainer, WeightsSlot};
+use crate::trainer::{PolicySlot, Trainer, WeightsSlot};
 use rsca_core::uncertainty::{Calibrator, Trigger};
 
 /// Everything a session is built from (decoded and validated from the client's spec).
@@ -29,8 +35,10 @@ pub struct SessionSettings {
     pub action: ActionSpace,
     /// the agent (gate, planner, ensemble config, replay, warm-up, seed)
     pub agent: AgentConfig,
-    /// the L-layer
+    /// the L-layer (`Client` while a distillation is configured)
     pub l_layer: LPolicy,
+    /// [project] learn the L-layer by distillation (`l_layer = "distill"`)
+    pub distill: Option<DaggerConfig>,
     /// per-step time budget
     pub deadline: Option<Duration>,
     /// shared model group
@@ -77,6 +85,8 @@ pub struct SessionStats {
 pub struct Session {
     agent: RscaAgent,
     slot: Arc<WeightsSlot>,
+    /// a distillation round on the trainer comes back here
+    policy_slot: Arc<PolicySlot>,
     group: Option<Arc<Group>>,
     group_version: u64,
     deadline: Option<Duration>,
@@ -90,6 +100,13 @@ impl Session {
         // `online_training` false (the default of specs): the daemon trains on its trainer
         // threads, never inside a step; true: inline, deterministic (`inline_training`).
         let cfg = settings.agent.clone();
+        if settings.distill.is_some() && settings.model_group.is_some() {
+            return Err(SessionError::Spec(
+                "l_layer = distill does not combine with a model group: each session distils \
+                 from its own ensemble"
+                    .into(),
+            ));
+        }
         if cfg.warmup_steps == 0 {
             return Err(SessionError::Spec(
                 "warmup_steps must be >= 1: a session's ensemble is fitted on its own data".into(),
@@ -119,18 +136,22 @@ impl Session {
             Some(g) => g.current(),
             None => Arc::new(ensemble),
         };
-        let agent = RscaAgent::new(
-            cfg,
-            settings.obs_dim,
-            settings.action,
-            start,
-            settings.l_layer,
-        )
+        let agent = match settings.distill {
+            Some(d) => RscaAgent::new_distilling(cfg, settings.obs_dim, settings.action, start, d),
+            None => RscaAgent::new(
+                cfg,
+                settings.obs_dim,
+                settings.action,
+                start,
+                settings.l_layer,
+            ),
+        }
         .map_err(|e| SessionError::Spec(e.to_string()))?;
         Ok(Session {
             group_version: group.as_ref().map_or(0, |g| g.version()),
             agent,
             slot: WeightsSlot::new(),
+            policy_slot: PolicySlot::new(),
             group,
             deadline: settings.deadline,
             closed: false,
@@ -148,6 +169,23 @@ impl Session {
         if state.obs_dim != settings.obs_dim || state.action != settings.action {
             return Err(SessionError::Spec(
                 "the checkpoint was made for other observation/action spaces".into(),
+            ));
+        }
+        // A distilling session's checkpoint holds its distillation (in progress: resumed
+        // from the pairs so far) or the distilled L-layer (not distilled again).
+        if settings.distill.is_some()
+            && state.distill.is_none()
+            && !matches!(state.policy, LPolicy::Mlp(_))
+        {
+            return Err(SessionError::Spec(
+                "the checkpoint holds neither a distillation nor a distilled L-layer".into(),
+            ));
+        }
+        if let Some(d) = &state.distill
+            && settings.distill.as_ref() != Some(d.config())
+        {
+            return Err(SessionError::Spec(
+                "the checkpoint's distillation was configured otherwise".into(),
             ));
         }
         let mut s = Session::new(settings, groups)?;
@@ -198,6 +236,20 @@ impl Session {
             && self.agent.set_ensemble(e).is_ok()
         {
             self.stats.swaps += 1;
+        }
+        // A distillation round: busy is read before the result, since the trainer publishes
+        // before it clears busy. Not busy and no result: the round failed or was dropped, so
+        // the agent asks for it again.
+        if self.agent.distillation().is_some() && !self.policy_slot.busy() {
+            match self.policy_slot.take() {
+                Some(r) => {
+                    let (round, p) = (*r).clone();
+                    if self.agent.set_distilled(round, p).is_err() {
+                        self.agent.distill_job_dropped();
+                    }
+                }
+                None => self.agent.distill_job_dropped(),
+            }
         }
     }
 
@@ -261,6 +313,12 @@ impl Session {
                     if !trainer.submit(job, &self.slot) {
                         self.agent.training_job_dropped(kind);
                     }
+                }
+                if !self.policy_slot.busy()
+                    && let Some(job) = self.agent.take_distill_job()
+                    && !trainer.submit_distill(job, &self.policy_slot)
+                {
+                    self.agent.distill_job_dropped();
                 }
             }
         }

@@ -4,7 +4,8 @@
 //! its current weights; the trainer's thread runs the job and publishes the new ensemble in the
 //! job's [`WeightsSlot`], from which the owner swaps it in atomically at the start of a later
 //! step. A step never waits for training: submitting never blocks (a full queue drops the job
-//! and counts it), and taking a result is one atomic swap.
+//! and counts it), and taking a result is one atomic swap. A distilling session's rounds
+//! ([`DistillJob`], `l_layer = "distill"`) run the same way and come back in a [`PolicySlot`].
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -13,13 +14,21 @@ use std::thread::JoinHandle;
 use arc_swap::ArcSwapOption;
 use crossbeam_channel::{Receiver, Sender, TrySendError, bounded};
 use rsca_core::agent::TrainingJob;
+use rsca_core::dagger::DistillJob;
 use rsca_core::ensemble::{Ensemble, EnsembleError};
+use rsca_core::policy::{MlpPolicy, PolicyError};
 use tracing::warn;
 
 /// Where finished weights wait for their owner.
-#[derive(Debug, Default)]
-pub struct WeightsSlot {
-    ready: ArcSwapOption<Ensemble>,
+pub type WeightsSlot = Slot<Ensemble>;
+
+/// Where a finished distillation round (its number and its MLP) waits for its session.
+pub type PolicySlot = Slot<(usize, MlpPolicy)>;
+
+/// Where a finished training result waits for its owner.
+#[derive(Debug)]
+pub struct Slot<T> {
+    ready: ArcSwapOption<T>,
     /// Set after `ready` is stored: the step's check is one atomic load, not an arc-swap swap
     /// (whose debt bookkeeping showed in the per-step profile).
     fresh: AtomicBool,
@@ -27,14 +36,29 @@ pub struct WeightsSlot {
     in_flight: AtomicU64,
 }
 
-impl WeightsSlot {
+impl<T> Default for Slot<T> {
+    fn default() -> Self {
+        Slot {
+            ready: ArcSwapOption::empty(),
+            fresh: AtomicBool::new(false),
+            in_flight: AtomicU64::new(0),
+        }
+    }
+}
+
+impl<T> Slot<T> {
     /// An empty slot.
     pub fn new() -> Arc<Self> {
         Arc::new(Self::default())
     }
 
-    /// The newest finished ensemble, if one arrived since the last call.
-    pub fn take(&self) -> Option<Arc<Ensemble>> {
+    fn publish(&self, value: T) {
+        self.ready.store(Some(Arc::new(value)));
+        self.fresh.store(true, Ordering::Release);
+    }
+
+    /// The newest finished result, if one arrived since the last call.
+    pub fn take(&self) -> Option<Arc<T>> {
         if !self.fresh.load(Ordering::Acquire) {
             return None;
         }
@@ -63,9 +87,60 @@ pub struct TrainerStats {
     pub cancelled: AtomicU64,
 }
 
-struct Work {
-    job: TrainingJob,
-    slot: Arc<WeightsSlot>,
+enum Work {
+    Ensemble {
+        job: TrainingJob,
+        slot: Arc<WeightsSlot>,
+    },
+    Distill {
+        job: DistillJob,
+        slot: Arc<PolicySlot>,
+    },
+}
+
+/// How a job ended.
+enum Outcome {
+    Done,
+    Cancelled,
+    Failed(String),
+}
+
+impl Work {
+    fn in_flight(&self) -> &AtomicU64 {
+        match self {
+            Work::Ensemble { slot, .. } => &slot.in_flight,
+            Work::Distill { slot, .. } => &slot.in_flight,
+        }
+    }
+
+    /// Only the job holds its slot: its session is gone.
+    fn orphaned(&self) -> bool {
+        match self {
+            Work::Ensemble { slot, .. } => Arc::strong_count(slot) == 1,
+            Work::Distill { slot, .. } => Arc::strong_count(slot) == 1,
+        }
+    }
+
+    fn run(&self, stop: &dyn Fn() -> bool) -> Outcome {
+        match self {
+            Work::Ensemble { job, slot } => match job.run_until(stop) {
+                Ok(e) => {
+                    slot.publish(e);
+                    Outcome::Done
+                }
+                Err(EnsembleError::Cancelled) => Outcome::Cancelled,
+                Err(e) => Outcome::Failed(e.to_string()),
+            },
+            Work::Distill { job, slot } => match job.run_until(stop) {
+                Ok(p) => {
+                    slot.publish((job.round, p));
+                    Outcome::Done
+                }
+                Err(PolicyError::Cancelled) => Outcome::Cancelled,
+                Err(e) => Outcome::Failed(e.to_string()),
+            },
+        }
+    }
 }
 
 /// Puts the calling (trainer) thread at the lowest CPU priority: a refit must yield the core
@@ -109,8 +184,16 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// Starts `threads` trainer threads with a queue of `queue` jobs.
+    /// Starts `threads` trainer threads with a queue of `queue` jobs, at the lowest CPU
+    /// priority (SCHED_IDLE on Linux; see `lower_priority`).
     pub fn start(threads: usize, queue: usize) -> std::io::Result<Trainer> {
+        Trainer::start_with(threads, queue, true)
+    }
+
+    /// [`Trainer::start`] whose threads keep the caller's priority when `idle` is false: for
+    /// tests on a machine kept busy by other processes, where a SCHED_IDLE thread gets almost
+    /// no CPU (its weight is a fifth of nice 19's) and a fit waits for minutes.
+    pub fn start_with(threads: usize, queue: usize, idle: bool) -> std::io::Result<Trainer> {
         let (tx, rx): (Sender<Work>, Receiver<Work>) = bounded(queue.max(1));
         let stats = Arc::new(TrainerStats::default());
         let stopping = Arc::new(AtomicBool::new(false));
@@ -123,35 +206,33 @@ impl Trainer {
                 std::thread::Builder::new()
                     .name(format!("rsca-trainer-{i}"))
                     .spawn(move || {
-                        lower_priority();
+                        if idle {
+                            lower_priority();
+                        }
                         for w in rx.iter() {
                             // Only the job holds the slot: its session is gone. Checked again
                             // before every minibatch, so that a shutdown never waits for a
                             // whole fit (at SCHED_IDLE on a loaded machine that could be
                             // minutes).
-                            let pointless = || {
-                                stopping.load(Ordering::Acquire) || Arc::strong_count(&w.slot) == 1
-                            };
+                            let pointless = || stopping.load(Ordering::Acquire) || w.orphaned();
                             if pointless() {
-                                w.slot.in_flight.fetch_sub(1, Ordering::AcqRel);
+                                w.in_flight().fetch_sub(1, Ordering::AcqRel);
                                 stats.abandoned.fetch_add(1, Ordering::Relaxed);
                                 continue;
                             }
-                            match w.job.run_until(&pointless) {
-                                Ok(e) => {
-                                    w.slot.ready.store(Some(Arc::new(e)));
-                                    w.slot.fresh.store(true, Ordering::Release);
+                            match w.run(&pointless) {
+                                Outcome::Done => {
                                     stats.done.fetch_add(1, Ordering::Relaxed);
                                 }
-                                Err(EnsembleError::Cancelled) => {
+                                Outcome::Cancelled => {
                                     stats.cancelled.fetch_add(1, Ordering::Relaxed);
                                 }
-                                Err(e) => {
+                                Outcome::Failed(e) => {
                                     warn!(error = %e, "training job failed");
                                     stats.failed.fetch_add(1, Ordering::Relaxed);
                                 }
                             }
-                            w.slot.in_flight.fetch_sub(1, Ordering::AcqRel);
+                            w.in_flight().fetch_sub(1, Ordering::AcqRel);
                         }
                     })?,
             );
@@ -166,15 +247,38 @@ impl Trainer {
 
     /// Queues a job without blocking; returns false (and counts it) if the queue is full.
     pub fn submit(&self, job: TrainingJob, slot: &Arc<WeightsSlot>) -> bool {
-        let Some(tx) = &self.tx else { return false };
         slot.in_flight.fetch_add(1, Ordering::AcqRel);
-        match tx.try_send(Work {
-            job,
-            slot: Arc::clone(slot),
-        }) {
+        self.send(
+            Work::Ensemble {
+                job,
+                slot: Arc::clone(slot),
+            },
+            &slot.in_flight,
+        )
+    }
+
+    /// Queues a distillation round without blocking; returns false (and counts it) if the
+    /// queue is full.
+    pub fn submit_distill(&self, job: DistillJob, slot: &Arc<PolicySlot>) -> bool {
+        slot.in_flight.fetch_add(1, Ordering::AcqRel);
+        self.send(
+            Work::Distill {
+                job,
+                slot: Arc::clone(slot),
+            },
+            &slot.in_flight,
+        )
+    }
+
+    fn send(&self, work: Work, in_flight: &AtomicU64) -> bool {
+        let Some(tx) = &self.tx else {
+            in_flight.fetch_sub(1, Ordering::AcqRel);
+            return false;
+        };
+        match tx.try_send(work) {
             Ok(()) => true,
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
-                slot.in_flight.fetch_sub(1, Ordering::AcqRel);
+                in_flight.fetch_sub(1, Ordering::AcqRel);
                 self.stats.dropped.fetch_add(1, Ordering::Relaxed);
                 false
             }

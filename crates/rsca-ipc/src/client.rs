@@ -128,6 +128,9 @@ pub struct Reply<'a> {
     /// transitions, waiting for its warm-up fit, or in its calibration window; the L-layer
     /// acted and the gate was not consulted. False from the first gated decision on.
     pub warming_up: bool,
+    /// The session's phase: warm-up, distillation, calibration window or gating
+    /// ([`crate::protocol::act_phase`]).
+    pub phase: rsca_core::agent::Phase,
     /// Where the daemon's time went, µs.
     pub timings: Timings,
     /// The action to apply (empty for DONE).
@@ -155,6 +158,7 @@ impl Reply<'_> {
             deadline_missed: h.deadline_missed != 0,
             trained: h.flags & ACT_FLAG_TRAINED != 0,
             warming_up: h.flags & ACT_FLAG_WARMING_UP != 0,
+            phase: crate::protocol::act_phase(h.flags),
             timings: Timings {
                 uncertainty_us: h.uncertainty_us,
                 policy_us: h.policy_us,

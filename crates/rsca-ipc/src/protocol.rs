@@ -9,7 +9,7 @@ use core::fmt;
 use core::str::FromStr;
 
 use iceoryx2::prelude::ZeroCopySend;
-use rsca_core::agent::{Decision, MAX_ACTION_DIM};
+use rsca_core::agent::{Decision, MAX_ACTION_DIM, Phase};
 use rsca_core::spec::Mode;
 use rsca_core::uncertainty::Trigger;
 use thiserror::Error;
@@ -22,8 +22,10 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// trigger in [`ActHeader`], [`TelemetryRecord`] (v2) and per-trigger Slow-Mode counts in
 /// [`SessionCounters`] (v2); 4 `Resume` as an enum, ACCEPTED's `RESUMED` flag, error code 17
 /// (memory budget), SHUTDOWN for a reclaimed session; 5 error code 18 (sessions per client)
-/// and the checkpoint-write health in [`SessionCounters`] (v3).
-pub const PROTOCOL_VERSION: u32 = 5;
+/// and the checkpoint-write health in [`SessionCounters`] (v3); 6 the `distill` L-layer
+/// (`LLayerSpec` index 3), the session's phase in [`ActHeader::flags`] bits 3–4
+/// ([`ACT_FLAG_PHASE_SHIFT`]) and in [`SessionCounters`] (v4, at the old `reserved`).
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
@@ -321,12 +323,19 @@ pub const ACT_FLAG_WARMING_UP: u32 = 2;
 /// [`ActHeader::flags`] of an ACCEPTED reply: the session continues its checkpoint (a hello
 /// with `resume = must`, or `auto` when the daemon kept a checkpoint of the name).
 pub const ACT_FLAG_RESUMED: u32 = 4;
+/// [`ActHeader::flags`] / [`TelemetryRecord::flags`] of a DECISION or DONE: bits 3–4 hold the
+/// session's phase (rsca-core's `Phase::code`: 0 gating, 1 warmup, 2 distilling,
+/// 3 calibrating). Read it with [`act_phase`].
+pub const ACT_FLAG_PHASE_SHIFT: u32 = 3;
+/// The phase's bits of [`ActHeader::flags`] (see [`ACT_FLAG_PHASE_SHIFT`]).
+pub const ACT_FLAG_PHASE_MASK: u32 = 0b11 << ACT_FLAG_PHASE_SHIFT;
 /// Every defined [`ActHeader::flags`] bit.
-pub const KNOWN_ACT_FLAGS: u32 = ACT_FLAG_TRAINED | ACT_FLAG_WARMING_UP | ACT_FLAG_RESUMED;
+pub const KNOWN_ACT_FLAGS: u32 =
+    ACT_FLAG_TRAINED | ACT_FLAG_WARMING_UP | ACT_FLAG_RESUMED | ACT_FLAG_PHASE_MASK;
 
 /// The [`ActHeader::flags`] of a decision.
 pub fn act_flags(d: &Decision) -> u32 {
-    let mut f = 0;
+    let mut f = d.phase.code() << ACT_FLAG_PHASE_SHIFT;
     if d.trained {
         f |= ACT_FLAG_TRAINED;
     }
@@ -334,6 +343,12 @@ pub fn act_flags(d: &Decision) -> u32 {
         f |= ACT_FLAG_WARMING_UP;
     }
     f
+}
+
+/// The phase a DECISION's or DONE's [`ActHeader::flags`] carry.
+pub fn act_phase(flags: u32) -> Phase {
+    // Two bits hold exactly the four codes.
+    Phase::from_code((flags & ACT_FLAG_PHASE_MASK) >> ACT_FLAG_PHASE_SHIFT).unwrap_or_default()
 }
 
 /// [`ActHeader::mode`] / [`TelemetryRecord::mode`]: the L-layer acted (Fast Mode).
@@ -503,7 +518,8 @@ pub struct ActHeader {
     pub plan_iterations: u32,
     /// 1 if the step overran the session's deadline, else 0.
     pub deadline_missed: u32,
-    /// Bits of [`ACT_FLAG_TRAINED`] and [`ACT_FLAG_WARMING_UP`] (DECISION/DONE; 0 otherwise).
+    /// Bits of [`ACT_FLAG_TRAINED`], [`ACT_FLAG_WARMING_UP`] and the phase
+    /// ([`ACT_FLAG_PHASE_SHIFT`]) (DECISION/DONE); [`ACT_FLAG_RESUMED`] (ACCEPTED); 0 otherwise.
     pub flags: u32,
     /// α_t after this step.
     pub alpha: f64,
@@ -631,7 +647,8 @@ pub struct TelemetryRecord {
     pub signal: f64,
     /// Which signal set x_t ([`TRIGGER_NONE`] … [`TRIGGER_ENTROPY`]).
     pub trigger: u32,
-    /// The reply's [`ActHeader::flags`]: [`ACT_FLAG_TRAINED`], [`ACT_FLAG_WARMING_UP`].
+    /// The reply's [`ActHeader::flags`]: [`ACT_FLAG_TRAINED`], [`ACT_FLAG_WARMING_UP`], the
+    /// phase ([`act_phase`]).
     pub flags: u32,
 }
 
@@ -650,9 +667,10 @@ impl TelemetryRecord {
 /// when it ends. 112 bytes, align 8.
 ///
 /// Version 2 (protocol 3) appended the Slow-Mode decisions per trigger; version 3 (protocol 5)
-/// the checkpoint-write health. The type name carries the version.
+/// the checkpoint-write health; version 4 (protocol 6) the phase, at version 3's `reserved`.
+/// The type name carries the version.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rsca_counters_v3")]
+#[type_name("rsca_counters_v4")]
 #[repr(C)]
 pub struct SessionCounters {
     /// [`SessionId::hi`].
@@ -691,8 +709,9 @@ pub struct SessionCounters {
     /// 1 while the session's last checkpoint write failed (the newest file on disk is older
     /// than the session); a write that succeeds clears it.
     pub checkpoint_failing: u32,
-    /// Always 0.
-    pub reserved: u32,
+    /// The session's phase at its last decision (rsca-core's `Phase::code`: 0 gating,
+    /// 1 warmup, 2 distilling, 3 calibrating).
+    pub phase: u32,
 }
 
 impl SessionCounters {
@@ -830,6 +849,8 @@ pub fn validate_obs_message<'a>(
         Some(action)
     } else {
         let done = terminated || truncated;
+        // A distilling session's warm-up takes the client's action when it comes, and acts at
+        // random without one.
         if matches!(spec.l_layer, LLayerSpec::Client) && !done {
             return Err(ErrorCode::ClientActionInvalid);
         }
@@ -942,7 +963,8 @@ mod tests {
         let d = agent(100).reset(&[0.0; 4], None).unwrap();
         assert!(d.warming_up && !d.trained);
         let h = decision_header(7, &d, false);
-        assert_eq!(h.flags, ACT_FLAG_WARMING_UP);
+        assert_eq!(h.flags, ACT_FLAG_WARMING_UP | (1 << ACT_FLAG_PHASE_SHIFT));
+        assert_eq!(act_phase(h.flags), Phase::Warmup);
         assert_eq!(h.flags & !KNOWN_ACT_FLAGS, 0);
         // An agent with nothing to warm up: a gated decision, no flag.
         let d = agent(0).reset(&[0.0; 4], None).unwrap();
@@ -951,6 +973,16 @@ mod tests {
         assert_eq!(act_flags(&d), 0);
         // The two bits are distinct, and TRAINED keeps bit 0.
         assert_eq!((ACT_FLAG_TRAINED, ACT_FLAG_WARMING_UP), (1, 2));
+        // The phase's two bits hold every phase and nothing else.
+        for p in Phase::ALL {
+            let f = p.code() << ACT_FLAG_PHASE_SHIFT;
+            assert_eq!(f & !ACT_FLAG_PHASE_MASK, 0);
+            assert_eq!(act_phase(f | ACT_FLAG_TRAINED | ACT_FLAG_WARMING_UP), p);
+        }
+        assert_eq!(
+            ACT_FLAG_PHASE_MASK & (ACT_FLAG_TRAINED | ACT_FLAG_WARMING_UP | ACT_FLAG_RESUMED),
+            0
+        );
     }
 
     #[test]

@@ -61,6 +61,61 @@ pub enum LLayerSpec {
         /// `[rows]`.
         bias: Vec<f32>,
     },
+    /// [project] The daemon learns the L-layer (SPEC §5): after the warm-up fit, CEM acts and
+    /// labels `distill_steps` states, then `dagger_rounds` DAgger rounds of as many steps in
+    /// which the MLP so far acts and CEM labels; after each round an MLP [64, 64] is distilled
+    /// from every pair so far (imitation + λ·H, λ = 0.01, Adam 3e-4, batch 64, `epochs`
+    /// epochs; rsca-core's `dagger`, the lab's pre-training's implementation). Then the gate
+    /// starts with it (after the calibration window under `calibration = "nominal"`). The
+    /// warm-up acts with the client's action when it sends one, else at random. In JSON/TOML
+    /// every field may be left out (`{"distill": {}}`): the defaults below. Index 3 on the
+    /// wire (2 is the ONNX L-layer).
+    Distill {
+        /// Labelled steps per round, 1 ..= 1,000,000; 3000 (rsca-lab's `distill_steps`).
+        #[serde(default = "default_distill_steps")]
+        distill_steps: u32,
+        /// DAgger rounds after round 0, ≤ 16; 2 (rsca-lab's `dagger_rounds`).
+        #[serde(default = "default_dagger_rounds")]
+        dagger_rounds: u32,
+        /// Epochs over the pairs at each round's fit, 1 ..= 1000; 40 (rsca-core's
+        /// `DistillConfig::epochs`).
+        #[serde(default = "default_distill_epochs")]
+        epochs: u32,
+    },
+}
+
+/// [`LLayerSpec::Distill`]'s default `distill_steps`.
+pub const DEFAULT_DISTILL_STEPS: u32 = 3000;
+/// [`LLayerSpec::Distill`]'s default `dagger_rounds`.
+pub const DEFAULT_DAGGER_ROUNDS: u32 = 2;
+/// [`LLayerSpec::Distill`]'s default `epochs`.
+pub const DEFAULT_DISTILL_EPOCHS: u32 = 40;
+/// Largest [`LLayerSpec::Distill`] `distill_steps`.
+pub const MAX_DISTILL_STEPS: u32 = 1_000_000;
+/// Largest [`LLayerSpec::Distill`] `dagger_rounds`.
+pub const MAX_DAGGER_ROUNDS: u32 = 16;
+/// Largest [`LLayerSpec::Distill`] `epochs`.
+pub const MAX_DISTILL_EPOCHS: u32 = 1000;
+
+fn default_distill_steps() -> u32 {
+    DEFAULT_DISTILL_STEPS
+}
+fn default_dagger_rounds() -> u32 {
+    DEFAULT_DAGGER_ROUNDS
+}
+fn default_distill_epochs() -> u32 {
+    DEFAULT_DISTILL_EPOCHS
+}
+
+impl LLayerSpec {
+    /// The distilled L-layer with its defaults.
+    pub fn distill() -> LLayerSpec {
+        LLayerSpec::Distill {
+            distill_steps: DEFAULT_DISTILL_STEPS,
+            dagger_rounds: DEFAULT_DAGGER_ROUNDS,
+            epochs: DEFAULT_DISTILL_EPOCHS,
+        }
+    }
 }
 
 /// One session's configuration, sent in the hello.
@@ -194,6 +249,31 @@ impl SessionSpec {
                 });
             }
         }
+        if let LLayerSpec::Distill {
+            distill_steps,
+            dagger_rounds,
+            epochs,
+        } = self.l_layer
+        {
+            if distill_steps == 0 || distill_steps > MAX_DISTILL_STEPS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer.distill_steps",
+                    why: "must be in 1 ..= 1,000,000",
+                });
+            }
+            if dagger_rounds > MAX_DAGGER_ROUNDS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer.dagger_rounds",
+                    why: "must be <= 16",
+                });
+            }
+            if epochs == 0 || epochs > MAX_DISTILL_EPOCHS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer.epochs",
+                    why: "must be in 1 ..= 1000",
+                });
+            }
+        }
         for (field, s) in [("name", &self.name), ("model_group", &self.model_group)] {
             if let Some(s) = s {
                 check_label(field, s, limits.max_string_bytes)?;
@@ -260,8 +340,9 @@ impl SessionSpec {
     }
 
     /// The session's declared buffers in floats: replay (capacity × (2·obs_dim + action_dim +
-    /// 4)), planner (N × H × (obs_dim + action_dim)) and the calibration window
-    /// ([`SessionSpec::calibration_floats`]). What [`Limits::max_session_floats`] bounds per
+    /// 4)), planner (N × H × (obs_dim + action_dim)), the calibration window
+    /// ([`SessionSpec::calibration_floats`]) and a distillation's pairs
+    /// ([`SessionSpec::distill_floats`]). What [`Limits::max_session_floats`] bounds per
     /// session, and what a daemon's memory budget sums over its sessions.
     pub fn memory_floats(&self) -> u64 {
         let (o, ad) = (u64::from(self.obs_dim), self.action.dim() as u64);
@@ -272,6 +353,23 @@ impl SessionSpec {
         replay
             .saturating_add(planner)
             .saturating_add(self.calibration_floats())
+            .saturating_add(self.distill_floats())
+    }
+
+    /// Floats a distilling session reserves for its (state, label) pairs when it is built:
+    /// `distill_steps × (dagger_rounds + 1)` rows of obs_dim + action_dim (0 for the other
+    /// L-layers).
+    pub fn distill_floats(&self) -> u64 {
+        match self.l_layer {
+            LLayerSpec::Distill {
+                distill_steps,
+                dagger_rounds,
+                ..
+            } => u64::from(distill_steps)
+                .saturating_mul(u64::from(dagger_rounds) + 1)
+                .saturating_mul(u64::from(self.obs_dim) + self.action.dim() as u64),
+            _ => 0,
+        }
     }
 
     /// Floats the agent reserves for its calibration window when it is built: per recorded
@@ -659,6 +757,41 @@ mod golden {
         want[CALIBRATION_STEPS_AT] = (c & 0x7f) as u8 | 0x80;
         want[CALIBRATION_STEPS_AT + 1] = (c >> 7) as u8;
         assert_eq!(SessionSpec::default().encode().unwrap(), want);
+    }
+
+    /// Where `l_layer` sits in a spec with the documented shapes.
+    const L_LAYER_AT: usize = 97;
+
+    #[test]
+    fn the_distill_l_layer_travels_as_index_3_and_three_varints() {
+        let mut s = documented();
+        s.l_layer = LLayerSpec::distill();
+        let mut want = documented_bytes();
+        assert_eq!(want[L_LAYER_AT], 0);
+        // 3, then distill_steps 3000 (b8 17), dagger_rounds 2, epochs 40 (28).
+        want.splice(L_LAYER_AT..=L_LAYER_AT, [0x03, 0xb8, 0x17, 0x02, 0x28]);
+        assert_eq!(s.encode().unwrap(), want);
+        assert_eq!(SessionSpec::decode(&want).unwrap(), s);
+        // In JSON every field may be left out.
+        let json = serde_json::json!({"distill": {}});
+        let l: LLayerSpec = serde_json::from_value(json).unwrap();
+        assert_eq!(l, LLayerSpec::distill());
+        assert_eq!(s.validate(&Limits::default()), Ok(()));
+        for (bad, field) in [
+            ((0, 2, 40), "l_layer.distill_steps"),
+            ((10, 17, 40), "l_layer.dagger_rounds"),
+            ((10, 2, 0), "l_layer.epochs"),
+        ] {
+            s.l_layer = LLayerSpec::Distill {
+                distill_steps: bad.0,
+                dagger_rounds: bad.1,
+                epochs: bad.2,
+            };
+            assert!(
+                matches!(s.validate(&Limits::default()), Err(SpecError::OutOfRange { field: f, .. }) if f == field),
+                "{field}"
+            );
+        }
     }
 
     #[test]

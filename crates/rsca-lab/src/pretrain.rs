@@ -3,15 +3,15 @@
 //! rounds in which the L-layer acts and CEM labels the states it visits). Then [project] the
 //! nominal model the surprise signal is measured against, and the gate's calibration reference.
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 
-use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, RscaAgent};
+use rsca_core::dagger::{Dagger, DaggerConfig};
 use rsca_core::ensemble::{Ensemble, EnsembleScratch, FitReport};
 use rsca_core::planner::Planner;
-use rsca_core::policy::{self, LPolicy, MlpPolicy, PolicyScratch};
+use rsca_core::policy::{LPolicy, MlpPolicy, PolicyScratch};
 use rsca_core::replay::Replay;
 use rsca_core::uncertainty::{Calibrator, Reference};
 use rsca_envs::Env;
@@ -57,17 +57,8 @@ pub struct PretrainReport {
     pub reference: Reference,
 }
 
-/// A uniformly random action.
-pub fn random_action(space: &ActionSpace, rng: &mut impl Rng, out: &mut [f32]) {
-    match space {
-        ActionSpace::Discrete { n } => out[0] = rng.random_range(0..*n) as f32,
-        ActionSpace::Box { low, high } => {
-            for ((o, &l), &h) in out.iter_mut().zip(low).zip(high) {
-                *o = rng.random_range(l..=h);
-            }
-        }
-    }
-}
+/// A uniformly random action (rsca-core's, shared with the daemon's warm-up).
+pub use rsca_core::dagger::random_action;
 
 /// Runs pre-training for one seed.
 pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError> {
@@ -119,7 +110,8 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     )?;
     let fit = ensemble.fit(&data)?;
 
-    // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger).
+    // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger);
+    // the bookkeeping is rsca-core's, shared with the daemon's `l_layer = "distill"`.
     let mut planner = Planner::new(
         config.agent.planner.clone(),
         space.clone(),
@@ -128,13 +120,21 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     )?;
     let mut scratch = EnsembleScratch::new();
     let mut pol_scratch = PolicyScratch::new();
-    let (mut xs, mut ys) = (Vec::new(), Vec::new());
-    let mut current: Option<MlpPolicy> = None;
+    let mut dagger = Dagger::new(
+        DaggerConfig {
+            distill_steps: config.pretrain.distill_steps,
+            dagger_rounds: config.pretrain.dagger_rounds,
+            distill: config.pretrain.distill.clone(),
+        },
+        o,
+        space.clone(),
+        seed,
+    )?;
     let mut cem_return = 0.0;
     let mut l_guess = vec![0.0f32; ad];
     let mut cem_a = vec![0.0f32; ad];
-    for round in 0..=config.pretrain.dagger_rounds {
-        let mut steps = 0;
+    while !dagger.is_done() {
+        let round = dagger.round();
         let mut returns = Vec::new();
         env.reset(
             Some(seed.wrapping_mul(7919).wrapping_add(round as u64)),
@@ -142,11 +142,8 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
         );
         planner.reset();
         let (mut ep_ret, mut ep_t) = (0.0, 0);
-        while steps < config.pretrain.distill_steps {
-            match &current {
-                Some(p) => p.act(&obs, &mut pol_scratch, &mut l_guess),
-                None => random_action(&space, &mut rng, &mut l_guess),
-            }
+        while !dagger.round_full() {
+            dagger.guess(&obs, &mut pol_scratch, &mut rng, &mut l_guess);
             planner.plan(
                 &ensemble,
                 &mut scratch,
@@ -155,13 +152,11 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
                 &mut rng,
                 &mut cem_a,
             );
-            xs.extend_from_slice(&obs);
-            ys.extend_from_slice(&cem_a);
-            let act = if current.is_some() { &l_guess } else { &cem_a };
+            dagger.record(&obs, &cem_a);
+            let act = if dagger.cem_acts() { &cem_a } else { &l_guess };
             let out = env.step(act, &mut next)?;
             ep_ret += out.reward;
             ep_t += 1;
-            steps += 1;
             if out.terminated || out.truncated || ep_t >= cap {
                 returns.push(ep_ret);
                 env.reset(None, &mut obs);
@@ -177,17 +172,14 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
         if round == 0 {
             cem_return = returns.iter().sum::<f64>() / returns.len() as f64;
         }
-        let p = policy::distill(
-            &xs,
-            &ys,
-            o,
-            &space,
-            &config.pretrain.distill,
-            seed.wrapping_add(round as u64),
-        )?;
-        current = Some(p);
+        let job = dagger.job();
+        let p = job.run()?;
+        dagger.install(job.round, p)?;
     }
-    let policy = current.ok_or_else(|| LabError::Invalid("no distillation round ran".into()))?;
+    let policy = dagger
+        .policy()
+        .cloned()
+        .ok_or_else(|| LabError::Invalid("no distillation round ran".into()))?;
 
     // 4. The L-layer alone at nominal difficulty.
     let mut total = 0.0;
@@ -283,7 +275,7 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
         fit,
         nominal_l_transitions: n_cal,
         nominal_fit,
-        distill_pairs: ys.len() / ad,
+        distill_pairs: dagger.pairs(),
         cem_nominal_return: cem_return,
         l_layer_nominal_return: total / episodes as f64,
         reference,

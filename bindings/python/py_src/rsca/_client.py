@@ -151,8 +151,9 @@ class Client(_rsca._Client):
     is sent. ``client.last`` holds the last reply: ``mode`` (``"fast"``/``"slow"``), ``alpha``,
     ``uncertainty`` (the disagreement D), ``surprise`` (S), ``signal`` (the gate's input after
     calibration), ``trigger`` (which signal set it: ``"disagreement"``, ``"surprise"`` or
-    ``"none"``), ``warming_up`` (the session's warm-up: its transitions, its fit and, under
-    nominal calibration, its calibration window; the L-layer acts and the gate waits), timings,
+    ``"none"``), ``warming_up`` (the session's warm-up: its transitions, its fit, a
+    distillation and, under nominal calibration, its calibration window; the gate waits),
+    ``phase`` (``"warmup"``, ``"distilling"``, ``"calibrating"`` or ``"gating"``), timings,
     ``round_trip_us``. The GIL is released while a reply is awaited.
 
     Args:
@@ -174,7 +175,15 @@ class Client(_rsca._Client):
         planner: CEM fields (``samples``, ``elites``, ``iterations``, ``horizon``, …).
         l_layer: ``"client"`` (you pass ``action=`` with every reset/step: your policy's
             action for that observation), a callable ``policy(obs) -> action`` (called for
-            you), or a linear policy ``(weights, bias)`` that the daemon evaluates.
+            you), a linear policy ``(weights, bias)`` that the daemon evaluates, or
+            ``"distill"``: the daemon learns the L-layer itself. Its warm-up acts with your
+            ``action=`` if you pass one, else at random; then CEM acts while an MLP is
+            distilled from it (``distill_steps`` labelled steps, then ``dagger_rounds``
+            DAgger rounds of as many steps in which the MLP acts and CEM labels, each round's
+            fit ``epochs`` epochs), then the gate starts with the MLP (after the calibration
+            window under nominal calibration). ``{"distill": {"distill_steps": 3000,
+            "dagger_rounds": 2, "epochs": 40}}`` sets them (those are the defaults);
+            ``client.last.phase`` says where the session is. :meth:`for_env`'s default.
         seed: the session's random streams.
         name: a label for monitors and checkpoints.
         model_group: sessions with the same group share one ensemble.
@@ -265,8 +274,15 @@ class Client(_rsca._Client):
     def for_env(cls, env: Any, **kw: Any) -> Client:
         """A client for a gymnasium env: its observation and action spaces, and the planning
         task guessed from its id (``CartPole-v1`` → ``cartpole``, ``Hopper-v5`` → ``hopper``,
-        anything unknown → ``learned``). Keyword arguments are :class:`Client`'s."""
+        anything unknown → ``learned``). Keyword arguments are :class:`Client`'s.
+
+        Without an ``l_layer`` the daemon learns one (``l_layer="distill"``), so
+        ``Client.for_env(env)`` then ``reset(obs)`` / ``step(obs, r, term, trunc)`` works with
+        no policy at all: the session warms up at random, distils its L-layer from CEM, then
+        gates (``client.last.phase``)."""
         kw.setdefault("task", task_for_env(env))
+        if kw.get("l_layer") is None:
+            kw["l_layer"] = "distill"
         return cls(env.observation_space, env.action_space, **kw)
 
     def __enter__(self) -> Client:

@@ -45,6 +45,10 @@ class Reply:
     """the session is still warming up: collecting its warm-up transitions, waiting for its
     warm-up fit, or in its calibration window (``calibration_steps``, nominal calibration);
     the L-layer acted and the gate was not consulted"""
+    phase: str
+    """where the session is: ``"warmup"`` (its warm-up transitions and fit),
+    ``"distilling"`` (``l_layer="distill"``: CEM acts while the daemon distils the L-layer from
+    it), ``"calibrating"`` (the calibration window) or ``"gating"`` (the gate decides)"""
     policy_us: float
     uncertainty_us: float
     plan_us: float

@@ -88,10 +88,27 @@ def task_for_env(env: Any) -> str:
     return _TASKS.get(name, "learned")
 
 
+#: The fields of ``l_layer={"distill": {...}}`` and their defaults (``rsca_ipc::LLayerSpec``).
+DISTILL_DEFAULTS = {"distill_steps": 3000, "dagger_rounds": 2, "epochs": 40}
+
+
 def l_layer_of(l_layer: Any, obs_dim: int, action: dict[str, Any]) -> dict[str, Any] | str:
-    """``"client"`` or a linear L-layer ``{"linear": {"weights", "bias"}}`` for the spec."""
+    """``"client"``, the daemon-distilled L-layer ``{"distill": {...}}`` or a linear L-layer
+    ``{"linear": {"weights", "bias"}}`` for the spec."""
     if l_layer is None or l_layer == "client" or callable(l_layer):
         return "client"
+    if l_layer == "distill" or (isinstance(l_layer, dict) and "distill" in l_layer):
+        given = {} if l_layer == "distill" else dict(l_layer["distill"] or {})
+        unknown = set(given) - set(DISTILL_DEFAULTS)
+        if unknown:
+            raise SpecError(
+                f"l_layer['distill'] takes {', '.join(DISTILL_DEFAULTS)}; got {sorted(unknown)}"
+            )
+        fields = {**DISTILL_DEFAULTS, **given}
+        try:
+            return {"distill": {k: int(v) for k, v in fields.items()}}
+        except (TypeError, ValueError) as e:
+            raise SpecError(f"l_layer['distill'] fields must be integers: {e}") from None
     if isinstance(l_layer, dict) and "linear" in l_layer:
         l_layer = l_layer["linear"]
     if isinstance(l_layer, dict):
@@ -99,7 +116,9 @@ def l_layer_of(l_layer: Any, obs_dim: int, action: dict[str, Any]) -> dict[str, 
     elif isinstance(l_layer, (tuple, list)) and len(l_layer) == 2:
         weights, bias = l_layer
     else:
-        raise SpecError("l_layer must be 'client', a callable policy, or (weights, bias)")
+        raise SpecError(
+            "l_layer must be 'client', 'distill', a callable policy, or (weights, bias)"
+        )
     rows = action["n"] if action["kind"] == "discrete" else len(action["low"])
     w = [float(x) for x in _flat(weights)]
     b = [float(x) for x in _flat(bias)]
