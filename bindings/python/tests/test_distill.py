@@ -3,7 +3,10 @@ itself. A session with no policy at all warms up at random, distils an MLP from 
 daemon's trainer thread), then gates with it; ``client.last.phase`` says where it is.
 
 The budgets are small (the suite runs on 2 cores): warm-up, distillation rounds and epochs
-well below the defaults, which a CartPole still balances with.
+well below the defaults, which a CartPole still balances with. The sessions train inline
+(``inline_training``: every fit inside a step, so the run is a function of its seeds, and a
+loaded machine cannot starve the SCHED_IDLE trainer thread); the trainer's path is covered
+by the Rust tests (crates/rsca-daemon/tests/distill.rs).
 """
 
 from __future__ import annotations
@@ -61,7 +64,8 @@ def test_for_env_with_no_policy_distils_then_gates_and_balances(daemon: rsca.Dae
         warmup_steps=1500,
         calibration_steps=0,
         l_layer=SMALL,
-        timeout=30.0,
+        inline_training=True,
+        timeout=60.0,
     ) as c:
         assert json.loads(c.spec_json)["l_layer"] == SMALL
         phases, _ = drive(env, c, gating, max_steps=20_000)
@@ -111,7 +115,8 @@ def test_hopper_reaches_the_distillation_through_the_python_client(daemon: rsca.
         calibration_steps=0,
         l_layer={"distill": {"distill_steps": 100, "dagger_rounds": 1, "epochs": 5}},
         planner={"samples": 20, "elites": 4, "iterations": 2, "horizon": 5},
-        timeout=30.0,
+        inline_training=True,
+        timeout=60.0,
     ) as c:
         assert json.loads(c.spec_json)["task"] == "hopper"
         phases, _ = drive(env, c, gating, max_steps=3000, bound_s=45.0)

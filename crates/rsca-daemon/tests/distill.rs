@@ -248,3 +248,39 @@ fn a_checkpoint_keeps_the_distilled_l_layer_and_resumes_a_distillation_in_progre
     assert!(phases.iter().all(|&ph| ph == Phase::Gating), "{phases:?}");
     assert!(again.agent().distillation().is_none());
 }
+
+/// What each phase costs with the spec's defaults (`SessionSpec` with `l_layer = distill`:
+/// warm-up 1000, 3 rounds of 3000 labelled steps, 40 epochs, the calibration window of 5000),
+/// inline (every fit inside the step), on CartPole: prints each phase's decisions and wall
+/// time. A measurement for the README, not a check: `cargo test -p rsca-daemon --test distill
+/// -- --ignored --nocapture`.
+#[test]
+#[ignore = "a measurement (about a minute); run by hand"]
+fn what_each_phase_costs_with_the_defaults() {
+    let mut spec = SessionSpec::default();
+    spec.l_layer = rsca_ipc::LLayerSpec::distill();
+    spec.inline_training = true;
+    spec.seed = SEED;
+    let settings = rsca_daemon::daemon::settings_from_spec(
+        &spec,
+        &rsca_daemon::config::DaemonConfig::default(),
+    )
+    .unwrap();
+    let trainer = Trainer::start_with(1, 8, false).unwrap();
+    let mut s = Session::new(settings, &Groups::default()).unwrap();
+    let mut env = CartPole::new();
+    // One drive per phase (each starts a new episode), timed.
+    for phase in [Phase::Warmup, Phase::Distilling, Phase::Calibrating] {
+        let t0 = Instant::now();
+        let n = drive(&mut s, &mut env, &trainer, Duration::from_secs(600), |s| {
+            s.agent().phase() != phase
+        })
+        .len();
+        eprintln!("{}: {n} decisions in {:.2?}", phase.name(), t0.elapsed());
+    }
+    assert_eq!(s.agent().phase(), Phase::Gating);
+    eprintln!(
+        "distilled L-layer at nominal: {:.1}",
+        nominal_return(&distilled(&s), SEED)
+    );
+}

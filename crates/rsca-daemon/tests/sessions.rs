@@ -29,6 +29,7 @@ fn settings(group: Option<&str>, warmup: usize) -> SessionSettings {
         action: space.clone(),
         agent,
         l_layer: LPolicy::Linear(LinearPolicy::new(w, vec![0.0; 2], 4, space).unwrap()),
+        distill: None,
         deadline: None,
         model_group: group.map(str::to_string),
     }

@@ -8,7 +8,8 @@ transition just observed (``gate={"signal": …}``; :func:`default_gate` gives t
 :func:`paper_gate` the paper's gate).
 
 - :class:`Client` — one session: ``reset(obs)``, ``step(obs, reward, terminated, truncated)``,
-  ``last``, ``close()``; ``Client.for_env(env)`` for a gymnasium env.
+  ``last``, ``close()``; ``Client.for_env(env)`` for a gymnasium env (with no policy of
+  your own the daemon learns the L-layer: ``l_layer="distill"``, ``client.last.phase``).
 - :class:`Daemon` — host the daemon on a background thread of this process, or
   ``Daemon.attach()`` to a running ``rsca serve``.
 - :mod:`rsca.shift` — difficulty setters that are right for each simulator.

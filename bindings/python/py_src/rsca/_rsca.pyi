@@ -71,7 +71,9 @@ class _Client:
         timeout: float = 5.0,
     ) -> Any: ...
     def reset(self, obs: Obs, action: Any | None = None) -> Action:
-        """Starts an episode at ``obs``; returns the first action."""
+        """Starts an episode at ``obs``; returns the first action. ``action`` is your
+        policy's action for ``obs``: required by the ``"client"`` L-layer, used by a
+        ``"distill"`` session's warm-up if given (else it acts at random), ignored otherwise."""
     def step(
         self,
         obs: Obs,
