@@ -72,13 +72,20 @@ def test_for_env_with_no_policy_distils_then_gates_and_balances(daemon: rsca.Dae
         took = time.monotonic() - t0
         assert phases == ["warmup", "distilling", "gating"], (phases, took)
         # Gated now: three nominal episodes with the distilled L-layer (and the gate).
-        returns = []
+        returns, modes = [], []
         for k in range(3):
-            _, r = drive(env, c, lambda _c, n=len(returns): False, max_steps=501, seed=100 + k)
-            returns += r[:1]
-        fast = c.last.mode
-    print(f"CartPole distill: gating after {took:.1f} s; nominal returns {returns}; {fast}")
-    assert len(returns) == 3 and np.mean(returns) >= 450, returns
+            obs, _ = env.reset(seed=100 + k)
+            a, ret = c.reset(obs), 0.0
+            while a is not None:
+                modes.append(c.last.mode)
+                obs, r, term, trunc, _ = env.step(a)
+                ret += float(r)
+                a = c.step(obs, r, term, trunc)
+            returns.append(ret)
+            assert c.last.phase == "gating"
+    slow = modes.count("slow") / len(modes)
+    print(f"CartPole distill: gating after {took:.1f} s; returns {returns}; slow {slow:.1%}")
+    assert np.mean(returns) >= 450, returns
 
 
 def test_for_env_defaults_to_distill_and_needs_no_action(daemon: rsca.Daemon) -> None:
@@ -100,8 +107,13 @@ def test_for_env_defaults_to_distill_and_needs_no_action(daemon: rsca.Daemon) ->
     with pytest.raises(rsca.SpecError, match="distill"):
         build_spec(4, 2, task="cartpole", l_layer={"distill": {"rounds": 5}})
     with pytest.raises(rsca.SpecError, match="distill_steps"):
-        rsca.Client(4, 2, task="cartpole", instance=daemon.instance,
-                    l_layer={"distill": {"distill_steps": 0}})
+        rsca.Client(
+            4,
+            2,
+            task="cartpole",
+            instance=daemon.instance,
+            l_layer={"distill": {"distill_steps": 0}},
+        )
 
 
 def test_hopper_reaches_the_distillation_through_the_python_client(daemon: rsca.Daemon) -> None:

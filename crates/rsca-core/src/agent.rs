@@ -1764,6 +1764,64 @@ mod tests {
     }
 
     #[test]
+    fn a_distilling_agent_warms_up_at_random_distils_then_gates_deterministically() {
+        let space = ActionSpace::Discrete { n: 2 };
+        let cfg = AgentConfig {
+            warmup_steps: 40,
+            calibration_steps: 0,
+            seed: 5,
+            ..AgentConfig::default()
+        };
+        let dagger = DaggerConfig {
+            distill_steps: 20,
+            dagger_rounds: 1,
+            distill: crate::policy::DistillConfig {
+                epochs: 2,
+                ..Default::default()
+            },
+        };
+        let run = || {
+            let ens = Ensemble::new(4, space.clone(), false, EnsembleConfig::default()).unwrap();
+            let mut a =
+                RscaAgent::new_distilling(cfg.clone(), 4, space.clone(), ens, dagger.clone())
+                    .unwrap();
+            // No client action: the warm-up acts at random.
+            let mut d = a.reset(&[0.0, 0.0, 0.01, 0.0], None).unwrap();
+            let mut log = vec![(d.phase, d.mode, d.action()[0])];
+            for t in 1..=120usize {
+                let x = (t as f32 * 0.7).sin() * 0.05;
+                d = a.step(&input(&[x, -x, x, 0.5 * x])).unwrap();
+                log.push((d.phase, d.mode, d.action()[0]));
+            }
+            assert!(
+                a.take_distill_job().is_none(),
+                "inline: the agent fits itself"
+            );
+            (a, log)
+        };
+        let (a, log) = run();
+        let (_, again) = run();
+        assert_eq!(log, again, "same seed, same decisions");
+        let mut phases: Vec<Phase> = log.iter().map(|l| l.0).collect();
+        phases.dedup();
+        assert_eq!(phases, [Phase::Warmup, Phase::Distilling, Phase::Gating]);
+        // Round 0: CEM acts (Slow); round 1: the MLP so far (Fast).
+        let distilling: Vec<Mode> = log
+            .iter()
+            .filter(|l| l.0 == Phase::Distilling)
+            .map(|l| l.1)
+            .collect();
+        assert_eq!(distilling.len(), 40);
+        assert!(distilling[..20].iter().all(|&m| m == Mode::Slow));
+        assert!(distilling[20..].iter().all(|&m| m == Mode::Fast));
+        assert!(matches!(a.policy(), LPolicy::Mlp(_)) && a.distillation().is_none());
+        // The state round-trips with the distilled L-layer and no distillation.
+        let back = RscaAgent::restore(a.snapshot()).unwrap();
+        assert_eq!(back.phase(), Phase::Gating);
+        assert_eq!(back.policy(), a.policy());
+    }
+
+    #[test]
     fn set_ensemble_swaps_weights_and_checks_dims() {
         let mut a = cartpole_agent(GateKind::AlwaysFast, 1);
         let obs = [0.01, 0.0, 0.02, 0.0];

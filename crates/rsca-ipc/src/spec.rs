@@ -69,7 +69,7 @@ pub enum LLayerSpec {
     /// starts with it (after the calibration window under `calibration = "nominal"`). The
     /// warm-up acts with the client's action when it sends one, else at random. In JSON/TOML
     /// every field may be left out (`{"distill": {}}`): the defaults below. Index 3 on the
-    /// wire (2 is the ONNX L-layer).
+    /// wire in protocol 6, after the ONNX L-layer (2).
     Distill {
         /// Labelled steps per round, 1 ..= 1,000,000; 3000 (rsca-lab's `distill_steps`).
         #[serde(default = "default_distill_steps")]
@@ -761,15 +761,22 @@ mod golden {
 
     /// Where `l_layer` sits in a spec with the documented shapes.
     const L_LAYER_AT: usize = 97;
+    /// `LLayerSpec::Distill`'s variant index: 3 in protocol 6 (docs/protocol.md), after
+    /// `Onnx` (2). MERGE: this branch was made before `Onnx`, so here it is 2; set 3 when
+    /// both are merged.
+    const DISTILL_INDEX: u8 = 2;
 
     #[test]
-    fn the_distill_l_layer_travels_as_index_3_and_three_varints() {
+    fn the_distill_l_layer_travels_as_its_index_and_three_varints() {
         let mut s = documented();
         s.l_layer = LLayerSpec::distill();
         let mut want = documented_bytes();
         assert_eq!(want[L_LAYER_AT], 0);
-        // 3, then distill_steps 3000 (b8 17), dagger_rounds 2, epochs 40 (28).
-        want.splice(L_LAYER_AT..=L_LAYER_AT, [0x03, 0xb8, 0x17, 0x02, 0x28]);
+        // The index, then distill_steps 3000 (b8 17), dagger_rounds 2, epochs 40 (28).
+        want.splice(
+            L_LAYER_AT..=L_LAYER_AT,
+            [DISTILL_INDEX, 0xb8, 0x17, 0x02, 0x28],
+        );
         assert_eq!(s.encode().unwrap(), want);
         assert_eq!(SessionSpec::decode(&want).unwrap(), s);
         // In JSON every field may be left out.
