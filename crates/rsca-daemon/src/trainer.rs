@@ -89,7 +89,9 @@ pub struct TrainerStats {
 
 enum Work {
     Ensemble {
-        job: TrainingJob,
+        // Boxed: a TrainingJob (a replay copy's header, the calibrator) is several hundred
+        // bytes, a DistillJob a few dozen, and every queue slot has the larger size.
+        job: Box<TrainingJob>,
         slot: Arc<WeightsSlot>,
     },
     Distill {
@@ -250,7 +252,7 @@ impl Trainer {
         slot.in_flight.fetch_add(1, Ordering::AcqRel);
         self.send(
             Work::Ensemble {
-                job,
+                job: Box::new(job),
                 slot: Arc::clone(slot),
             },
             &slot.in_flight,

@@ -257,10 +257,12 @@ fn a_checkpoint_keeps_the_distilled_l_layer_and_resumes_a_distillation_in_progre
 #[test]
 #[ignore = "a measurement (about a minute); run by hand"]
 fn what_each_phase_costs_with_the_defaults() {
-    let mut spec = SessionSpec::default();
-    spec.l_layer = rsca_ipc::LLayerSpec::distill();
-    spec.inline_training = true;
-    spec.seed = SEED;
+    let spec = SessionSpec {
+        l_layer: rsca_ipc::LLayerSpec::distill(),
+        inline_training: true,
+        seed: SEED,
+        ..SessionSpec::default()
+    };
     let settings = rsca_daemon::daemon::settings_from_spec(
         &spec,
         &rsca_daemon::config::DaemonConfig::default(),
