@@ -421,7 +421,7 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
     let header = text.lines().next().unwrap_or_default();
-    for col in ["mean U", "mean S", "mean x", "fired", "Σ fired", "state"] {
+    for col in ["mean U", "mean S", "mean x", "fired", "Σ fired", "phase"] {
         assert!(header.contains(col), "no column {col:?} in:\n{text}");
     }
     let row = |id: &str| -> Vec<String> {
@@ -443,11 +443,11 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
     assert_eq!((r[7].as_str(), r[8].as_str()), ("S", "100%"), "{r:?}");
     // …lat p50, lat p99, misses, step, diff, Σ misses, Σ fired (from the counters).
     assert_eq!((r[15].as_str(), r[16].as_str()), ("S", "100%"), "{r:?}");
-    assert_eq!(r.last().map(String::as_str), Some("gated"), "{r:?}");
+    assert_eq!(r.last().map(String::as_str), Some("gating"), "{r:?}");
     let f = row(&fast_id);
     assert_eq!(f[7], "-", "the planner never acted: {f:?}");
     assert_eq!(f[14], "-", "nor in the totals: {f:?}");
-    assert_eq!(f.last().map(String::as_str), Some("warm-up"), "{f:?}");
+    assert_eq!(f.last().map(String::as_str), Some("warmup"), "{f:?}");
     drop((slow, fast));
     signal(&daemon, "-TERM");
     assert!(wait_exit(&mut daemon, Duration::from_secs(10)).is_some_and(|s| s.success()));

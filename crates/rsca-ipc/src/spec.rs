@@ -96,6 +96,11 @@ pub const MAX_DISTILL_STEPS: u32 = 1_000_000;
 pub const MAX_DAGGER_ROUNDS: u32 = 16;
 /// Largest [`LLayerSpec::Distill`] `epochs`.
 pub const MAX_DISTILL_EPOCHS: u32 = 1000;
+/// Largest [`LLayerSpec::Distill`] last-round fit, in pair-epochs (`distill_steps` ×
+/// (`dagger_rounds` + 1) × `epochs`): 10^8, minutes of one trainer thread, so that one
+/// session's distillation cannot hold a trainer thread the other sessions need for hours.
+/// The defaults are 360,000.
+pub const MAX_DISTILL_PAIR_EPOCHS: u64 = 100_000_000;
 
 fn default_distill_steps() -> u32 {
     DEFAULT_DISTILL_STEPS
@@ -271,6 +276,14 @@ impl SessionSpec {
                 return Err(SpecError::OutOfRange {
                     field: "l_layer.epochs",
                     why: "must be in 1 ..= 1000",
+                });
+            }
+            let work =
+                u64::from(distill_steps) * (u64::from(dagger_rounds) + 1) * u64::from(epochs);
+            if work > MAX_DISTILL_PAIR_EPOCHS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer",
+                    why: "distill_steps x (dagger_rounds + 1) x epochs must be <= 100,000,000",
                 });
             }
         }
@@ -788,6 +801,7 @@ mod golden {
             ((0, 2, 40), "l_layer.distill_steps"),
             ((10, 17, 40), "l_layer.dagger_rounds"),
             ((10, 2, 0), "l_layer.epochs"),
+            ((1_000_000, 16, 1000), "l_layer"),
         ] {
             s.l_layer = LLayerSpec::Distill {
                 distill_steps: bad.0,
