@@ -68,8 +68,8 @@ pub enum LLayerSpec {
     /// epochs; rsca-core's `dagger`, the lab's pre-training's implementation). Then the gate
     /// starts with it (after the calibration window under `calibration = "nominal"`). The
     /// warm-up acts with the client's action when it sends one, else at random. In JSON/TOML
-    /// every field may be left out (`{"distill": {}}`): the defaults below. Index 3 on the
-    /// wire in protocol 6, after the ONNX L-layer (2).
+    /// every field may be left out (`{"distill": {}}`): the defaults below. Index 2 on the
+    /// wire in protocol 6.
     Distill {
         /// Labelled steps per round, 1 ..= 1,000,000; 3000 (rsca-lab's `distill_steps`).
         #[serde(default = "default_distill_steps")]
@@ -774,9 +774,7 @@ mod golden {
 
     /// Where `l_layer` sits in a spec with the documented shapes.
     const L_LAYER_AT: usize = 97;
-    /// `LLayerSpec::Distill`'s variant index: 3 in protocol 6 (docs/protocol.md), after
-    /// `Onnx` (2). MERGE: this branch was made before `Onnx`, so here it is 2; set 3 when
-    /// both are merged.
+    /// `LLayerSpec::Distill`'s variant index in protocol 6 (docs/protocol.md).
     const DISTILL_INDEX: u8 = 2;
 
     #[test]
