@@ -1206,6 +1206,45 @@ impl RscaAgent {
 
     /// The L-layer's action while the session's own pre-training runs (the warm-up or the
     /// calibration window): the gate is not consulted; `measured` is (D, S, x, trigger).
+    /// One CEM plan from `obs` into `action` (warm-started only when the last step planned
+    /// too), cut short once `over()` says one more iteration would overrun the step's budget;
+    /// returns its µs, its iterations and whether it was cut short.
+    fn plan_timed(
+        &mut self,
+        obs: &[f32],
+        action: &mut [f32],
+        over: impl Fn() -> bool,
+    ) -> (f32, u32, bool) {
+        if !self.planned_last_step {
+            self.planner.reset();
+        }
+        let t_p = Instant::now();
+        let out = self.planner.plan_within(
+            &*self.ensemble,
+            &mut self.ens_scratch,
+            obs,
+            &self.l_action,
+            &mut self.rng_plan,
+            action,
+            &mut || !over(),
+        );
+        let plan_us = t_p.elapsed().as_secs_f32() * 1e6;
+        // A slow, outlier-clamped running mean: one plan stretched by preemption must not
+        // make the next steps give up planning.
+        let per_iter = plan_us as f64 / out.iterations.max(1) as f64;
+        self.iter_us = if self.iter_us == 0.0 {
+            per_iter
+        } else {
+            let x = per_iter.clamp(0.5 * self.iter_us, 2.0 * self.iter_us);
+            0.95 * self.iter_us + 0.05 * x
+        };
+        (
+            plan_us,
+            out.iterations as u32,
+            out.iterations < self.config.planner.iterations,
+        )
+    }
+
     fn l_layer_only(
         &mut self,
         obs: &[f32],
@@ -1271,30 +1310,12 @@ impl RscaAgent {
                     t0.elapsed() + Duration::from_secs_f64(iter_us * 1e-6) > b
                 })
             };
-            if !self.planned_last_step {
-                self.planner.reset();
-            }
-            let t_p = Instant::now();
-            let out = self.planner.plan_within(
-                &*self.ensemble,
-                &mut self.ens_scratch,
-                obs,
-                &self.l_action,
-                &mut self.rng_plan,
-                &mut action[..ad],
-                &mut || !over(),
-            );
-            plan_us = t_p.elapsed().as_secs_f32() * 1e6;
-            plan_iterations = out.iterations as u32;
-            deadline_missed = out.iterations < self.config.planner.iterations;
-            let per_iter = plan_us as f64 / out.iterations.max(1) as f64;
-            self.iter_us = if self.iter_us == 0.0 {
-                per_iter
-            } else {
-                let x = per_iter.clamp(0.5 * self.iter_us, 2.0 * self.iter_us);
-                0.95 * self.iter_us + 0.05 * x
-            };
-            if collecting && !deadline_missed {
+            (plan_us, plan_iterations, deadline_missed) =
+                self.plan_timed(obs, &mut action[..ad], over);
+            if collecting
+                && !deadline_missed
+                && let Some(dg) = self.dagger.as_mut()
+            {
                 dg.record(obs, &action[..ad]);
             }
             self.counters.h_calls += 1;
@@ -1532,31 +1553,8 @@ impl RscaAgent {
             mode = Mode::Fast;
         }
         if mode == Mode::Slow {
-            if !self.planned_last_step {
-                self.planner.reset();
-            }
-            let t_p = Instant::now();
-            let out = self.planner.plan_within(
-                &*self.ensemble,
-                &mut self.ens_scratch,
-                obs,
-                &self.l_action,
-                &mut self.rng_plan,
-                &mut action[..ad],
-                &mut || !over(),
-            );
-            plan_us = t_p.elapsed().as_secs_f32() * 1e6;
-            plan_iterations = out.iterations as u32;
-            deadline_missed = out.iterations < self.config.planner.iterations;
-            // A slow, outlier-clamped running mean: one plan stretched by preemption must not
-            // make the next steps give up planning.
-            let per_iter = plan_us as f64 / out.iterations.max(1) as f64;
-            self.iter_us = if self.iter_us == 0.0 {
-                per_iter
-            } else {
-                let x = per_iter.clamp(0.5 * self.iter_us, 2.0 * self.iter_us);
-                0.95 * self.iter_us + 0.05 * x
-            };
+            (plan_us, plan_iterations, deadline_missed) =
+                self.plan_timed(obs, &mut action[..ad], over);
             self.counters.h_calls += 1;
             self.planned_last_step = true;
         } else {
