@@ -1206,6 +1206,15 @@ impl RscaAgent {
 
     /// The L-layer's action while the session's own pre-training runs (the warm-up or the
     /// calibration window): the gate is not consulted; `measured` is (D, S, x, trigger).
+    /// What every decision leaves for the next step: the transition's start `(obs, action)`
+    /// (the surprise's and the replay's s_{t−1}, a_{t−1}) and the decision counters.
+    fn note_decision(&mut self, obs: &[f32], action: &[f32], deadline_missed: bool) {
+        self.prev_obs.copy_from_slice(obs);
+        self.prev_action.copy_from_slice(action);
+        self.counters.decisions += 1;
+        self.counters.deadline_misses += u64::from(deadline_missed);
+    }
+
     /// One CEM plan from `obs` into `action` (warm-started only when the last step planned
     /// too), cut short once `over()` says one more iteration would overrun the step's budget;
     /// returns its µs, its iterations and whether it was cut short.
@@ -1254,10 +1263,8 @@ impl RscaAgent {
         let ad = self.action.dim();
         let mut action = [0.0f32; MAX_ACTION_DIM];
         action[..ad].copy_from_slice(&self.l_action);
-        self.prev_obs.copy_from_slice(obs);
-        self.prev_action.copy_from_slice(&action[..ad]);
         self.planned_last_step = false;
-        self.counters.decisions += 1;
+        self.note_decision(obs, &action[..ad], false);
         let (uncertainty, surprise, signal, trigger) = measured;
         Decision {
             action,
@@ -1330,10 +1337,7 @@ impl RscaAgent {
         self.planned_last_step = collecting || cem_acts;
         self.prev_signal_obs.copy_from_slice(obs);
         self.transition_ready = false;
-        self.prev_obs.copy_from_slice(obs);
-        self.prev_action.copy_from_slice(&action[..ad]);
-        self.counters.decisions += 1;
-        self.counters.deadline_misses += u64::from(deadline_missed);
+        self.note_decision(obs, &action[..ad], deadline_missed);
         Decision {
             action,
             action_len: ad,
@@ -1561,10 +1565,7 @@ impl RscaAgent {
             action[..ad].copy_from_slice(&self.l_action);
             self.planned_last_step = false;
         }
-        self.prev_obs.copy_from_slice(obs);
-        self.prev_action.copy_from_slice(&action[..ad]);
-        self.counters.decisions += 1;
-        self.counters.deadline_misses += u64::from(deadline_missed);
+        self.note_decision(obs, &action[..ad], deadline_missed);
         Decision {
             action,
             action_len: ad,
