@@ -767,7 +767,8 @@ impl Server {
     }
 
     /// Runs iceoryx2's dead-node cleanup and returns the sessions (accepted or awaiting
-    /// accept) whose client is gone: died, or dropped its ports without CLOSE. Call it
+    /// accept) whose client is gone: died, or dropped its ports without CLOSE (a session that
+    /// ended, by CLOSE, SHUTDOWN or reclaim, is never reported). Call it
     /// periodically (≤ 100 ms). Each id is reported once.
     pub fn cleanup_dead_clients(&mut self) -> Vec<SessionId> {
         // iceoryx2's cleanup reads the details file of every node on the machine (a TOML
@@ -788,7 +789,12 @@ impl Server {
         self.prune();
         let mut gone = Vec::new();
         for (id, w) in &self.sessions {
+            // A session that ended (CLOSED, SHUTDOWN or reclaimed) lets its client go: the
+            // client dropping its ports then is the goodbye, not a loss. Without this check a
+            // client that closed and left before its session thread noticed was counted lost
+            // (`rsca bench soak` in CI: clients_lost 1 of 6 churned sessions).
             if let Some(s) = w.upgrade()
+                && !s.over.load(Ordering::Acquire)
                 && !s.client_present()
                 && !s.client_gone.swap(true, Ordering::AcqRel)
             {

@@ -194,6 +194,52 @@ fn a_client_that_goes_away_is_reported_once() {
 }
 
 #[test]
+fn a_client_that_closed_and_left_is_not_reported_lost() {
+    let inst = common::instance();
+    let mut server = Server::new(&inst, ServerOptions::default()).expect("server");
+    let inst2 = inst.clone();
+    let (closed_tx, closed_rx) = mpsc::channel();
+    let client = std::thread::spawn(move || {
+        let c = Client::connect(&inst2, &spec(), opts(WaitStrategy::Block, 5000)).expect("connect");
+        c.close().expect("close");
+        // The client is gone (ports dropped) before the server looks again.
+        closed_tx.send(()).expect("send");
+    });
+    let t = Instant::now();
+    let mut ep = loop {
+        if let Some(Ok(h)) = server.poll_hello() {
+            break server.accept(h.id).expect("accept");
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "no hello");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    // Answer the CLOSE, then keep the endpoint: the session thread has not noticed yet.
+    let t = Instant::now();
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(10), "no CLOSE");
+        if ep
+            .wait(WaitStrategy::Block, Duration::from_millis(50))
+            .expect("wait")
+        {
+            let kind = ep.try_recv().expect("a message").expect("valid").kind;
+            assert_eq!(kind, ObsKind::Close);
+            ep.reply_closed().expect("reply");
+            break;
+        }
+    }
+    closed_rx
+        .recv_timeout(Duration::from_secs(10))
+        .expect("client closed");
+    client.join().expect("client thread");
+    assert!(!ep.client_alive());
+    assert!(ep.is_closed());
+    assert!(server.cleanup_dead_clients().is_empty());
+    drop(ep);
+    drop(server);
+    common::assert_clean(&inst);
+}
+
+#[test]
 fn telemetry_reaches_a_monitor() {
     let inst = common::instance();
     let server = Server::new(&inst, ServerOptions::default()).expect("server");
