@@ -51,8 +51,8 @@ impl Resume {
 /// The L-layer a session uses.
 ///
 /// On the wire (postcard) an externally tagged enum: variant index `0` client, `1` linear,
-/// `2` onnx (the path as a string). In JSON and TOML: `"client"`,
-/// `{ linear = { weights = […], bias = […] } }`, `{ onnx = "policy.onnx" }`.
+/// `2` distill, `3` onnx (the path as a string). In JSON and TOML: `"client"`,
+/// `{ linear = { weights = […], bias = […] } }`, `{ distill = {} }`, `{ onnx = "policy.onnx" }`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum LLayerSpec {
     /// The client sends its own policy's action with every RESET and non-final STEP.
@@ -64,13 +64,59 @@ pub enum LLayerSpec {
         /// `[rows]`.
         bias: Vec<f32>,
     },
-    /// An ONNX policy file the daemon loads and evaluates itself (protocol 6). The path is
-    /// opened by the daemon: absolute, or relative to the daemon's working directory (the
+    /// [project] The daemon learns the L-layer (SPEC §5): after the warm-up fit, CEM acts and
+    /// labels `distill_steps` states, then `dagger_rounds` DAgger rounds of as many steps in
+    /// which the MLP so far acts and CEM labels; after each round an MLP [64, 64] is distilled
+    /// from every pair so far (imitation + λ·H, λ = 0.01, Adam 3e-4, batch 64, `epochs`
+    /// epochs; rsca-core's `dagger`, the lab's pre-training's implementation). Then the gate
+    /// starts with it (after the calibration window under `calibration = "nominal"`). The
+    /// warm-up acts with the client's action when it sends one, else at random. In JSON/TOML
+    /// every field may be left out (`{"distill": {}}`): the defaults below. Index 2 on the
+    /// wire in protocol 6.
+    Distill {
+        /// Labelled steps per round, 1 ..= 1,000,000; 3000 (rsca-lab's `distill_steps`).
+        distill_steps: u32,
+        /// DAgger rounds after round 0, ≤ 16; 2 (rsca-lab's `dagger_rounds`).
+        dagger_rounds: u32,
+        /// Epochs over the pairs at each round's fit, 1 ..= 1000; 40 (rsca-core's
+        /// `DistillConfig::epochs`).
+        epochs: u32,
+    },
+    /// An ONNX policy file the daemon loads and evaluates itself (protocol 6, index 3 on the
+    /// wire). The path is opened by the daemon: absolute, or relative to the daemon's working directory (the
     /// Python client sends absolute paths). Never the file's bytes: a hello stays small.
     Onnx {
         /// The file's path.
         path: String,
     },
+}
+
+/// [`LLayerSpec::Distill`]'s default `distill_steps`.
+pub const DEFAULT_DISTILL_STEPS: u32 = 3000;
+/// [`LLayerSpec::Distill`]'s default `dagger_rounds`.
+pub const DEFAULT_DAGGER_ROUNDS: u32 = 2;
+/// [`LLayerSpec::Distill`]'s default `epochs`.
+pub const DEFAULT_DISTILL_EPOCHS: u32 = 40;
+/// Largest [`LLayerSpec::Distill`] `distill_steps`.
+pub const MAX_DISTILL_STEPS: u32 = 1_000_000;
+/// Largest [`LLayerSpec::Distill`] `dagger_rounds`.
+pub const MAX_DAGGER_ROUNDS: u32 = 16;
+/// Largest [`LLayerSpec::Distill`] `epochs`.
+pub const MAX_DISTILL_EPOCHS: u32 = 1000;
+/// Largest [`LLayerSpec::Distill`] last-round fit, in pair-epochs (`distill_steps` ×
+/// (`dagger_rounds` + 1) × `epochs`): 10^8, minutes of one trainer thread, so that one
+/// session's distillation cannot hold a trainer thread the other sessions need for hours.
+/// The defaults are 360,000.
+pub const MAX_DISTILL_PAIR_EPOCHS: u64 = 100_000_000;
+
+fn default_distill_steps() -> u32 {
+    DEFAULT_DISTILL_STEPS
+}
+fn default_dagger_rounds() -> u32 {
+    DEFAULT_DAGGER_ROUNDS
+}
+fn default_distill_epochs() -> u32 {
+    DEFAULT_DISTILL_EPOCHS
 }
 
 /// Longest ONNX path a spec may carry, in bytes (Linux's `PATH_MAX`).
@@ -81,8 +127,18 @@ pub const MAX_ONNX_PATH_BYTES: usize = 4096;
 #[serde(rename_all = "snake_case")]
 enum BinaryLLayer {
     Client,
-    Linear { weights: Vec<f32>, bias: Vec<f32> },
-    Onnx { path: String },
+    Linear {
+        weights: Vec<f32>,
+        bias: Vec<f32>,
+    },
+    Distill {
+        distill_steps: u32,
+        dagger_rounds: u32,
+        epochs: u32,
+    },
+    Onnx {
+        path: String,
+    },
 }
 
 // The human form: `{ onnx = "policy.onnx" }` reads better in a TOML file than a table.
@@ -90,7 +146,18 @@ enum BinaryLLayer {
 #[serde(rename_all = "snake_case")]
 enum HumanLLayer {
     Client,
-    Linear { weights: Vec<f32>, bias: Vec<f32> },
+    Linear {
+        weights: Vec<f32>,
+        bias: Vec<f32>,
+    },
+    Distill {
+        #[serde(default = "default_distill_steps")]
+        distill_steps: u32,
+        #[serde(default = "default_dagger_rounds")]
+        dagger_rounds: u32,
+        #[serde(default = "default_distill_epochs")]
+        epochs: u32,
+    },
     Onnx(String),
 }
 
@@ -101,6 +168,15 @@ impl Serialize for LLayerSpec {
             match l {
                 LLayerSpec::Client => HumanLLayer::Client,
                 LLayerSpec::Linear { weights, bias } => HumanLLayer::Linear { weights, bias },
+                LLayerSpec::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                } => HumanLLayer::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                },
                 LLayerSpec::Onnx { path } => HumanLLayer::Onnx(path),
             }
             .serialize(s)
@@ -108,6 +184,15 @@ impl Serialize for LLayerSpec {
             match l {
                 LLayerSpec::Client => BinaryLLayer::Client,
                 LLayerSpec::Linear { weights, bias } => BinaryLLayer::Linear { weights, bias },
+                LLayerSpec::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                } => BinaryLLayer::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                },
                 LLayerSpec::Onnx { path } => BinaryLLayer::Onnx { path },
             }
             .serialize(s)
@@ -121,15 +206,44 @@ impl<'de> Deserialize<'de> for LLayerSpec {
             match HumanLLayer::deserialize(d)? {
                 HumanLLayer::Client => LLayerSpec::Client,
                 HumanLLayer::Linear { weights, bias } => LLayerSpec::Linear { weights, bias },
+                HumanLLayer::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                } => LLayerSpec::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                },
                 HumanLLayer::Onnx(path) => LLayerSpec::Onnx { path },
             }
         } else {
             match BinaryLLayer::deserialize(d)? {
                 BinaryLLayer::Client => LLayerSpec::Client,
                 BinaryLLayer::Linear { weights, bias } => LLayerSpec::Linear { weights, bias },
+                BinaryLLayer::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                } => LLayerSpec::Distill {
+                    distill_steps,
+                    dagger_rounds,
+                    epochs,
+                },
                 BinaryLLayer::Onnx { path } => LLayerSpec::Onnx { path },
             }
         })
+    }
+}
+
+impl LLayerSpec {
+    /// The distilled L-layer with its defaults.
+    pub fn distill() -> LLayerSpec {
+        LLayerSpec::Distill {
+            distill_steps: DEFAULT_DISTILL_STEPS,
+            dagger_rounds: DEFAULT_DAGGER_ROUNDS,
+            epochs: DEFAULT_DISTILL_EPOCHS,
+        }
     }
 }
 
@@ -264,6 +378,39 @@ impl SessionSpec {
                 });
             }
         }
+        if let LLayerSpec::Distill {
+            distill_steps,
+            dagger_rounds,
+            epochs,
+        } = self.l_layer
+        {
+            if distill_steps == 0 || distill_steps > MAX_DISTILL_STEPS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer.distill_steps",
+                    why: "must be in 1 ..= 1,000,000",
+                });
+            }
+            if dagger_rounds > MAX_DAGGER_ROUNDS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer.dagger_rounds",
+                    why: "must be <= 16",
+                });
+            }
+            if epochs == 0 || epochs > MAX_DISTILL_EPOCHS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer.epochs",
+                    why: "must be in 1 ..= 1000",
+                });
+            }
+            let work =
+                u64::from(distill_steps) * (u64::from(dagger_rounds) + 1) * u64::from(epochs);
+            if work > MAX_DISTILL_PAIR_EPOCHS {
+                return Err(SpecError::OutOfRange {
+                    field: "l_layer",
+                    why: "distill_steps x (dagger_rounds + 1) x epochs must be <= 100,000,000",
+                });
+            }
+        }
         if let LLayerSpec::Onnx { path } = &self.l_layer {
             limit(
                 "l_layer onnx path (bytes)",
@@ -343,8 +490,9 @@ impl SessionSpec {
     }
 
     /// The session's declared buffers in floats: replay (capacity × (2·obs_dim + action_dim +
-    /// 4)), planner (N × H × (obs_dim + action_dim)) and the calibration window
-    /// ([`SessionSpec::calibration_floats`]). What [`Limits::max_session_floats`] bounds per
+    /// 4)), planner (N × H × (obs_dim + action_dim)), the calibration window
+    /// ([`SessionSpec::calibration_floats`]) and a distillation's pairs
+    /// ([`SessionSpec::distill_floats`]). What [`Limits::max_session_floats`] bounds per
     /// session, and what a daemon's memory budget sums over its sessions.
     pub fn memory_floats(&self) -> u64 {
         let (o, ad) = (u64::from(self.obs_dim), self.action.dim() as u64);
@@ -355,6 +503,23 @@ impl SessionSpec {
         replay
             .saturating_add(planner)
             .saturating_add(self.calibration_floats())
+            .saturating_add(self.distill_floats())
+    }
+
+    /// Floats a distilling session reserves for its (state, label) pairs when it is built:
+    /// `distill_steps × (dagger_rounds + 1)` rows of obs_dim + action_dim (0 for the other
+    /// L-layers).
+    pub fn distill_floats(&self) -> u64 {
+        match self.l_layer {
+            LLayerSpec::Distill {
+                distill_steps,
+                dagger_rounds,
+                ..
+            } => u64::from(distill_steps)
+                .saturating_mul(u64::from(dagger_rounds) + 1)
+                .saturating_mul(u64::from(self.obs_dim) + self.action.dim() as u64),
+            _ => 0,
+        }
     }
 
     /// Floats the agent reserves for its calibration window when it is built: per recorded
@@ -746,6 +911,47 @@ mod golden {
         assert_eq!(SessionSpec::default().encode().unwrap(), want);
     }
 
+    /// `LLayerSpec::Distill`'s variant index in protocol 6 (docs/protocol.md).
+    const DISTILL_INDEX: u8 = 2;
+    /// `LLayerSpec::Onnx`'s variant index in protocol 6 (docs/protocol.md).
+    const ONNX_INDEX: u8 = 3;
+
+    #[test]
+    fn the_distill_l_layer_travels_as_its_index_and_three_varints() {
+        let mut s = documented();
+        s.l_layer = LLayerSpec::distill();
+        let mut want = documented_bytes();
+        assert_eq!(want[L_LAYER_AT], 0);
+        // The index, then distill_steps 3000 (b8 17), dagger_rounds 2, epochs 40 (28).
+        want.splice(
+            L_LAYER_AT..=L_LAYER_AT,
+            [DISTILL_INDEX, 0xb8, 0x17, 0x02, 0x28],
+        );
+        assert_eq!(s.encode().unwrap(), want);
+        assert_eq!(SessionSpec::decode(&want).unwrap(), s);
+        // In JSON every field may be left out.
+        let json = serde_json::json!({"distill": {}});
+        let l: LLayerSpec = serde_json::from_value(json).unwrap();
+        assert_eq!(l, LLayerSpec::distill());
+        assert_eq!(s.validate(&Limits::default()), Ok(()));
+        for (bad, field) in [
+            ((0, 2, 40), "l_layer.distill_steps"),
+            ((10, 17, 40), "l_layer.dagger_rounds"),
+            ((10, 2, 0), "l_layer.epochs"),
+            ((1_000_000, 16, 1000), "l_layer"),
+        ] {
+            s.l_layer = LLayerSpec::Distill {
+                distill_steps: bad.0,
+                dagger_rounds: bad.1,
+                epochs: bad.2,
+            };
+            assert!(
+                matches!(s.validate(&Limits::default()), Err(SpecError::OutOfRange { field: f, .. }) if f == field),
+                "{field}"
+            );
+        }
+    }
+
     #[test]
     fn resume_travels_as_its_variant_index_in_the_last_byte() {
         // `no` and `must` are the bytes of protocol 2–3's `false` and `true`.
@@ -771,17 +977,20 @@ mod golden {
     }
 
     #[test]
-    fn an_onnx_l_layer_travels_as_variant_2_then_its_path() {
+    fn an_onnx_l_layer_travels_as_its_index_then_its_path() {
         let mut s = documented();
         s.l_layer = LLayerSpec::Onnx {
             path: "p.onnx".into(),
         };
         let b = s.encode().unwrap();
-        // The client L-layer's single byte `00` becomes `02`, the length 6, then the path.
+        // The client L-layer's single byte `00` becomes the index, the length 6, the path.
         let mut want = documented_bytes();
         let at = L_LAYER_AT;
         assert_eq!(want[at], 0);
-        want.splice(at..at + 1, [2u8, 6, b'p', b'.', b'o', b'n', b'n', b'x']);
+        want.splice(
+            at..at + 1,
+            [ONNX_INDEX, 6, b'p', b'.', b'o', b'n', b'n', b'x'],
+        );
         assert_eq!(b, want);
         assert_eq!(SessionSpec::decode(&b).unwrap(), s);
         assert!(s.validate(&Limits::default()).is_ok());

@@ -3,15 +3,16 @@
 //! rounds in which the L-layer acts and CEM labels the states it visits). Then [project] the
 //! nominal model the surprise signal is measured against, and the gate's calibration reference.
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 
 use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, RscaAgent};
+use rsca_core::dagger::{Dagger, DaggerConfig};
 use rsca_core::ensemble::{Ensemble, EnsembleScratch, FitReport};
 use rsca_core::planner::Planner;
-use rsca_core::policy::{self, LPolicy, MlpPolicy, PolicyScratch};
+use rsca_core::policy::{LPolicy, PolicyScratch};
 use rsca_core::replay::Replay;
 use rsca_core::uncertainty::{Calibrator, Reference};
 use rsca_envs::Env;
@@ -58,17 +59,8 @@ pub struct PretrainReport {
     pub reference: Reference,
 }
 
-/// A uniformly random action.
-pub fn random_action(space: &ActionSpace, rng: &mut impl Rng, out: &mut [f32]) {
-    match space {
-        ActionSpace::Discrete { n } => out[0] = rng.random_range(0..*n) as f32,
-        ActionSpace::Box { low, high } => {
-            for ((o, &l), &h) in out.iter_mut().zip(low).zip(high) {
-                *o = rng.random_range(l..=h);
-            }
-        }
-    }
-}
+/// A uniformly random action (rsca-core's, shared with the daemon's warm-up).
+pub use rsca_core::dagger::random_action;
 
 /// Runs pre-training for one seed.
 pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError> {
@@ -120,8 +112,8 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     )?;
     let fit = ensemble.fit(&data)?;
 
-    // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger);
-    // or the sweep's ONNX file, which needs none.
+    // 3. The L-layer: distilled from CEM (with DAgger), or the sweep's ONNX file, which
+    // needs no distillation.
     let (policy, cem_return, distill_pairs) = match &config.l_layer {
         LabLLayer::Distill => distilled(config, seed, &mut env, &ensemble, &mut rng, cap)?,
         LabLLayer::Onnx(path) => {
@@ -254,7 +246,8 @@ fn distilled(
     let (o, space) = (env.obs_dim(), env.action_space());
     let ad = space.dim();
     let (mut obs, mut next) = (vec![0.0f32; o], vec![0.0f32; o]);
-    // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger).
+    // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger);
+    // the bookkeeping is rsca-core's, shared with the daemon's `l_layer = "distill"`.
     let mut planner = Planner::new(
         config.agent.planner.clone(),
         space.clone(),
@@ -263,13 +256,21 @@ fn distilled(
     )?;
     let mut scratch = EnsembleScratch::new();
     let mut pol_scratch = PolicyScratch::new();
-    let (mut xs, mut ys) = (Vec::new(), Vec::new());
-    let mut current: Option<MlpPolicy> = None;
+    let mut dagger = Dagger::new(
+        DaggerConfig {
+            distill_steps: config.pretrain.distill_steps,
+            dagger_rounds: config.pretrain.dagger_rounds,
+            distill: config.pretrain.distill.clone(),
+        },
+        o,
+        space.clone(),
+        seed,
+    )?;
     let mut cem_return = 0.0;
     let mut l_guess = vec![0.0f32; ad];
     let mut cem_a = vec![0.0f32; ad];
-    for round in 0..=config.pretrain.dagger_rounds {
-        let mut steps = 0;
+    while !dagger.is_done() {
+        let round = dagger.round();
         let mut returns = Vec::new();
         env.reset(
             Some(seed.wrapping_mul(7919).wrapping_add(round as u64)),
@@ -277,19 +278,14 @@ fn distilled(
         );
         planner.reset();
         let (mut ep_ret, mut ep_t) = (0.0, 0);
-        while steps < config.pretrain.distill_steps {
-            match &current {
-                Some(p) => p.act(&obs, &mut pol_scratch, &mut l_guess),
-                None => random_action(&space, rng, &mut l_guess),
-            }
+        while !dagger.round_full() {
+            dagger.guess(&obs, &mut pol_scratch, rng, &mut l_guess);
             planner.plan(ensemble, &mut scratch, &obs, &l_guess, rng, &mut cem_a);
-            xs.extend_from_slice(&obs);
-            ys.extend_from_slice(&cem_a);
-            let act = if current.is_some() { &l_guess } else { &cem_a };
+            dagger.record(&obs, &cem_a);
+            let act = if dagger.cem_acts() { &cem_a } else { &l_guess };
             let out = env.step(act, &mut next)?;
             ep_ret += out.reward;
             ep_t += 1;
-            steps += 1;
             if out.terminated || out.truncated || ep_t >= cap {
                 returns.push(ep_ret);
                 env.reset(None, &mut obs);
@@ -305,18 +301,16 @@ fn distilled(
         if round == 0 {
             cem_return = returns.iter().sum::<f64>() / returns.len() as f64;
         }
-        let p = policy::distill(
-            &xs,
-            &ys,
-            o,
-            &space,
-            &config.pretrain.distill,
-            seed.wrapping_add(round as u64),
-        )?;
-        current = Some(p);
+        let job = dagger.job();
+        let p = job.run()?;
+        dagger.install(job.round, p)?;
     }
-    let policy = current.ok_or_else(|| LabError::Invalid("no distillation round ran".into()))?;
-    Ok((LPolicy::Mlp(policy), cem_return, ys.len() / ad))
+    let policy = dagger
+        .policy()
+        .cloned()
+        .ok_or_else(|| LabError::Invalid("no distillation round ran".into()))?;
+    let pairs = dagger.pairs();
+    Ok((LPolicy::Mlp(policy), cem_return, pairs))
 }
 
 /// π_L(s) of a lab L-layer (distilled or ONNX).

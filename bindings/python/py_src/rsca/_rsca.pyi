@@ -45,6 +45,10 @@ class Reply:
     """the session is still warming up: collecting its warm-up transitions, waiting for its
     warm-up fit, or in its calibration window (``calibration_steps``, nominal calibration);
     the L-layer acted and the gate was not consulted"""
+    phase: str
+    """where the session is: ``"warmup"`` (its warm-up transitions and fit),
+    ``"distilling"`` (``l_layer="distill"``: CEM acts while the daemon distils the L-layer from
+    it), ``"calibrating"`` (the calibration window) or ``"gating"`` (the gate decides)"""
     policy_us: float
     uncertainty_us: float
     plan_us: float
@@ -67,7 +71,9 @@ class _Client:
         timeout: float = 5.0,
     ) -> Any: ...
     def reset(self, obs: Obs, action: Any | None = None) -> Action:
-        """Starts an episode at ``obs``; returns the first action."""
+        """Starts an episode at ``obs``; returns the first action. ``action`` is your
+        policy's action for ``obs``: required by the ``"client"`` L-layer, used by a
+        ``"distill"`` session's warm-up if given (else it acts at random), ignored otherwise."""
     def step(
         self,
         obs: Obs,

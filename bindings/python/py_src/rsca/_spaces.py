@@ -89,6 +89,10 @@ def task_for_env(env: Any) -> str:
     return _TASKS.get(name, "learned")
 
 
+#: The fields of ``l_layer={"distill": {...}}`` and their defaults (``rsca_ipc::LLayerSpec``).
+DISTILL_DEFAULTS = {"distill_steps": 3000, "dagger_rounds": 2, "epochs": 40}
+
+
 def _onnx_path(p: Any) -> str:
     """An ONNX path as the daemon will open it: absolute, resolved here (the daemon would
     resolve a relative path against its own working directory, not the client's)."""
@@ -99,9 +103,10 @@ def _onnx_path(p: Any) -> str:
 
 
 def l_layer_of(l_layer: Any, obs_dim: int, action: dict[str, Any]) -> dict[str, Any] | str:
-    """The spec's ``l_layer``: ``"client"``, a linear L-layer ``{"linear": {"weights",
-    "bias"}}``, or an ONNX file ``{"onnx": "/abs/policy.onnx"}`` (from a ``pathlib.Path``, a
-    str ending in ``.onnx``, or ``{"onnx": path}``)."""
+    """The spec's ``l_layer``: ``"client"``, the daemon-distilled L-layer ``{"distill": {...}}``,
+    a linear L-layer ``{"linear": {"weights", "bias"}}``, or an ONNX file
+    ``{"onnx": "/abs/policy.onnx"}`` (from a ``pathlib.Path``, a str ending in ``.onnx``, or
+    ``{"onnx": path}``)."""
     if l_layer is None or l_layer == "client" or callable(l_layer):
         return "client"
     if isinstance(l_layer, os.PathLike) or (
@@ -110,6 +115,18 @@ def l_layer_of(l_layer: Any, obs_dim: int, action: dict[str, Any]) -> dict[str, 
         return {"onnx": _onnx_path(l_layer)}
     if isinstance(l_layer, dict) and "onnx" in l_layer:
         return {"onnx": _onnx_path(l_layer["onnx"])}
+    if l_layer == "distill" or (isinstance(l_layer, dict) and "distill" in l_layer):
+        given = {} if l_layer == "distill" else dict(l_layer["distill"] or {})
+        unknown = set(given) - set(DISTILL_DEFAULTS)
+        if unknown:
+            raise SpecError(
+                f"l_layer['distill'] takes {', '.join(DISTILL_DEFAULTS)}; got {sorted(unknown)}"
+            )
+        fields = {**DISTILL_DEFAULTS, **given}
+        try:
+            return {"distill": {k: int(v) for k, v in fields.items()}}
+        except (TypeError, ValueError) as e:
+            raise SpecError(f"l_layer['distill'] fields must be integers: {e}") from None
     if isinstance(l_layer, dict) and "linear" in l_layer:
         l_layer = l_layer["linear"]
     if isinstance(l_layer, dict):
@@ -118,7 +135,7 @@ def l_layer_of(l_layer: Any, obs_dim: int, action: dict[str, Any]) -> dict[str, 
         weights, bias = l_layer
     else:
         raise SpecError(
-            "l_layer must be 'client', a callable policy, (weights, bias), "
+            "l_layer must be 'client', 'distill', a callable policy, (weights, bias), "
             "or an ONNX file (a path ending in .onnx)"
         )
     rows = action["n"] if action["kind"] == "discrete" else len(action["low"])
