@@ -119,7 +119,7 @@ def test_a_box_onnx_l_layer_matches_numpy_within_1e_5_and_is_clipped(
     rng = np.random.default_rng(4)
     clipped = 0
     with rsca.Client(
-        3, (low, high), task="pendulum", l_layer=str(path), instance=daemon.instance, **fast()
+        3, (low, high), task="learned", l_layer=str(path), instance=daemon.instance, **fast()
     ) as c:
         obs = rng.uniform(-1, 1, 3).astype(np.float32)
         a = c.reset(obs)
@@ -209,17 +209,22 @@ def test_a_box_model_for_a_discrete_space_is_an_output_shape_error(
     assert e.value.reason == "output_shape"
 
 
-def test_an_unreadable_file_by_permission(daemon: rsca.Daemon, tmp_path: Path) -> None:
-    if os.geteuid() == 0:
-        pytest.skip("root reads a chmod 000 file; the directory and FIFO cases cover unreadable")
-    path = write_mlp(tmp_path / "locked.onnx", make_layers([4, 8, 2], 10))
-    path.chmod(0)
-    try:
-        with pytest.raises(rsca.OnnxError) as e:
-            rsca.Client(4, 2, l_layer=path, instance=daemon.instance)
-        assert e.value.reason == "unreadable"
-    finally:
-        path.chmod(0o600)
+def test_a_path_the_daemon_cannot_read_is_unreadable(daemon: rsca.Daemon, tmp_path: Path) -> None:
+    good = write_mlp(tmp_path / "locked.onnx", make_layers([4, 8, 2], 10))
+    # Through a regular file (ENOTDIR): unreadable for every user, root included.
+    with pytest.raises(rsca.OnnxError) as e:
+        rsca.Client(4, 2, l_layer=good / "inner.onnx", instance=daemon.instance)
+    assert e.value.reason == "unreadable", str(e.value)
+    # No permission: root reads a chmod 000 file, so this part needs another user.
+    if os.geteuid() != 0:
+        good.chmod(0)
+        try:
+            with pytest.raises(rsca.OnnxError) as e:
+                rsca.Client(4, 2, l_layer=good, instance=daemon.instance)
+            assert e.value.reason == "unreadable"
+        finally:
+            good.chmod(0o600)
+    good_session_works(daemon.instance, good)
 
 
 def test_a_file_over_the_daemons_limit_is_too_large(instance: str, tmp_path: Path) -> None:

@@ -29,7 +29,9 @@ use tract_onnx::tract_hir::infer::{Factoid, GenericFactoid, InferenceFact};
 pub const DEFAULT_MAX_BYTES: u64 = 64 << 20;
 
 /// Why an ONNX file cannot be a session's L-layer. [`OnnxError::kind`] names the case in one
-/// word, which the daemon's REJECTED message starts with.
+/// word, which the daemon's REJECTED message starts with. The path comes last in every
+/// message: a REJECTED's message is cut at its fixed size, and a long path must not cut off
+/// the reason and the figures (the client knows the path it sent; the daemon's log has all).
 #[derive(Debug, Error)]
 pub enum OnnxError {
     /// No file at the path.
@@ -39,7 +41,7 @@ pub enum OnnxError {
         path: String,
     },
     /// The path exists but cannot be read as a file (a directory, a FIFO, no permission…).
-    #[error("onnx unreadable: {path}: {why}")]
+    #[error("onnx unreadable: {why}: {path}")]
     Unreadable {
         /// the path
         path: String,
@@ -47,7 +49,7 @@ pub enum OnnxError {
         why: String,
     },
     /// The file is larger than the daemon's limit.
-    #[error("onnx too large: {path} is {size} bytes, the limit is {limit}")]
+    #[error("onnx too large: {size} bytes, the limit is {limit}: {path}")]
     TooLarge {
         /// the path
         path: String,
@@ -57,7 +59,7 @@ pub enum OnnxError {
         limit: u64,
     },
     /// Not an ONNX model tract can load and optimise.
-    #[error("onnx malformed: {path}: {why}")]
+    #[error("onnx malformed: {why}: {path}")]
     Malformed {
         /// the path
         path: String,
@@ -65,7 +67,7 @@ pub enum OnnxError {
         why: String,
     },
     /// The model's input is not `[1, obs_dim]` f32.
-    #[error("onnx input shape: {path}: want one f32 input [1, {obs_dim}], the model has {got}")]
+    #[error("onnx input shape: want one f32 input [1, {obs_dim}], the model has {got}: {path}")]
     InputShape {
         /// the path
         path: String,
@@ -75,7 +77,7 @@ pub enum OnnxError {
         got: String,
     },
     /// The model's output is not what the action space needs.
-    #[error("onnx output shape: {path}: want f32 [1, {want}] for {space}, the model gives {got}")]
+    #[error("onnx output shape: want f32 [1, {want}] for {space}, the model gives {got}: {path}")]
     OutputShape {
         /// the path
         path: String,
@@ -488,9 +490,14 @@ mod tests {
             ),
             "output_shape"
         );
-        // The messages start with what the REJECTED says first.
+        // The messages start with the case and end with the path (cut first when too long).
         let e = load(&good, "g.onnx", 5, &d2, DEFAULT_MAX_BYTES).unwrap_err();
-        assert!(e.to_string().starts_with("onnx input shape: g.onnx"), "{e}");
+        let m = e.to_string();
+        assert!(
+            m.starts_with("onnx input shape: want one f32 input [1, 5]"),
+            "{m}"
+        );
+        assert!(m.ends_with(": g.onnx"), "{m}");
     }
 
     #[test]
