@@ -17,6 +17,8 @@
 //!   and result files (the same metrics code as `rsca sweep`).
 //! - [`detection`]: `write_detection`, a Python detection experiment's runs through rsca-lab's
 //!   metrics, rows, rule and files (the same code as `rsca experiment detection`).
+//! - [`lab`]: rsca-lab's work units for `rsca.ray`: cut an experiment or sweep into units,
+//!   run one (GIL released), write many units' results as `rsca experiment` does.
 //! - [`bench`]: the raw iceoryx2 floors that `python -m rsca.bench` compares with.
 //!
 //! Errors become the Python exceptions of `rsca._errors` ([`errors`]).
@@ -37,6 +39,7 @@ pub mod detection;
 pub mod envs;
 pub mod errors;
 pub mod gate;
+pub mod lab;
 pub mod signals;
 pub mod sweep;
 pub mod telemetry;
@@ -70,6 +73,13 @@ fn _rsca(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sweep::write_sweep, m)?)?;
     m.add_function(wrap_pyfunction!(detection::write_detection, m)?)?;
     m.add_function(wrap_pyfunction!(envs::difficulty_range, m)?)?;
+    m.add_function(wrap_pyfunction!(lab::experiment_units, m)?)?;
+    m.add_function(wrap_pyfunction!(lab::sweep_units, m)?)?;
+    m.add_function(wrap_pyfunction!(lab::sweep_config, m)?)?;
+    m.add_function(wrap_pyfunction!(lab::run_unit, m)?)?;
+    m.add_function(wrap_pyfunction!(lab::write_experiment, m)?)?;
+    m.add_function(wrap_pyfunction!(lab::write_sweep_units, m)?)?;
+    m.add_function(wrap_pyfunction!(lab::experiment_local, m)?)?;
     m.add_function(wrap_pyfunction!(bench::raw_ping_pong, m)?)?;
     m.add_function(wrap_pyfunction!(bench::random_instance, m)?)?;
     m.add_function(wrap_pyfunction!(signals::signals_preserved, m)?)?;

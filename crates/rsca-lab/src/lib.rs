@@ -5,7 +5,9 @@
 //! ([`sweep`]), aggregation into `levels.csv` / `summary.json` / plots ([`results`], [`plot`]).
 //! The configuration ([`config`]) is written back as the run's `config.toml`. The paper's
 //! protocols (SPEC §6) are named sets of sweeps in [`experiment`]; [`report`] sets their
-//! results beside the paper's claims (SPEC §7) in `docs/REPORT.md`.
+//! results beside the paper's claims (SPEC §7) in `docs/REPORT.md`. [`units`] cuts an
+//! experiment into work units (one pre-training and every run sharing it) that can run in
+//! other processes or on other machines and come back to be written here.
 #![deny(missing_docs)]
 
 pub mod config;
@@ -18,6 +20,7 @@ pub mod report;
 pub mod results;
 pub mod sections;
 pub mod sweep;
+pub mod units;
 
 use std::path::Path;
 
@@ -61,6 +64,9 @@ pub enum LabError {
         /// what went wrong
         message: String,
     },
+    /// A work unit or its result could not be encoded or decoded ([`units`]).
+    #[error("work unit: {0}")]
+    Unit(String),
     /// Anything else.
     #[error("{0}")]
     Invalid(String),

@@ -21,7 +21,7 @@ use crate::protocol::{self, Plan, RunRecord};
 use crate::results::{self, Summary};
 
 /// Which agent of a sweep a record belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Variant {
     /// the configured agent
     Main,
@@ -131,10 +131,10 @@ pub fn run_records_shared(
     let seeds: Vec<u64> = (0..config.seeds as u64)
         .map(|i| config.first_seed + i)
         .collect();
-    let pre: Vec<Arc<Pretrained>> = seeds
+    let pre: Vec<pretrain::PretrainReport> = seeds
         .par_iter()
         .map(|&s| {
-            let p = shared.pretrained(&config, s);
+            let p = shared.pretrain_report(&config, s);
             progress.advance(pre_units, &format!("pre-trained seed {s}"));
             p
         })
@@ -158,7 +158,7 @@ pub fn run_records_shared(
         levels,
         main,
         full: compare.then_some(full),
-        pretrain: pre.iter().map(|p| p.report.clone()).collect(),
+        pretrain: pre,
         pretrain_seconds,
         wall_seconds: t0.elapsed().as_secs_f64(),
         config,
@@ -307,7 +307,7 @@ fn play_one(job: &RunJob, shared: &Shared, progress: &dyn Progress) -> Result<Ru
 /// The identity of one run: the resolved configuration as one seed of itself, with the gate
 /// the run actually uses, and whether it keeps a trace. Two runs with the same key produce the
 /// same record.
-fn run_key(config: &SweepConfig, seed: u64, kind: Option<GateKind>, keep_trace: bool) -> String {
+pub(crate) fn run_key(config: &SweepConfig, seed: u64, kind: Option<GateKind>, keep_trace: bool) -> String {
     let mut c = config.clone();
     c.seeds = 1;
     c.first_seed = seed;
@@ -353,9 +353,14 @@ pub fn pretrain_key(config: &SweepConfig, seed: u64) -> String {
 /// What sweeps run in one process share ([project], the budget of `rsca experiment all`):
 /// pre-trained models per (pre-training configuration, seed) and finished runs per run key.
 /// Both maps only grow; entries are immutable and shared by `Arc`.
+///
+/// Work done elsewhere (another process or machine, [`crate::units`]) comes in through
+/// [`Shared::absorb`]: its runs, and its pre-training's report without the models.
 #[derive(Default)]
 pub struct Shared {
     pretrained: Mutex<HashMap<String, Arc<Pretrained>>>,
+    /// reports of pre-trainings run elsewhere (their models stayed there)
+    reports: Mutex<HashMap<String, pretrain::PretrainReport>>,
     runs: Mutex<HashMap<String, (Arc<RunRecord>, f64)>>,
     counts: Mutex<SharedCounts>,
 }
@@ -384,9 +389,44 @@ impl Shared {
         Ok(lock(&self.pretrained).entry(key).or_insert(p).clone())
     }
 
-    /// Whether pre-trained models with this key ([`pretrain_key`]) are held.
+    /// The report of the pre-training for `config` (resolved) and `seed`: the one absorbed
+    /// from elsewhere, or that of the models held, or of models trained now.
+    pub fn pretrain_report(
+        &self,
+        config: &SweepConfig,
+        seed: u64,
+    ) -> Result<pretrain::PretrainReport, LabError> {
+        let key = pretrain_key(config, seed);
+        if let Some(r) = lock(&self.reports).get(&key).cloned() {
+            return Ok(r);
+        }
+        Ok(self.pretrained(config, seed)?.report.clone())
+    }
+
+    /// Whether pre-training with this key ([`pretrain_key`]) is held: its models, or the
+    /// report of one run elsewhere.
     pub fn has_pretrained(&self, key: &str) -> bool {
-        lock(&self.pretrained).contains_key(key)
+        lock(&self.pretrained).contains_key(key) || lock(&self.reports).contains_key(key)
+    }
+
+    /// Takes in a pre-training and runs done elsewhere: the report under its key and each
+    /// run under its key (`seconds`: the run's one-core wall time there). They count as
+    /// done by this [`Shared`] ([`Shared::counts`]); a key already held keeps its entry.
+    pub fn absorb(
+        &self,
+        pretrain_key: String,
+        report: pretrain::PretrainReport,
+        runs: Vec<(String, RunRecord, f64)>,
+    ) {
+        if !self.has_pretrained(&pretrain_key) {
+            lock(&self.counts).pretrain_runs += 1;
+            lock(&self.reports).insert(pretrain_key, report);
+        }
+        for (key, rec, seconds) in runs {
+            if !self.has_run(&key) {
+                self.insert_run(key, rec, seconds);
+            }
+        }
     }
 
     /// Whether the run with this key is held.
