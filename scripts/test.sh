@@ -52,6 +52,12 @@ if ! .venv/bin/ruff format --check bindings/python examples/python; then
     python_status=1
 fi
 echo "== pytest"
+# The `rsca` binary `cargo test` built: test_ray.py compares rsca.ray's results with its own.
+target_dir=$(cargo metadata --format-version 1 --no-deps --locked \
+    | "$py" -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
+if [ -x "$target_dir/debug/rsca" ]; then
+    export RSCA_BIN="$target_dir/debug/rsca"
+fi
 set +e
 (cd bindings/python && "../../$py" -m pytest -p no:cacheprovider tests) 2>&1 | tee "$pylog"
 pytest_status=${PIPESTATUS[0]}

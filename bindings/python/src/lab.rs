@@ -120,7 +120,8 @@ pub fn sweep_units(py: Python<'_>, config_toml: &str) -> PyResult<Vec<UnitRow>> 
 }
 
 /// The effective sweep configuration (TOML) of a full or partial one, with `seeds` /
-/// `first_seed` / `quick` applied as `rsca sweep --seeds --first-seed --quick` applies them.
+/// `first_seed` / `quick` applied as `rsca sweep --seeds --first-seed --quick` applies them,
+/// and the command's default results directory for it (`results/sweep-<env>-<gate>`).
 #[pyfunction]
 #[pyo3(signature = (config_toml, seeds=None, first_seed=None, quick=false))]
 pub fn sweep_config(
@@ -128,7 +129,7 @@ pub fn sweep_config(
     seeds: Option<usize>,
     first_seed: Option<u64>,
     quick: bool,
-) -> PyResult<String> {
+) -> PyResult<(String, PathBuf)> {
     let mut c = SweepConfig::from_toml(config_toml).map_err(|e| spec_error(e.to_string()))?;
     if quick {
         c = c.quick();
@@ -143,7 +144,12 @@ pub fn sweep_config(
         c.first_seed = f;
     }
     let c = c.resolved().map_err(|e| spec_error(e.to_string()))?;
-    Ok(c.to_toml())
+    let out = PathBuf::from("results").join(format!(
+        "sweep-{}-{}",
+        c.env.to_lowercase(),
+        format!("{:?}", c.agent.gate.kind).to_lowercase()
+    ));
+    Ok((c.to_toml(), out))
 }
 
 /// Runs one unit (pre-training, then its runs on `threads` threads; 0: rayon's default) with

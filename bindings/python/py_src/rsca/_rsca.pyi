@@ -183,6 +183,47 @@ def raw_hello(
     """Sends one hello exactly as given; raises the daemon's rejection (conformance tests)."""
 
 def write_sweep(records_json: str, out: str | PathLike[str]) -> tuple[str, list[str]]: ...
+
+# rsca-lab's work units, for rsca.ray: bytes in, bytes out; (label, unit, weight) rows.
+def experiment_units(
+    name: str, seeds: int | None, quick: bool, gate_json: str
+) -> list[tuple[str, bytes, int]]:
+    """The work units of ``rsca experiment NAME`` (a protocol or ``all``): one pre-training
+    and every run sharing it each, in the command's order; ``gate_json`` holds
+    ``paper_gate``, ``signal``, ``calibration``, ``quantile``, ``selection``."""
+
+def sweep_units(config_toml: str) -> list[tuple[str, bytes, int]]:
+    """The work units of ``rsca sweep`` of a resolved configuration: one per seed."""
+
+def sweep_config(
+    config_toml: str, seeds: int | None = None, first_seed: int | None = None, quick: bool = False
+) -> tuple[str, str]:
+    """The resolved sweep configuration (TOML) with the command's overrides, and the
+    command's default results directory for it."""
+
+def run_unit(unit: bytes, threads: int = 0) -> bytes:
+    """Pre-trains and plays one unit on ``threads`` threads (0: all), the GIL released."""
+
+def write_experiment(
+    name: str,
+    seeds: int | None,
+    quick: bool,
+    gate_json: str,
+    out: str | PathLike[str],
+    results: list[bytes],
+) -> list[tuple[str, str | None]]:
+    """Writes each protocol whose units' results are all there, as ``rsca experiment`` does;
+    per protocol its ``timing.json`` text, or None when results are missing."""
+
+def write_sweep_units(config_toml: str, out: str | PathLike[str], results: list[bytes]) -> str:
+    """Writes the sweep from every unit's result as ``rsca sweep`` does; ``summary.json``'s
+    text."""
+
+def experiment_local(
+    name: str, seeds: int | None, quick: bool, gate_json: str, out: str | PathLike[str]
+) -> None:
+    """``rsca experiment NAME`` in this process, as the command runs it."""
+
 def write_detection(records_json: str, out: str | PathLike[str]) -> tuple[str, list[str]]:
     """A detection experiment's records through rsca-lab (``rsca experiment detection``'s
     definitions): ``records_json`` is one JSON object with ``command`` (str), ``quick``
