@@ -307,7 +307,12 @@ fn play_one(job: &RunJob, shared: &Shared, progress: &dyn Progress) -> Result<Ru
 /// The identity of one run: the resolved configuration as one seed of itself, with the gate
 /// the run actually uses, and whether it keeps a trace. Two runs with the same key produce the
 /// same record.
-pub(crate) fn run_key(config: &SweepConfig, seed: u64, kind: Option<GateKind>, keep_trace: bool) -> String {
+pub(crate) fn run_key(
+    config: &SweepConfig,
+    seed: u64,
+    kind: Option<GateKind>,
+    keep_trace: bool,
+) -> String {
     let mut c = config.clone();
     c.seeds = 1;
     c.first_seed = seed;

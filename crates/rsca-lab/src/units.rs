@@ -306,7 +306,8 @@ pub fn missing<'a>(units: &'a [Unit], shared: &Shared) -> Vec<&'a Unit> {
     units
         .iter()
         .filter(|u| {
-            !shared.has_pretrained(&u.pretrain_key) || u.jobs.iter().any(|j| !shared.has_run(&j.key))
+            !shared.has_pretrained(&u.pretrain_key)
+                || u.jobs.iter().any(|j| !shared.has_run(&j.key))
         })
         .collect()
 }
@@ -327,7 +328,11 @@ mod tests {
         let units = sweep_units(&c).unwrap();
         assert_eq!(units.len(), 2, "one unit per seed");
         for u in &units {
-            assert_eq!(u.jobs.len(), 2, "RSCA and the Full Ensemble share the pre-training");
+            assert_eq!(
+                u.jobs.len(),
+                2,
+                "RSCA and the Full Ensemble share the pre-training"
+            );
             let back = Unit::decode(&u.encode().unwrap()).unwrap();
             assert_eq!(back.pretrain_key, u.pretrain_key);
             assert_eq!(back.config, u.config);
