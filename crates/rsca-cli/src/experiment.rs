@@ -56,6 +56,13 @@ pub struct ExperimentArgs {
     /// Mode selection from α for every protocol's RSCA gate.
     #[arg(long, value_enum)]
     selection: Option<crate::gate_args::SelectionArg>,
+    /// Run the protocols on a Ray cluster instead of here: hands the command to the Python
+    /// driver `python -m rsca.ray` (`pip install 'rsca[ray]'`; README "Many machines"), which
+    /// writes the same files. ADDRESS: `auto` (the running cluster), `ray://HOST:10001`, or
+    /// `local` (start Ray here). The interpreter is `$RSCA_PYTHON`, else `python3`; --threads
+    /// becomes each unit's CPUs.
+    #[arg(long, value_name = "ADDRESS")]
+    ray: Option<String>,
 }
 
 pub fn run(a: &ExperimentArgs) -> Result<()> {
@@ -106,6 +113,12 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     };
     if a.seeds == Some(0) {
         bail!("--seeds must be >= 1");
+    }
+    if let Some(address) = &a.ray {
+        if protocols.is_empty() {
+            bail!("--ray runs the protocols (a name or all), not `detection`");
+        }
+        return ray(a, address);
     }
     crate::configure_threads(a.threads)?;
     if a.name == "detection" {
@@ -182,6 +195,57 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         "\nreport: rsca experiment report --results {}",
         out.display()
     );
+    Ok(())
+}
+
+/// `--ray ADDRESS`: the same command through `python -m rsca.ray experiment`, its exit status
+/// passed on. The wait for the driver is bounded by the driver's own `timeout` (24 h).
+fn ray(a: &ExperimentArgs, address: &str) -> Result<()> {
+    use clap::ValueEnum;
+    let python = std::env::var_os("RSCA_PYTHON").unwrap_or_else(|| "python3".into());
+    let mut cmd = std::process::Command::new(&python);
+    cmd.args(["-m", "rsca.ray", "experiment", &a.name]);
+    if address != "local" {
+        cmd.args(["--address", address]);
+    }
+    if let Some(n) = a.seeds {
+        cmd.args(["--seeds", &n.to_string()]);
+    }
+    if a.quick {
+        cmd.arg("--quick");
+    }
+    if let Some(o) = &a.out {
+        cmd.arg("--out").arg(o);
+    }
+    if let Some(t) = a.threads {
+        cmd.args(["--cpus-per-unit", &t.to_string()]);
+    }
+    let g = &a.gate_input;
+    if g.paper_gate {
+        cmd.arg("--paper-gate");
+    }
+    let name = |v: Option<clap::builder::PossibleValue>| v.map(|v| v.get_name().to_string());
+    if let Some(s) = g.signal.and_then(|s| name(s.to_possible_value())) {
+        cmd.args(["--signal", &s]);
+    }
+    if let Some(c) = g.calibration.and_then(|c| name(c.to_possible_value())) {
+        cmd.args(["--calibration", &c]);
+    }
+    if let Some(q) = g.quantile {
+        cmd.args(["--quantile", &q.to_string()]);
+    }
+    if let Some(s) = a.selection.and_then(|s| name(s.to_possible_value())) {
+        cmd.args(["--selection", &s]);
+    }
+    let status = cmd.status().with_context(|| {
+        format!(
+            "starting {} -m rsca.ray (set RSCA_PYTHON to an interpreter with rsca[ray])",
+            std::path::Path::new(&python).display()
+        )
+    })?;
+    if !status.success() {
+        bail!("the Ray driver failed ({status})");
+    }
     Ok(())
 }
 

@@ -581,3 +581,95 @@ fn bench_rogue_reports_both_phases_and_what_the_rogue_was_told() {
         / v["without_rogue"]["p99_us"].as_f64().unwrap();
     assert!((ratio - want).abs() < 1e-9, "{v}");
 }
+
+#[test]
+fn experiment_ray_hands_the_command_to_the_python_driver() {
+    let dir = tempfile::tempdir().unwrap();
+    // A stand-in interpreter that records what it was asked to run.
+    let fake = dir.path().join("python");
+    let args_file = dir.path().join("args");
+    std::fs::write(
+        &fake,
+        format!(
+            "#!/bin/sh\nprintf '%s\\n' \"$@\" > '{}'\n",
+            args_file.display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let o = rsca()
+        .env("RSCA_PYTHON", &fake)
+        .args([
+            "experiment",
+            "frozen",
+            "--seeds",
+            "2",
+            "--quick",
+            "--out",
+            "res",
+            "--paper-gate",
+            "--signal",
+            "surprise",
+            "--selection",
+            "threshold",
+            "--threads",
+            "2",
+            "--ray",
+            "auto",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let got = std::fs::read_to_string(&args_file).unwrap();
+    let got: Vec<&str> = got.lines().collect();
+    assert_eq!(
+        got,
+        [
+            "-m",
+            "rsca.ray",
+            "experiment",
+            "frozen",
+            "--address",
+            "auto",
+            "--seeds",
+            "2",
+            "--quick",
+            "--out",
+            "res",
+            "--cpus-per-unit",
+            "2",
+            "--paper-gate",
+            "--signal",
+            "surprise",
+            "--selection",
+            "threshold"
+        ]
+    );
+    // `local` starts Ray in the driver: no address is passed.
+    let o = rsca()
+        .env("RSCA_PYTHON", &fake)
+        .args(["experiment", "tau", "--ray", "local"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let got = std::fs::read_to_string(&args_file).unwrap();
+    assert_eq!(
+        got.lines().collect::<Vec<_>>(),
+        ["-m", "rsca.ray", "experiment", "tau"]
+    );
+    // What it cannot hand over is a clear error.
+    let o = rsca()
+        .args(["experiment", "detection", "--ray", "auto"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not `detection`"));
+    let o = rsca()
+        .env("RSCA_PYTHON", dir.path().join("no-such-python"))
+        .args(["experiment", "frozen", "--ray", "auto"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("RSCA_PYTHON"));
+}

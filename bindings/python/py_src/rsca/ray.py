@@ -600,3 +600,72 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             f"{r['misses']:>8}  {r['phase']}"
         )
     return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rsca.ray experiment NAME|all …`` / ``… sweep [CONFIG] …``: the driver on the
+    command line, with ``rsca experiment``'s and ``rsca sweep``'s option names (``rsca
+    experiment … --ray ADDRESS`` hands off to it)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m rsca.ray", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    e = sub.add_parser("experiment", help="rsca experiment NAME|all on a Ray cluster")
+    e.add_argument("name")
+    s = sub.add_parser("sweep", help="rsca sweep on a Ray cluster")
+    s.add_argument("--config", default=None)
+    s.add_argument("--first-seed", type=int, default=None)
+    for a in (e, s):
+        a.add_argument("--seeds", type=int, default=None)
+        a.add_argument("--out", default=None)
+        a.add_argument("--quick", action="store_true")
+        a.add_argument("--address", default=None, help="None: start Ray here; auto; ray://…")
+        a.add_argument("--cpus-per-unit", type=float, default=1.0)
+        a.add_argument("--max-retries", type=int, default=3)
+    e.add_argument("--paper-gate", action="store_true")
+    e.add_argument("--signal", default=None)
+    e.add_argument("--calibration", default=None)
+    e.add_argument("--quantile", type=float, default=None)
+    e.add_argument("--selection", default=None)
+    a = p.parse_args(argv)
+    try:
+        if a.command == "experiment":
+            run = experiment(
+                a.name,
+                seeds=a.seeds,
+                out=a.out or "results",
+                quick=a.quick,
+                address=a.address,
+                paper_gate=a.paper_gate,
+                signal=a.signal,
+                calibration=a.calibration,
+                quantile=a.quantile,
+                selection=a.selection,
+                cpus_per_unit=a.cpus_per_unit,
+                max_retries=a.max_retries,
+            )
+        else:
+            seeds: int | range | None = a.seeds
+            if a.first_seed is not None:
+                seeds = range(a.first_seed, a.first_seed + (a.seeds or 1))
+            run = sweep(
+                a.config,
+                seeds=seeds,
+                out=a.out,
+                quick=a.quick,
+                address=a.address,
+                cpus_per_unit=a.cpus_per_unit,
+                max_retries=a.max_retries,
+            )
+    except (RscaError, ValueError) as err:
+        print(f"rsca.ray: {err}", file=sys.stderr)
+        return 1
+    print(
+        f"written: {', '.join(run.written)} into {run.out} ({run.units} units, {run.ran} run as "
+        f"Ray tasks, {run.wall_s:.1f} s wall)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
