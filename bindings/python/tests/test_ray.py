@@ -27,7 +27,9 @@ from ray.cluster_utils import Cluster  # noqa: E402
 import rsca.ray as rray  # noqa: E402
 from rsca import _rsca  # noqa: E402
 
-PROTOCOL = "frozen"  # two variants sharing one pre-training per seed: 2 units at 2 seeds
+# `frozen`: two variants sharing one pre-training per seed, 2 units at 2 seeds, ~10 s locally.
+# RSCA_RAY_TEST_PROTOCOL=hysteresis runs the case (3 envs, 6 units, ~70 s locally).
+PROTOCOL = os.environ.get("RSCA_RAY_TEST_PROTOCOL", "frozen")
 SEEDS = 2
 GATE = '{"paper_gate": false}'
 
@@ -97,9 +99,11 @@ def test_experiment_on_two_nodes_is_byte_identical_to_local(
     t0 = time.monotonic()
     run = rray.experiment(PROTOCOL, seeds=range(SEEDS), out=tmp_path, quick=True)
     print(f"ray {PROTOCOL}: {time.monotonic() - t0:.1f} s, {run.units} units")
-    assert run.written == [PROTOCOL] and run.units == SEEDS and run.ran == SEEDS
+    units = _rsca.experiment_units(PROTOCOL, SEEDS, True, GATE)
+    assert run.written == [PROTOCOL] and run.units == len(units) == run.ran
     got, want = summaries(tmp_path), summaries(local)
-    assert set(got) == set(want) and len(want) == 3  # the experiment's and each variant's
+    # The experiment's and each variant's.
+    assert set(got) == set(want) and len(want) >= 2
     for k in want:
         assert got[k] == want[k], k
     # The same layout: every file the local run wrote.
@@ -143,10 +147,12 @@ def test_a_unit_failing_for_good_is_named_and_the_rest_kept(
             rray.experiment(PROTOCOL, seeds=SEEDS, out=out, quick=True, max_retries=0)
     finally:
         ray.shutdown()
+    n_units = len(_rsca.experiment_units(PROTOCOL, SEEDS, True, GATE))
     assert len(e.value.failed) == 1 and e.value.written == []
     (label,) = e.value.failed
-    assert label in str(e.value) and "CartPole-v1 seed" in label
-    assert len(list((out / ".rsca-units").glob("*.bin"))) == 1, "the other unit is kept"
+    assert label in str(e.value) and " seed " in label
+    kept = list((out / ".rsca-units").glob("*.bin"))
+    assert len(kept) == n_units - 1, "every other unit is kept"
     # Again, without the fault: only the failed unit runs, and the results are the local ones.
     ray.init(address=cluster.address, logging_level="warning")
     try:
