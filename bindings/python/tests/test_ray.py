@@ -184,3 +184,32 @@ def test_multi_client_two_nodes_two_clients_each(connected: Cluster) -> None:
         assert r["misses"] >= 0
     table = rray.format_table(rows)
     assert "rtt p99" in table and len(table.splitlines()) == 5
+
+
+TINY_SWEEP = """\
+env = "CartPole-v1"
+levels = [9.8, 12.4, 15.0]
+max_episode_steps = 80
+
+[pretrain]
+transitions = 1500
+distill_steps = 150
+dagger_rounds = 0
+
+[agent.ensemble]
+max_epochs = 5
+"""
+
+
+@pytest.mark.skipif(not os.environ.get("RSCA_BIN"), reason="needs the rsca binary (RSCA_BIN)")
+def test_sweep_on_two_nodes_equals_rsca_sweep(connected: Cluster, tmp_path: Path) -> None:
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_SWEEP)
+    local_out, ray_out = tmp_path / "local", tmp_path / "ray"
+    cmd = [os.environ["RSCA_BIN"], "sweep", "--config", str(cfg), "--quick"]
+    cmd += ["--seeds", "2", "--first-seed", "1", "--out", str(local_out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+    run = rray.sweep(cfg, seeds=range(1, 3), out=ray_out, quick=True, progress=False)
+    assert run.units == run.ran == 2 and run.timings["sweep"]["seeds"] == [1, 2]
+    for name in ("summary.json", "levels.csv", "config.toml"):
+        assert (ray_out / name).read_bytes() == (local_out / name).read_bytes(), name
