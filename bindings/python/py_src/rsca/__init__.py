@@ -18,6 +18,8 @@ transition just observed (``gate={"signal": …}``; :func:`default_gate` gives t
 - :mod:`rsca.phases` — the gate's Slow-Mode share and mean α per phase (nominal, shifted,
   back) of a shift experiment, as ``rsca demo`` prints them.
 - :mod:`rsca.envs` — the daemon's built-in simulators (gymnasium-exact), e.g. for parity checks.
+- :mod:`rsca.ray` — ``rsca experiment`` / ``rsca sweep`` as Ray tasks, and one daemon per node
+  with its clients beside it (the ``ray`` extra; not imported by ``import rsca``).
 - ``python -m rsca.bench`` — round-trip latency beside the raw shared-memory floor;
   ``python -m rsca serve`` — a daemon in a Python process.
 """
