@@ -27,9 +27,11 @@ from ray.cluster_utils import Cluster  # noqa: E402
 import rsca.ray as rray  # noqa: E402
 from rsca import _rsca  # noqa: E402
 
-# `frozen`: two variants sharing one pre-training per seed, 2 units at 2 seeds, ~10 s locally.
-# RSCA_RAY_TEST_PROTOCOL=hysteresis runs the issue's case (3 envs, 6 units, ~70 s locally).
-PROTOCOL = os.environ.get("RSCA_RAY_TEST_PROTOCOL", "frozen")
+# The byte-identical check runs the hysteresis protocol (3 envs, 6 units at 2 seeds, ~70 s
+# locally); the fault tests run `frozen` (two variants sharing one pre-training per seed, 2
+# units, ~10 s), where one killed unit is half the work.
+PROTOCOL = os.environ.get("RSCA_RAY_TEST_PROTOCOL", "hysteresis")
+FAULT_PROTOCOL = "frozen"
 SEEDS = 2
 GATE = '{"paper_gate": false}'
 
@@ -73,19 +75,29 @@ def connected(cluster: Cluster) -> Iterator[Cluster]:
         ray.shutdown()
 
 
-@pytest.fixture(scope="module")
-def local(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``rsca experiment frozen --seeds 2 --quick`` run locally: the reference results."""
-    out = tmp_path_factory.mktemp("local")
+def run_local(protocol: str, out: Path) -> Path:
+    """``rsca experiment PROTOCOL --seeds 2 --quick`` run locally: the reference results."""
     exe = os.environ.get("RSCA_BIN")
     t0 = time.monotonic()
     if exe:
-        cmd = [exe, "experiment", PROTOCOL, "--seeds", str(SEEDS), "--quick", "--out", str(out)]
-        subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+        cmd = [exe, "experiment", protocol, "--seeds", str(SEEDS), "--quick", "--out", str(out)]
+        subprocess.run(cmd, check=True, capture_output=True, timeout=600)
     else:
-        _rsca.experiment_local(PROTOCOL, SEEDS, True, GATE, out)
-    print(f"local {PROTOCOL}: {time.monotonic() - t0:.1f} s")
+        _rsca.experiment_local(protocol, SEEDS, True, GATE, out)
+    print(f"local {protocol}: {time.monotonic() - t0:.1f} s")
     return out
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The local reference of the byte-identical check (``PROTOCOL``)."""
+    return run_local(PROTOCOL, tmp_path_factory.mktemp("local"))
+
+
+@pytest.fixture(scope="module")
+def local_fault(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The local reference of the fault tests (``FAULT_PROTOCOL``)."""
+    return run_local(FAULT_PROTOCOL, tmp_path_factory.mktemp("local_fault"))
 
 
 def summaries(root: Path) -> dict[str, bytes]:
@@ -112,7 +124,7 @@ def test_experiment_on_two_nodes_is_byte_identical_to_local(
 
 
 def test_a_killed_worker_is_retried_and_changes_nothing(
-    cluster: Cluster, local: Path, tmp_path: Path
+    cluster: Cluster, local_fault: Path, tmp_path: Path
 ) -> None:
     marker = tmp_path / "killed"
     ray.init(
@@ -121,19 +133,19 @@ def test_a_killed_worker_is_retried_and_changes_nothing(
         runtime_env={"env_vars": {rray.KILL_ONCE_ENV: str(marker)}},
     )
     try:
-        run = rray.experiment(PROTOCOL, seeds=SEEDS, out=tmp_path / "out", quick=True)
+        run = rray.experiment(FAULT_PROTOCOL, seeds=SEEDS, out=tmp_path / "out", quick=True)
     finally:
         ray.shutdown()
     assert marker.is_file(), "no worker was killed"
     pid = int(marker.read_text())
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)  # that worker is gone; its unit ran again elsewhere
-    assert run.written == [PROTOCOL]
-    assert summaries(tmp_path / "out") == summaries(local)
+    assert run.written == [FAULT_PROTOCOL]
+    assert summaries(tmp_path / "out") == summaries(local_fault)
 
 
 def test_a_unit_failing_for_good_is_named_and_the_rest_kept(
-    cluster: Cluster, local: Path, tmp_path: Path
+    cluster: Cluster, local_fault: Path, tmp_path: Path
 ) -> None:
     marker = tmp_path / "killed"
     out = tmp_path / "out"
@@ -144,10 +156,10 @@ def test_a_unit_failing_for_good_is_named_and_the_rest_kept(
     )
     try:
         with pytest.raises(rray.UnitsFailed) as e:
-            rray.experiment(PROTOCOL, seeds=SEEDS, out=out, quick=True, max_retries=0)
+            rray.experiment(FAULT_PROTOCOL, seeds=SEEDS, out=out, quick=True, max_retries=0)
     finally:
         ray.shutdown()
-    n_units = len(_rsca.experiment_units(PROTOCOL, SEEDS, True, GATE))
+    n_units = len(_rsca.experiment_units(FAULT_PROTOCOL, SEEDS, True, GATE))
     assert len(e.value.failed) == 1 and e.value.written == []
     (label,) = e.value.failed
     assert label in str(e.value) and " seed " in label
@@ -156,11 +168,11 @@ def test_a_unit_failing_for_good_is_named_and_the_rest_kept(
     # Again, without the fault: only the failed unit runs, and the results are the local ones.
     ray.init(address=cluster.address, logging_level="warning")
     try:
-        run = rray.experiment(PROTOCOL, seeds=SEEDS, out=out, quick=True)
+        run = rray.experiment(FAULT_PROTOCOL, seeds=SEEDS, out=out, quick=True)
     finally:
         ray.shutdown()
-    assert run.ran == 1 and run.written == [PROTOCOL]
-    assert summaries(out) == summaries(local)
+    assert run.ran == 1 and run.written == [FAULT_PROTOCOL]
+    assert summaries(out) == summaries(local_fault)
     assert not (out / ".rsca-units").exists()
 
 
