@@ -10,7 +10,7 @@ use serde_json::Value;
 #[test]
 fn three_minutes_of_chaos_lose_no_checkpoint_and_hang_no_client() {
     let t0 = Instant::now();
-    let out = Command::new(env!("CARGO_BIN_EXE_rsca"))
+    let out = Command::new(rsca_tests::rsca())
         .args(["bench", "chaos", "--minutes", "3", "--sessions", "8"])
         .args(["--daemon-kill-every-s", "60", "--json"])
         .stdin(Stdio::null())

@@ -7,22 +7,18 @@ use std::time::{Duration, Instant};
 
 use rsca_lab::sweep::{self, NoProgress, Shared};
 use rsca_lab::units::{self, UnitResult};
-use rsca_tests::{deterministic_files, rsca_bin, tiny_sweep};
+use rsca_tests::{deterministic_files, rsca, tiny_sweep};
 
 #[test]
 fn rsca_sweep_equals_units_run_apart() {
-    let Some(bin) = rsca_bin() else {
-        // `cargo test -p rsca-tests` alone does not build the binary; --workspace does.
-        eprintln!("skipped: no rsca binary (build rsca-cli, or set RSCA_BIN)");
-        return;
-    };
+    let bin = rsca();
     let config = tiny_sweep();
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("tiny.toml");
     std::fs::write(&cfg, config.to_toml()).unwrap();
     let cli_out = dir.path().join("cli");
     let t0 = Instant::now();
-    let mut child = Command::new(&bin)
+    let mut child = Command::new(bin)
         .args(["sweep", "--config"])
         .arg(&cfg)
         .arg("--out")

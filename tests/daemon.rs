@@ -318,7 +318,7 @@ fn a_named_session_resumes_from_its_checkpoint_as_if_never_interrupted() {
 
     // `rsca sessions` lists, shows and removes it.
     let sessions = |args: &[&str]| {
-        let o = Command::new(env!("CARGO_BIN_EXE_rsca"))
+        let o = Command::new(rsca_tests::rsca())
             .arg("sessions")
             .args(args)
             .arg("--state-dir")
@@ -411,7 +411,7 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
                 }
             });
         }
-        let o = Command::new(env!("CARGO_BIN_EXE_rsca"))
+        let o = Command::new(rsca_tests::rsca())
             .args(["top", "--instance", &inst, "--once", "--interval-ms", "600"])
             .output()
             .unwrap();
@@ -629,7 +629,7 @@ fn serve_flags_override_the_file_and_print_config_shows_the_result() {
     )
     .unwrap();
     let state = dir.path().join("state");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_rsca"))
+    let o = std::process::Command::new(rsca_tests::rsca())
         .args(["serve", "--config"])
         .arg(&file)
         .args(["--max-sessions", "7", "--state-dir"])
@@ -681,7 +681,7 @@ fn one_line_error(o: &std::process::Output, needle: &str) {
 fn expected_errors_are_one_line_without_a_backtrace() {
     rsca_ipc::quiet_iceoryx2_log();
     let rsca = || {
-        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_rsca"));
+        let mut c = std::process::Command::new(rsca_tests::rsca());
         c.env("RUST_BACKTRACE", "1");
         c
     };

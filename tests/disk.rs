@@ -64,7 +64,7 @@ fn named_spec() -> SessionSpec {
 /// `rsca serve` with its log in `log`; `ignore_sigxfsz`: a write past a file-size limit fails
 /// with EFBIG instead of killing the daemon (an ignored signal survives exec).
 fn serve(instance: &str, state: &Path, log: &Path, ignore_sigxfsz: bool) -> Reaped {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_rsca"));
+    let mut cmd = Command::new(rsca_tests::rsca());
     cmd.args(["serve", "--instance", instance, "--state-dir"])
         .arg(state)
         .args(["--checkpoint-every", "40", "--counters-interval-ms", "50"])
@@ -167,7 +167,7 @@ fn log_lines(log: &Path, needle: &str) -> Vec<String> {
 }
 
 fn sessions_ls(state: &Path) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_rsca"))
+    let out = Command::new(rsca_tests::rsca())
         .args(["sessions", "ls", "--state-dir"])
         .arg(state)
         .output()

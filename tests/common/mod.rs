@@ -58,7 +58,7 @@ impl Drop for StopOnDrop<'_> {
 
 pub fn serve(instance: &str) -> Reaped {
     Reaped(
-        Command::new(env!("CARGO_BIN_EXE_rsca"))
+        Command::new(rsca_tests::rsca())
             .args(["serve", "--instance", instance])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -175,7 +175,7 @@ pub fn serve_config(instance: &str, dir: &Path, toml: &str) -> Reaped {
     let cfg = dir.join("rsca.toml");
     std::fs::write(&cfg, toml).expect("write rsca.toml");
     Reaped(
-        Command::new(env!("CARGO_BIN_EXE_rsca"))
+        Command::new(rsca_tests::rsca())
             .args(["serve", "--instance", instance, "--config"])
             .arg(&cfg)
             .stdout(Stdio::null())
