@@ -21,17 +21,15 @@ use std::time::SystemTime;
 
 use rsca_lab::SweepConfig;
 
-/// A sweep small enough for an end-to-end test: 2 seeds, 3 levels, 80-step episodes, tiny
-/// pre-training (a few seconds).
+// rsca-lab's own tests' tiny sweep: one definition of "small enough" for both.
+#[path = "../crates/rsca-lab/tests/common/mod.rs"]
+mod lab_common;
+
+/// rsca-lab's tiny test sweep (3 levels, 80-step episodes, tiny pre-training) with 2 seeds, so
+/// that the seeds' units run apart.
 pub fn tiny_sweep() -> SweepConfig {
-    let mut c = SweepConfig::default().quick();
+    let mut c = lab_common::tiny();
     c.seeds = 2;
-    c.levels = Some(vec![9.8, 12.4, 15.0]);
-    c.max_episode_steps = Some(80);
-    c.pretrain.transitions = 1_500;
-    c.pretrain.distill_steps = 150;
-    c.pretrain.dagger_rounds = 0;
-    c.agent.ensemble.max_epochs = 5;
     c
 }
 
