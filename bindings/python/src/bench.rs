@@ -167,14 +167,15 @@ impl PyStallCanary {
         monotonic_ns()
     }
 
-    /// Stops the thread and returns wakes, late_wakes, stalls_5ms, max_oversleep_us and
-    /// cpu_share (the canary's CPU time over its wall time).
+    /// Stops the threads (one per CPU) and returns canaries, wakes, late_wakes, stalls_5ms,
+    /// max_oversleep_us and cpu_share (their CPU time over their wall time, in cores).
     fn stop<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         if let Some(c) = self.canary.take() {
             self.log = Some(py.detach(move || c.stop()));
         }
         let log = self.log.as_ref().cloned().unwrap_or_default();
         let d = PyDict::new(py);
+        d.set_item("canaries", log.canaries)?;
         d.set_item("wakes", log.wakes)?;
         d.set_item("late_wakes", log.late_wakes)?;
         d.set_item("stalls_5ms", log.stall_count)?;

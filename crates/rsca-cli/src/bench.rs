@@ -10,7 +10,9 @@
 //! one's median minus the disagreement alone's. `onnx_policy` is one evaluation of a
 //! CartPole-sized ONNX L-layer (4 → 64 → 64 → 2, ReLU, argmax) through tract, as a session
 //! with `l_layer = { onnx = … }` runs it every step; the file is rsca-onnx's hand-encoded
-//! fixture, written to a temp dir and loaded as the daemon loads one.
+//! fixture, written to a temp dir and loaded as the daemon loads one. `floor` is each plan's
+//! multiply-adds at this core's measured FMA peak ([`crate::peak`]) and the fraction of that
+//! peak the median reaches.
 
 use std::time::Instant;
 
@@ -329,6 +331,18 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             })?,
         ));
     }
+    // The plans' floors: their multiply-adds at this core's measured FMA peak.
+    let cem = CemConfig::default();
+    let macs = |obs: usize, space: &ActionSpace| -> Result<u64> {
+        Ok(crate::peak::plan_macs(&ensemble(obs, space, 0)?, &cem))
+    };
+    let floor = crate::peak::floor(macs(4, &cart)?);
+    let hopper_floor_us = floor.floor_us(macs(11, &ActionSpace::uniform_box(-1.0, 1.0, 3))?);
+    let share = |k: &str, floor_us: f64| floor_us / median(k, &out);
+    let (plan_share, hopper_share) = (
+        share("plan", floor.plan_floor_us),
+        share("plan_hopper", hopper_floor_us),
+    );
     if a.json {
         let mut map: serde_json::Map<String, serde_json::Value> = out
             .into_iter()
@@ -341,6 +355,16 @@ pub fn run(a: &BenchArgs) -> Result<()> {
                 "m8": extra[1],
                 "nominal_m2": extra[2],
                 "nominal_m8": extra[3],
+            }),
+        );
+        map.insert(
+            "floor".into(),
+            serde_json::json!({
+                "kernel": floor.kernel,
+                "peak_gmacs": floor.peak_gmacs,
+                "plan": {"macs": floor.plan_macs, "floor_us": floor.plan_floor_us,
+                         "fraction_of_peak": plan_share},
+                "plan_hopper": {"floor_us": hopper_floor_us, "fraction_of_peak": hopper_share},
             }),
         );
         println!("{}", serde_json::Value::Object(map));
@@ -358,6 +382,16 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         println!(
             "surprise adds {:.2} µs (2 candidates) and {:.2} µs (8 candidates) to the median step",
             extra[0], extra[1]
+        );
+        println!(
+            "floor: one core's FMA peak {:.1} G multiply-adds/s ({}); plan {} multiply-adds → ≥ {:.0} µs, the median reaches {:.0} % of the peak; plan_hopper ≥ {:.0} µs, {:.0} %",
+            floor.peak_gmacs,
+            floor.kernel,
+            floor.plan_macs,
+            floor.plan_floor_us,
+            100.0 * plan_share,
+            hopper_floor_us,
+            100.0 * hopper_share
         );
     }
     Ok(())

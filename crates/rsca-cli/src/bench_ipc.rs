@@ -2,9 +2,10 @@
 //!
 //! `ipc`: round trip of a Rust client through the daemon with a trivial decision (always-fast
 //! gate, the session kept in its warm-up so only the L-layer runs) for spin, block and hybrid
-//! waits on both sides, beside a raw iceoryx2 ping-pong of the same sizes measured in the same
-//! run, and beside rsca-ipc's echo server (the protocol stack without an agent), so the
-//! overhead splits into protocol and agent. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
+//! waits on both sides, beside a raw iceoryx2 ping-pong of the same payload sizes measured in
+//! the same run, the same ping-pong carrying the protocol's header sizes, and rsca-ipc's echo
+//! server (the protocol stack without an agent), so the overhead splits into the fixed
+//! headers, the protocol's logic and the agent. `capacity`: the largest number of concurrent CartPole clients at 100 Hz (g = 15, the
 //! real gate and CEM) with zero rsca-attributable misses over the run, for the RSCA gate and the
 //! always-slow gate. A lapse (a deadline miss or a reply later than the period) counts against
 //! a trial only when the stall canary ([`rsca_ipc::canary`]) saw no host stall in its window;
@@ -18,7 +19,9 @@ use hdrhistogram::Histogram;
 use rsca_core::gate::{GateConfig, GateKind};
 use rsca_daemon::config::{DaemonConfig, SessionWait};
 use rsca_envs::CartPole;
-use rsca_ipc::bench::{BENCH_OBS, EchoStats, bench_spec, echo_server, raw_ping_pong};
+use rsca_ipc::bench::{
+    BENCH_OBS, EchoStats, RawSizes, bench_spec, echo_server, raw_ping_pong, raw_ping_pong_sized,
+};
 use rsca_ipc::canary::{Attribution, Canary};
 use rsca_ipc::{Server, ServerError, ServerOptions, SessionId, WaitStrategy};
 use serde_json::{Value, json};
@@ -33,6 +36,9 @@ pub struct IpcArgs {
     /// Round trips measured per strategy.
     #[arg(long, default_value_t = 20_000)]
     n: usize,
+    /// Measure only these wait strategies (spin, block, hybrid), e.g. to profile one of them.
+    #[arg(long, value_delimiter = ',', value_parser = ["spin", "block", "hybrid"])]
+    only: Vec<String>,
 }
 
 #[derive(Args)]
@@ -153,8 +159,13 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
             SessionWait::Hybrid,
         ),
     ] {
+        if !a.only.is_empty() && !a.only.iter().any(|o| o == name) {
+            continue;
+        }
         let raw =
             raw_ping_pong(&fresh_instance("br")?, a.n, wait).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let sized = raw_ping_pong_sized(&fresh_instance("bs")?, a.n, wait, RawSizes::Protocol)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         let echo = quantiles(&round_trips(a.n, wait, Backend::Echo)?);
         let h = round_trips(a.n, wait, Backend::Daemon(sw))?;
         let (p50, p99, p999) = quantiles(&h);
@@ -164,13 +175,16 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
                 "p50_us": p50, "p99_us": p99, "p999_us": p999,
                 "raw_p50_us": raw.p50_us, "raw_p99_us": raw.p99_us,
                 "ratio_to_raw": p50 / raw.p50_us, "n": h.len(),
+                "raw_protocol_sizes_p50_us": sized.p50_us,
+                "ratio_to_raw_protocol_sizes": p50 / sized.p50_us,
                 "echo_p50_us": echo.0, "echo_p99_us": echo.1,
             }),
         );
         if !a.json {
             println!(
-                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  echo p50 {:>8.2}  ratio {:>5.2}",
+                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  raw at protocol sizes {:>8.2}  echo p50 {:>8.2}  ratio {:>5.2}",
                 raw.p50_us,
+                sized.p50_us,
                 echo.0,
                 p50 / raw.p50_us
             );
@@ -192,6 +206,8 @@ struct Trial {
     /// the gate per phase (all in `shifted` without `--shift`)
     phases: [crate::serve::PhaseTally; 3],
     errors: usize,
+    /// the first few distinct error texts
+    error_texts: Vec<String>,
     /// round trip, client side, µs
     rtt: Histogram<u64>,
     /// the agent's step inside the daemon, µs
@@ -211,7 +227,8 @@ impl Trial {
         json!({
             "clients": n, "deadline_misses_and_late_replies": self.misses,
             "host_misses": self.lapses.host, "rsca_misses": self.lapses.rsca,
-            "errors": self.errors, "rtt_p99_us": self.rtt.value_at_quantile(0.99),
+            "errors": self.errors, "error_texts": self.error_texts,
+            "rtt_p99_us": self.rtt.value_at_quantile(0.99),
             "canary_max_oversleep_us": self.max_stall.as_micros() as u64,
             "phases": crate::demo::phases_json(&self.phases),
         })
@@ -227,8 +244,13 @@ impl Trial {
                 h.max()
             )
         };
+        let errors = if self.error_texts.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", self.error_texts.join("; "))
+        };
         format!(
-            "capacity {gate:?}: {n} clients → {} misses ({} rsca, {} host; canary max oversleep {} µs), {} errors; µs p50/p99/max: rtt {}, daemon step {}, plan {}",
+            "capacity {gate:?}: {n} clients → {} misses ({} rsca, {} host; canary max oversleep {} µs), {} errors{errors}; µs p50/p99/max: rtt {}, daemon step {}, plan {}",
             self.misses,
             self.lapses.rsca,
             self.lapses.host,
@@ -289,6 +311,7 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
         max_stall: log.max_oversleep,
         phases: crate::demo::total_phases(&results),
         errors: 0,
+        error_texts: Vec::new(),
         rtt: hist()?,
         server: hist()?,
         plan: hist()?,
@@ -296,6 +319,12 @@ fn trial(n: usize, gate: GateKind, a: &CapacityArgs) -> Result<Trial> {
     for r in &results {
         t.misses += r.misses;
         t.errors += usize::from(r.error.is_some());
+        if let Some(e) = &r.error
+            && t.error_texts.len() < 3
+            && !t.error_texts.contains(e)
+        {
+            t.error_texts.push(e.clone());
+        }
         if let Some(h) = &r.rtt {
             t.rtt.add(h)?;
             // A reply later than the period is a miss too, whatever the daemon thought.

@@ -7,6 +7,7 @@ mod chaos;
 mod demo;
 mod experiment;
 mod gate_args;
+mod peak;
 mod rogue;
 mod serve;
 mod sessions;

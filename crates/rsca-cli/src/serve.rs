@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Barrier, OnceLock};
+use std::sync::{Arc, Barrier, Condvar, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -332,9 +332,13 @@ pub const WARMUP_LIMIT: Duration = Duration::from_secs(180);
 
 /// Where the clients' common clock starts: each client connects (and, with
 /// [`ClientPlan::warm_up_first`], warms its session up), then waits here until all have, so
-/// that phase boundaries (and ticks) are the same wall-clock instants for all.
+/// that phase boundaries (and ticks) are the same wall-clock instants for all; and the finish
+/// line, where each waits for all before it closes its session.
 pub struct StartLine {
     barrier: Barrier,
+    n: usize,
+    finished: Mutex<usize>,
+    all_finished: Condvar,
     t0: OnceLock<Instant>,
 }
 
@@ -343,6 +347,9 @@ impl StartLine {
     pub fn new(n: usize) -> StartLine {
         StartLine {
             barrier: Barrier::new(n.max(1)),
+            n: n.max(1),
+            finished: Mutex::new(0),
+            all_finished: Condvar::new(),
             t0: OnceLock::new(),
         }
     }
@@ -352,7 +359,28 @@ impl StartLine {
         self.barrier.wait();
         *self.t0.get_or_init(Instant::now)
     }
+
+    /// Waits until every client has ended its paced run (each run is bounded by the plan's
+    /// seconds and the client's reply timeout), so that no session closes while others are
+    /// still measured: closing one (the client's and the daemon's ports and shared memory torn
+    /// down) took both cores for milliseconds, and the last ticks of the clients still running
+    /// met replies 11–17 ms late (`rsca bench capacity --clients 24`, traced with `perf sched`).
+    /// Session churn is what `rsca bench soak` measures. Bounded by [`FINISH_WAIT`] all the
+    /// same: a client thread that panicked never arrives.
+    fn finish(&self) {
+        let Ok(mut done) = self.finished.lock() else {
+            return;
+        };
+        *done += 1;
+        self.all_finished.notify_all();
+        let _ = self
+            .all_finished
+            .wait_timeout_while(done, FINISH_WAIT, |d| *d < self.n);
+    }
 }
+
+/// How long a client waits at the finish line for the others ([`StartLine`]).
+const FINISH_WAIT: Duration = Duration::from_secs(60);
 
 /// The spec of one built-in client: CartPole's shapes, a hand-made controller as the L-layer
 /// (push toward where the pole falls), the plan's gate, warm-up and calibration window.
@@ -649,6 +677,7 @@ pub fn run_client(
         Ok(c) => c,
         Err(e) => {
             r.error = Some(e);
+            start.finish();
             return r;
         }
     };
@@ -719,6 +748,7 @@ pub fn run_client(
         }
         r.misses += u64::from(d.deadline_missed);
     }
+    start.finish();
     let _ = client.close();
     r
 }
@@ -744,10 +774,10 @@ pub fn run_clients(instance: &str, n: usize, plan: &ClientPlan) -> Vec<ClientRes
     })
 }
 
-/// The canary's summary: wake-ups, stalls and its own cost.
+/// The canaries' summary: how many (one per CPU), wake-ups, stalls and their own cost.
 pub(crate) fn canary_json(log: &rsca_ipc::canary::CanaryLog) -> serde_json::Value {
     serde_json::json!({
-        "wakes": log.wakes, "late_wakes": log.late_wakes, "stalls_5ms": log.stall_count,
+        "canaries": log.canaries, "wakes": log.wakes, "late_wakes": log.late_wakes, "stalls_5ms": log.stall_count,
         "max_oversleep_us": log.max_oversleep.as_micros() as u64,
         "cpu_share": log.cpu_share(),
     })

@@ -674,3 +674,47 @@ fn experiment_ray_hands_the_command_to_the_python_driver() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("RSCA_PYTHON"));
 }
+
+#[test]
+fn bench_ipc_measures_only_the_strategies_asked_for_beside_its_raw_floor() {
+    let v = json_of(&[
+        "bench",
+        "ipc",
+        "--json",
+        "--n",
+        "300",
+        "--only",
+        "spin,hybrid",
+    ]);
+    let o = v.as_object().expect("an object");
+    let mut keys: Vec<&str> = o.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(keys, ["hybrid", "spin"]);
+    for (name, r) in o {
+        assert_eq!(r["n"], 300, "{name}");
+        let f = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{name}.{k}: {r}"));
+        for k in [
+            "p50_us",
+            "raw_p50_us",
+            "raw_protocol_sizes_p50_us",
+            "echo_p50_us",
+        ] {
+            assert!(f(k) > 0.0, "{name}.{k} = {}", f(k));
+        }
+        assert!(
+            f("p50_us") <= f("p99_us") && f("p99_us") <= f("p999_us"),
+            "{r}"
+        );
+        assert!((f("ratio_to_raw") - f("p50_us") / f("raw_p50_us")).abs() < 1e-9);
+        assert!(
+            (f("ratio_to_raw_protocol_sizes") - f("p50_us") / f("raw_protocol_sizes_p50_us")).abs()
+                < 1e-9
+        );
+    }
+    let bad = rsca()
+        .args(["bench", "ipc", "--only", "sleepy"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("sleepy"));
+}

@@ -2,7 +2,8 @@
 //!
 //! - [`raw_ping_pong`]: bare iceoryx2 publish-subscribe + events between two threads with the
 //!   protocol's payload sizes (17 `f32` up, 6 `f32` down): the floor that the rsca client's
-//!   round trip is compared with (`ratio_to_raw`). [`raw_pong`] and [`raw_ping`] are its two
+//!   round trip is compared with (`ratio_to_raw`). [`raw_ping_pong_sized`] with the protocol's
+//!   header sizes as well, to split the protocol's cost into its fixed headers and its logic. [`raw_pong`] and [`raw_ping`] are its two
 //!   halves, to run in two processes (`examples/raw_ping_pong.rs`); [`RawPinger`] is the ping
 //!   half one round trip per call.
 //! - [`echo_server`]: a daemon stand-in over [`Server`] that answers every RESET/STEP with a
@@ -110,22 +111,99 @@ pub struct BenchHeader {
     pub seq: u64,
 }
 
+/// A raw ping's header of [`ObsHeader`](crate::protocol::ObsHeader)'s size (32 bytes): the
+/// seq, and filler the pinger writes and the ponger reads, as the daemon reads the whole header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("rsca_bench_obs_sized_v1")]
+#[repr(C)]
+pub struct ObsSizedHeader {
+    /// Round-trip number; `u64::MAX` asks the pong side to stop.
+    pub seq: u64,
+    /// Filler to the protocol header's size.
+    pub fill: [u64; 3],
+}
+
+/// A raw pong's header of [`ActHeader`](crate::protocol::ActHeader)'s size (176 bytes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("rsca_bench_act_sized_v1")]
+#[repr(C)]
+pub struct ActSizedHeader {
+    /// Round-trip number.
+    pub seq: u64,
+    /// Filler to the protocol header's size.
+    pub fill: [u64; 21],
+}
+
+/// A raw benchmark header: the seq, written and read with the whole header.
+pub trait SeqHeader:
+    core::fmt::Debug + Copy + Default + ZeroCopySend + Send + Sync + 'static
+{
+    /// The header of round trip `seq` (filler set from it, so that it is written).
+    fn at(seq: u64) -> Self;
+    /// Its round-trip number, `u64::MAX` for STOP; reads the whole header.
+    fn seq_of(self) -> u64;
+}
+
+impl SeqHeader for BenchHeader {
+    fn at(seq: u64) -> Self {
+        BenchHeader { seq }
+    }
+    fn seq_of(self) -> u64 {
+        self.seq
+    }
+}
+
+impl SeqHeader for ObsSizedHeader {
+    fn at(seq: u64) -> Self {
+        ObsSizedHeader {
+            seq,
+            fill: [seq; 3],
+        }
+    }
+    fn seq_of(self) -> u64 {
+        // The filler is folded in (it equals the seq) so the copy cannot be skipped.
+        self.fill.iter().fold(self.seq, |a, &f| a | (f ^ self.seq))
+    }
+}
+
+impl SeqHeader for ActSizedHeader {
+    fn at(seq: u64) -> Self {
+        ActSizedHeader {
+            seq,
+            fill: [seq; 21],
+        }
+    }
+    fn seq_of(self) -> u64 {
+        self.fill.iter().fold(self.seq, |a, &f| a | (f ^ self.seq))
+    }
+}
+
+/// Header sizes of a raw ping-pong.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RawSizes {
+    /// 8-byte headers both ways: the bare transport.
+    Minimal,
+    /// The protocol's header sizes (32 bytes up, 176 down), whole headers written and read:
+    /// what the protocol's fixed headers cost before any of its logic runs.
+    Protocol,
+}
+
 const STOP: u64 = u64::MAX;
 const PEER_TIMEOUT: Duration = Duration::from_secs(10);
 
-struct Side {
-    publisher: iceoryx2::port::publisher::Publisher<crate::Ipc, [f32], BenchHeader>,
+struct Side<O: SeqHeader = BenchHeader, I: SeqHeader = BenchHeader> {
+    publisher: iceoryx2::port::publisher::Publisher<crate::Ipc, [f32], O>,
     notifier: iceoryx2::port::notifier::Notifier<crate::Ipc>,
-    subscriber: iceoryx2::port::subscriber::Subscriber<crate::Ipc, [f32], BenchHeader>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<crate::Ipc, [f32], I>,
     listener: iceoryx2::port::listener::Listener<crate::Ipc>,
-    out_service: SessionPubSub<BenchHeader>,
-    in_service: SessionPubSub<BenchHeader>,
+    out_service: SessionPubSub<O>,
+    in_service: SessionPubSub<I>,
     _events: (EventService, EventService),
     _node: iceoryx2::node::Node<crate::Ipc>,
 }
 
-impl Side {
-    fn open(instance: &str, out: &str, inp: &str, out_len: usize) -> Result<Side, BenchError> {
+impl<O: SeqHeader, I: SeqHeader> Side<O, I> {
+    fn open(instance: &str, out: &str, inp: &str, out_len: usize) -> Result<Self, BenchError> {
         crate::protocol::validate_instance(instance).map_err(|e| BenchError::Ipc(e.to_string()))?;
         let node = create_node("rsca-bench").map_err(BenchError::Ipc)?;
         let out_name =
@@ -133,11 +211,11 @@ impl Side {
         let in_name =
             service_name(&format!("rsca/{instance}/bench/{inp}")).map_err(BenchError::Ipc)?;
         let e = |m| move |x: String| BenchError::Ipc(format!("{m}: {x}"));
-        let out_service = session_pubsub::<BenchHeader>(&node, &out_name)
+        let out_service = session_pubsub::<O>(&node, &out_name)
             .open_or_create()
             .map_err(ipc_err("out service"))
             .map_err(e("bench"))?;
-        let in_service = session_pubsub::<BenchHeader>(&node, &in_name)
+        let in_service = session_pubsub::<I>(&node, &in_name)
             .open_or_create()
             .map_err(ipc_err("in service"))
             .map_err(e("bench"))?;
@@ -205,7 +283,7 @@ impl Side {
             .loan_slice_uninit(len)
             .map_err(ipc_err("loan"))
             .map_err(BenchError::Ipc)?;
-        s.user_header_mut().seq = seq;
+        *s.user_header_mut() = O::at(seq);
         s.write_from_fn(|i| value + i as f32)
             .send()
             .map_err(ipc_err("send"))
@@ -214,6 +292,16 @@ impl Side {
             .notify()
             .map_err(ipc_err("notify"))
             .map_err(BenchError::Ipc)?;
+        Ok(())
+    }
+
+    /// One ping of round trip `seq` and its pong (the ping side's step).
+    fn round_trip(&self, seq: u64, wait: WaitStrategy) -> Result<(), BenchError> {
+        self.send(seq, BENCH_OBS, 1.0)?;
+        let got = self.recv(wait)?;
+        if got != seq {
+            return Err(BenchError::Peer(format!("pong {got} for ping {seq}")));
+        }
         Ok(())
     }
 
@@ -228,7 +316,7 @@ impl Side {
                 .map_err(ipc_err("receive"))
                 .map_err(BenchError::Ipc)?
             {
-                return Ok(s.user_header().seq);
+                return Ok(s.user_header().seq_of());
             }
             if Instant::now() >= deadline {
                 return Err(BenchError::Peer("no answer within 10 s".into()));
@@ -243,7 +331,11 @@ impl Side {
 
 /// The pong half: answers pings with 6-float pongs until told to stop. Blocks.
 pub fn raw_pong(instance: &str, wait: WaitStrategy) -> Result<u64, BenchError> {
-    let side = Side::open(instance, "pong", "ping", BENCH_ACTION)?;
+    pong::<BenchHeader, BenchHeader>(instance, wait)
+}
+
+fn pong<O: SeqHeader, I: SeqHeader>(instance: &str, wait: WaitStrategy) -> Result<u64, BenchError> {
+    let side = Side::<O, I>::open(instance, "pong", "ping", BENCH_ACTION)?;
     side.await_peer()?;
     let mut answered = 0;
     loop {
@@ -282,12 +374,7 @@ impl RawPinger {
 
     /// One round trip: a 17-float ping, then waits (≤ 10 s) for the 6-float pong.
     pub fn round_trip(&mut self, wait: WaitStrategy) -> Result<(), BenchError> {
-        let seq = self.seq;
-        self.side.send(seq, BENCH_OBS, 1.0)?;
-        let got = self.side.recv(wait)?;
-        if got != seq {
-            return Err(BenchError::Peer(format!("pong {got} for ping {seq}")));
-        }
+        self.side.round_trip(self.seq, wait)?;
         self.seq += 1;
         Ok(())
     }
@@ -306,17 +393,64 @@ pub fn raw_ping(
     iterations: usize,
     wait: WaitStrategy,
 ) -> Result<LatencyStats, BenchError> {
-    let mut pinger = RawPinger::open(instance)?;
+    ping::<BenchHeader, BenchHeader>(instance, iterations, wait)
+}
+
+/// [`raw_ping`] with any headers; sends STOP at the end, also after an error.
+fn ping<O: SeqHeader, I: SeqHeader>(
+    instance: &str,
+    iterations: usize,
+    wait: WaitStrategy,
+) -> Result<LatencyStats, BenchError> {
+    let side = Side::<O, I>::open(instance, "ping", "pong", BENCH_OBS)?;
+    side.await_peer()?;
     let mut nanos = Vec::with_capacity(iterations);
-    for i in 0..WARMUP + iterations {
-        let t = Instant::now();
-        pinger.round_trip(wait)?;
-        let dt = t.elapsed().as_nanos() as u64;
-        if i >= WARMUP {
-            nanos.push(dt);
+    let run = (|| {
+        for seq in 0..(WARMUP + iterations) as u64 {
+            let t = Instant::now();
+            side.round_trip(seq, wait)?;
+            let dt = t.elapsed().as_nanos() as u64;
+            if seq as usize >= WARMUP {
+                nanos.push(dt);
+            }
+        }
+        Ok(())
+    })();
+    let _ = side.send(STOP, BENCH_OBS, 0.0);
+    run.map(|()| LatencyStats::from_nanos(&mut nanos))
+}
+
+/// [`raw_ping_pong`] with the headers of `sizes`: [`RawSizes::Protocol`] moves and copies the
+/// protocol's header bytes (32 up, 176 down) and nothing else of it, so the difference to
+/// [`RawSizes::Minimal`] is what the fixed headers cost and the rest up to the echo server's
+/// round trip is the protocol's logic.
+pub fn raw_ping_pong_sized(
+    instance: &str,
+    iterations: usize,
+    wait: WaitStrategy,
+    sizes: RawSizes,
+) -> Result<LatencyStats, BenchError> {
+    match sizes {
+        RawSizes::Minimal => ping_pong::<BenchHeader, BenchHeader>(instance, iterations, wait),
+        RawSizes::Protocol => {
+            ping_pong::<ObsSizedHeader, ActSizedHeader>(instance, iterations, wait)
         }
     }
-    Ok(LatencyStats::from_nanos(&mut nanos))
+}
+
+/// Both halves in two threads of this process: pings carry `U`, pongs `D`.
+fn ping_pong<U: SeqHeader, D: SeqHeader>(
+    instance: &str,
+    iterations: usize,
+    wait: WaitStrategy,
+) -> Result<LatencyStats, BenchError> {
+    let inst = instance.to_string();
+    let pong = std::thread::spawn(move || pong::<D, U>(&inst, wait));
+    let stats = ping::<U, D>(instance, iterations, wait);
+    let pong = pong.join().map_err(|_| BenchError::Panicked)?;
+    let stats = stats?;
+    pong?;
+    Ok(stats)
 }
 
 /// Both halves in two threads of this process; both sides wait with `wait`.
@@ -325,13 +459,7 @@ pub fn raw_ping_pong(
     iterations: usize,
     wait: WaitStrategy,
 ) -> Result<LatencyStats, BenchError> {
-    let inst = instance.to_string();
-    let pong = std::thread::spawn(move || raw_pong(&inst, wait));
-    let stats = raw_ping(instance, iterations, wait);
-    let pong = pong.join().map_err(|_| BenchError::Panicked)?;
-    let stats = stats?;
-    pong?;
-    Ok(stats)
+    ping_pong::<BenchHeader, BenchHeader>(instance, iterations, wait)
 }
 
 /// What [`echo_server`] did.

@@ -1,21 +1,26 @@
-//! The stall canary: a thread with nothing to do but sleep to 2 ms deadlines and note how late
-//! it woke.
+//! The stall canary: one thread per CPU, pinned there, with nothing to do but sleep to 2 ms
+//! deadlines and note how late it woke.
 //!
 //! The shared 2-core VMs rsca is measured on lose tens of milliseconds to their host now and
-//! then (a C probe with nothing of rsca running saw a sleeper wake up to 57 ms late). Any thread asleep or runnable
-//! at that moment, the canary included, comes back that late. So a deadline miss or a late reply
-//! whose time window (widened by [`MARGIN`] on both sides) overlaps a canary oversleep of at
-//! least [`STALL`] is put down to the host; one that overlaps none is rsca's to explain (rsca's
-//! own, or another process competing for the same cores: the canary wakes on time through
-//! ordinary contention). [`CanaryLog::attribute`] does that sorting.
+//! then (a C probe with nothing of rsca running saw a sleeper wake up to 57 ms late). The host
+//! stalls a virtual CPU, not the whole machine: a thread asleep or runnable on that vCPU at that
+//! moment, its canary included, comes back that late, while the other vCPU may run on. So each
+//! CPU has its canary, and a deadline miss or a late reply whose time window (widened by
+//! [`MARGIN`] on both sides) overlaps an oversleep of at least [`STALL`] of any of them is put
+//! down to the host; one that overlaps none is rsca's to explain (rsca's own, or another
+//! process competing for the same cores: a canary wakes on time through ordinary contention).
+//! [`CanaryLog::attribute`] does that sorting. Seen with `perf sched` in `rsca bench capacity`
+//! (always-slow, 8 clients): a session thread was on CPU 0 for 8.6 ms to run a 1.1 ms plan,
+//! while CPU 0's canary waited those 8.6 ms to run and CPU 1 went on serving other sessions;
+//! a single canary that happened to sleep on CPU 1 would have called that reply rsca's.
 //!
-//! The canary costs what its wake-ups cost, and [`CanaryLog::cpu_share`] reports the figure of
-//! each run. The period is 2 ms, not 1 ms: on these 2-core VMs a sleeper that wakes every
-//! millisecond costs 1.0 % of a core at the floor (a C probe, `nanosleep` or an absolute
-//! `clock_nanosleep` alike) and 1.3–1.6 % under load, and one that wakes every 2 ms 0.4–0.5 %.
-//! What the longer period gives up is conservative: a host stall is seen as an oversleep of its
-//! length less the sleep it interrupted, so a 5–7 ms stall may now fall under [`STALL`] and its
-//! lapses count as rsca's, never the other way round.
+//! A canary costs what its wake-ups cost, and [`CanaryLog::cpu_share`] reports the figure of
+//! each run (all canaries together, in cores). The period is 2 ms, not 1 ms: on these 2-core
+//! VMs a sleeper that wakes every millisecond costs 1.0 % of a core at the floor (a C probe,
+//! `nanosleep` or an absolute `clock_nanosleep` alike) and 1.3–1.6 % under load, and one that
+//! wakes every 2 ms 0.4–0.5 %. What the longer period gives up is conservative: a host stall is
+//! seen as an oversleep of its length less the sleep it interrupted, so a 5–7 ms stall may now
+//! fall under [`STALL`] and its lapses count as rsca's, never the other way round.
 
 use std::io;
 use std::sync::Arc;
@@ -64,8 +69,10 @@ pub struct CanaryLog {
     pub stall_count: u64,
     /// Wall time the canary ran.
     pub elapsed: Duration,
-    /// CPU time the canary's thread used (Linux; zero elsewhere).
+    /// CPU time the canaries' threads used together (Linux; zero elsewhere).
     pub cpu: Duration,
+    /// Canary threads merged into this log (one per CPU).
+    pub canaries: usize,
 }
 
 /// Misses sorted by [`CanaryLog::attribute`].
@@ -101,7 +108,34 @@ impl CanaryLog {
         a
     }
 
-    /// The canary's CPU time over its wall time (0 when the CPU time is unknown).
+    /// One log of several canaries' (one per CPU): see [`Canary::stop`].
+    pub fn merge(logs: Vec<CanaryLog>) -> CanaryLog {
+        let mut out = CanaryLog::default();
+        let mut stalls = Vec::new();
+        for l in logs {
+            out.canaries += l.canaries;
+            out.wakes += l.wakes;
+            out.late_wakes += l.late_wakes;
+            out.max_oversleep = out.max_oversleep.max(l.max_oversleep);
+            out.stall_count += l.stall_count;
+            out.elapsed = out.elapsed.max(l.elapsed);
+            out.cpu += l.cpu;
+            stalls.extend(l.stalls);
+        }
+        stalls.sort_by_key(|s| s.from);
+        for s in stalls {
+            let kept = out.stalls.len();
+            match out.stalls.last_mut() {
+                Some(last) if s.from <= last.to => last.to = last.to.max(s.to),
+                _ if kept < MAX_STALLS => out.stalls.push(s),
+                _ => {}
+            }
+        }
+        out
+    }
+
+    /// The canaries' CPU time over their wall time, in cores (0 when the CPU time is
+    /// unknown): two canaries at 0.4 % of a core each give 0.008.
     pub fn cpu_share(&self) -> f64 {
         if self.elapsed.is_zero() {
             return 0.0;
@@ -110,48 +144,116 @@ impl CanaryLog {
     }
 }
 
-/// The running canary thread; [`Canary::stop`] ends it and returns its [`CanaryLog`].
+/// The running canary threads, one pinned to each CPU the process may run on;
+/// [`Canary::stop`] ends them and returns their merged [`CanaryLog`].
+///
+/// One per CPU, because the host stalls a virtual CPU, not the machine: a vCPU that went idle
+/// waits for the host to run it again when its timer fires, and a thread woken there meets the
+/// same wait. A single canary sleeps on one vCPU at a time and misses what happens on the other
+/// (the module doc has a case traced with `perf sched`).
 pub struct Canary {
     stop: Arc<AtomicBool>,
-    handle: Option<JoinHandle<CanaryLog>>,
+    handles: Vec<JoinHandle<CanaryLog>>,
 }
 
 impl Canary {
-    /// Starts the canary thread.
+    /// Starts one canary thread per CPU of the process's affinity mask, each pinned to its CPU
+    /// (Linux; elsewhere one unpinned thread).
     pub fn start() -> io::Result<Canary> {
         let stop = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&stop);
-        let handle = std::thread::Builder::new()
-            .name("rsca-canary".into())
-            .spawn(move || watch(&flag))?;
-        Ok(Canary {
-            stop,
-            handle: Some(handle),
-        })
+        let mut handles = Vec::new();
+        for cpu in allowed_cpus() {
+            let flag = Arc::clone(&stop);
+            let spawned = std::thread::Builder::new()
+                .name(format!("rsca-canary-{}", cpu.unwrap_or(0)))
+                .spawn(move || {
+                    if let Some(c) = cpu {
+                        pin_to(c);
+                    }
+                    watch(&flag)
+                });
+            match spawned {
+                Ok(h) => handles.push(h),
+                Err(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    for h in handles {
+                        let _ = h.join();
+                    }
+                    return Err(e);
+                }
+            }
+        }
+        Ok(Canary { stop, handles })
     }
 
-    /// Stops the thread (within a period) and returns what it saw.
+    /// Stops the threads (within a period) and returns what they saw, merged: wake-ups and CPU
+    /// time summed, the largest oversleep, and the stalls of all CPUs as one time-ordered list
+    /// of disjoint windows (overlapping stalls of two CPUs become one).
     pub fn stop(mut self) -> CanaryLog {
         self.stop.store(true, Ordering::Relaxed);
-        self.handle
-            .take()
-            .and_then(|h| h.join().ok())
-            .unwrap_or_default()
+        let logs: Vec<CanaryLog> = std::mem::take(&mut self.handles)
+            .into_iter()
+            .filter_map(|h| h.join().ok())
+            .collect();
+        CanaryLog::merge(logs)
     }
 }
 
 impl Drop for Canary {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        if let Some(h) = self.handle.take() {
+        for h in std::mem::take(&mut self.handles) {
             let _ = h.join();
         }
     }
 }
 
+/// The CPUs of the calling thread's affinity mask (`Some(cpu)` each), or one `None` where
+/// that is unknown.
+#[cfg(target_os = "linux")]
+fn allowed_cpus() -> Vec<Option<usize>> {
+    // SAFETY: cpu_set_t is plain data, zeroed is the empty set; sched_getaffinity with pid 0
+    // writes at most size_of::<cpu_set_t>() bytes into it.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let rc =
+        unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if rc != 0 {
+        return vec![None];
+    }
+    // SAFETY: CPU_ISSET only reads the set for indices below CPU_SETSIZE.
+    let cpus: Vec<Option<usize>> = (0..libc::CPU_SETSIZE as usize)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .map(Some)
+        .collect();
+    if cpus.is_empty() { vec![None] } else { cpus }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn allowed_cpus() -> Vec<Option<usize>> {
+    vec![None]
+}
+
+/// Pins the calling thread to `cpu` (best effort: unpinned, it still watches some CPU).
+#[cfg(target_os = "linux")]
+fn pin_to(cpu: usize) {
+    // SAFETY: as in `allowed_cpus`; CPU_SET writes the bit of `cpu` < CPU_SETSIZE (it came
+    // from the mask) and sched_setaffinity with pid 0 changes only this thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        let _ = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn pin_to(_: usize) {}
+
 /// The canary's loop: sleep to the next due time, note the oversleep.
 fn watch(stop: &AtomicBool) -> CanaryLog {
-    let mut log = CanaryLog::default();
+    let mut log = CanaryLog {
+        canaries: 1,
+        ..CanaryLog::default()
+    };
     let t0 = Instant::now();
     let cpu0 = thread_cpu();
     let mut due = t0 + PERIOD;
@@ -247,6 +349,43 @@ mod tests {
     }
 
     #[test]
+    fn the_stalls_of_two_cpus_merge_into_disjoint_windows() {
+        let t0 = Instant::now();
+        let a = CanaryLog {
+            canaries: 1,
+            wakes: 10,
+            max_oversleep: Duration::from_millis(30),
+            stall_count: 2,
+            cpu: Duration::from_millis(1),
+            elapsed: Duration::from_secs(1),
+            ..log_with(&[(100, 130), (500, 507)], t0)
+        };
+        let b = CanaryLog {
+            canaries: 1,
+            wakes: 7,
+            max_oversleep: Duration::from_millis(12),
+            stall_count: 2,
+            cpu: Duration::from_millis(2),
+            elapsed: Duration::from_secs(1),
+            ..log_with(&[(120, 140), (300, 312)], t0)
+        };
+        let m = CanaryLog::merge(vec![a, b]);
+        let ms = |x: u64| t0 + Duration::from_millis(x);
+        let windows: Vec<_> = m.stalls.iter().map(|s| (s.from, s.to)).collect();
+        assert_eq!(
+            windows,
+            vec![(ms(100), ms(140)), (ms(300), ms(312)), (ms(500), ms(507))]
+        );
+        assert_eq!((m.canaries, m.wakes, m.stall_count), (2, 17, 4));
+        assert_eq!(m.max_oversleep, Duration::from_millis(30));
+        assert_eq!(m.cpu, Duration::from_millis(3));
+        // A lapse in the second CPU's stall only is the host's; one between them is rsca's.
+        assert!(m.explains(ms(305), ms(309)));
+        assert!(m.explains(ms(138), ms(144)));
+        assert!(!m.explains(ms(200), ms(250)));
+    }
+
+    #[test]
     fn no_stalls_means_every_lapse_is_rscas() {
         let t0 = Instant::now();
         let log = log_with(&[], t0);
@@ -259,18 +398,28 @@ mod tests {
         let c = Canary::start().expect("spawn");
         std::thread::sleep(Duration::from_millis(120));
         let log = c.stop();
-        // Roughly one wake per period (a loaded test machine wakes it late, never early).
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(log.canaries, cpus);
+        // Roughly one wake per period and canary (a loaded test machine wakes them late, never
+        // early).
         let periods = (log.elapsed.as_secs_f64() / PERIOD.as_secs_f64()) as u64;
+        let n = log.canaries as u64;
         assert!(
-            log.wakes >= 5 && log.wakes <= periods + 1,
+            log.wakes >= 5 * n && log.wakes <= (periods + 1) * n,
             "wakes {} in {periods} periods",
             log.wakes
         );
         assert!(log.elapsed >= Duration::from_millis(120));
-        assert_eq!(log.stall_count as usize, log.stalls.len());
+        // Stalls of two CPUs at the same moment (a loaded test machine) merge into one window,
+        // so the merged list can be shorter than the count, never longer.
+        assert!(log.stalls.len() as u64 <= log.stall_count);
+        assert_eq!(log.stall_count == 0, log.stalls.is_empty());
         for s in &log.stalls {
             assert!(s.length() >= STALL);
         }
-        assert!(log.cpu_share() >= 0.0 && log.cpu_share() <= 1.0);
+        for w in log.stalls.windows(2) {
+            assert!(w[0].to < w[1].from, "merged stalls overlap: {w:?}");
+        }
+        assert!(log.cpu_share() >= 0.0 && log.cpu_share() <= n as f64);
     }
 }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{AllocationStrategy, CallbackProgression, PortFactory};
 use rsca_core::agent::Timings;
@@ -350,8 +350,17 @@ impl Client {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(1)
             .create()
-            .map_err(ipc_err("hello publisher"))
-            .map_err(ClientError::Ipc)?;
+            .map_err(|e| match e {
+                // Every hello slot is taken by a client whose hello the daemon has not answered
+                // yet (`ServerOptions::max_connecting`, 64): busy for now, not broken, so it is
+                // DaemonUnavailable, which callers retry (found by 80 clients connecting at once
+                // in `rsca bench capacity`).
+                PublisherCreateError::ExceedsMaxSupportedPublishers => unavailable(
+                    instance,
+                    "as many clients as the daemon admits at once are connecting; try again",
+                ),
+                e => ClientError::Ipc(format!("hello publisher: {e:?}")),
+            })?;
         let hello_notifier = hello_event
             .notifier_builder()
             .create()

@@ -44,6 +44,13 @@ fn collect(p: &mut Pause) -> impl FnMut(iceoryx2::prelude::EventActivation) + '_
     }
 }
 
+/// `spin_loop` hints per spin pause. A PAUSE costs tens of cycles on these AMD cores, so
+/// 16 of them made each poll of the peer's queue wait ≈ 0.3 µs, and a reply was seen half of
+/// that late on average on each side. Measured with `rsca bench ipc`, four A/B pairs in one
+/// sitting: spin p50 2.52 → 1.97 µs through the daemon (raw 1.87 → 1.36), hybrid 2.60 → 2.01;
+/// the spin phase still ends by time, so a spinning waiter burns no more CPU than before.
+const SPINS: usize = 2;
+
 /// One pause of a wait loop that started at `started` and must look again by `until`.
 ///
 /// Blocking follows "drain, then re-check, then block": pending notifications are consumed,
@@ -65,7 +72,7 @@ pub(crate) fn pause(
     };
     let mut p = Pause::default();
     if spin {
-        for _ in 0..16 {
+        for _ in 0..SPINS {
             core::hint::spin_loop();
         }
         return Ok(p);

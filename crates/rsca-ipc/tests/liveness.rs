@@ -275,3 +275,43 @@ fn telemetry_reaches_a_monitor() {
     drop((publisher, monitor, server));
     common::assert_clean(&inst);
 }
+
+/// More clients connecting at once than the daemon admits (`max_connecting`) is a typed
+/// DaemonUnavailable that says so, at once, not an iceoryx2 error: callers retry it.
+#[test]
+fn one_client_too_many_connecting_at_once_is_told_to_try_again() {
+    let inst = common::instance();
+    let server = Server::new(
+        &inst,
+        ServerOptions {
+            max_connecting: 1,
+            ..ServerOptions::default()
+        },
+    )
+    .expect("server");
+    // The first client's hello is never answered (nobody accepts it), so it holds the only
+    // slot until its own timeout.
+    let inst2 = inst.clone();
+    let first = std::thread::spawn(move || {
+        Client::connect(&inst2, &spec(), opts(WaitStrategy::Block, 3000)).map(|_| ())
+    });
+    let t = Instant::now();
+    while !server.has_hello() {
+        assert!(t.elapsed() < Duration::from_secs(10), "no hello");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let t = Instant::now();
+    match Client::connect(&inst, &spec(), opts(WaitStrategy::Block, 3000)) {
+        Err(ClientError::DaemonUnavailable { reason, .. }) => {
+            assert!(
+                reason.contains("connecting") && reason.contains("try again"),
+                "{reason}"
+            );
+        }
+        other => panic!("expected DaemonUnavailable, got {:?}", other.map(|_| ())),
+    }
+    assert!(t.elapsed() < Duration::from_secs(1), "refused late");
+    let first = first.join().expect("first client");
+    assert!(matches!(first, Err(ClientError::Timeout(_))), "{first:?}");
+    drop(server);
+}
