@@ -23,7 +23,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rsca_core::ActionSpace;
 use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch};
-use rsca_core::planner::{CemConfig, Planner};
+use rsca_core::planner::{CemConfig, Planner, RowPolicy};
+use rsca_core::policy::{LPolicy, LinearPolicy, PolicyScratch};
 use rsca_core::replay::Replay;
 use rsca_core::task::Task;
 use rsca_core::uncertainty::SurpriseWindow;
@@ -99,18 +100,29 @@ fn ensemble(obs: usize, space: &ActionSpace, seed: u64) -> Result<Ensemble> {
     Ok(Ensemble::new(obs, space.clone(), false, cfg)?)
 }
 
+/// One plan's time: `cem` over the ensemble; with `prior`, π_L (a linear L-layer, as a
+/// `linear` session's) acts in the policy-prior and tail rows.
 fn plan_entry(
     n: usize,
     obs_dim: usize,
     space: ActionSpace,
     task: Task,
     fitted: Option<&Replay>,
+    cem: CemConfig,
+    prior: bool,
 ) -> Result<Entry> {
     let mut ens = ensemble(obs_dim, &space, 0)?;
     if let Some(d) = fitted {
         ens.fit(d)?;
     }
-    let mut planner = Planner::new(CemConfig::default(), space.clone(), task, obs_dim)?;
+    let policy = LPolicy::Linear(LinearPolicy::new(
+        vec![0.1; space.encoded_dim() * obs_dim],
+        vec![0.0; space.encoded_dim()],
+        obs_dim,
+        space.clone(),
+    )?);
+    let mut pol_scratch = PolicyScratch::new();
+    let mut planner = Planner::new(cem, space.clone(), task, obs_dim)?;
     let mut scratch = EnsembleScratch::new();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let obs: Vec<f32> = (0..obs_dim)
@@ -120,7 +132,11 @@ fn plan_entry(
     let mut out = vec![0.0f32; space.dim()];
     measure(n, 50, || {
         // Warm-started, as consecutive Slow-Mode steps are.
-        planner.plan(&ens, &mut scratch, &obs, &l, &mut rng, &mut out);
+        let mut rows = |st: &[f32], k: usize, o: &mut [f32]| {
+            policy.act_rows(&space, st, k, &mut pol_scratch, o)
+        };
+        let prior: Option<&mut dyn RowPolicy> = if prior { Some(&mut rows) } else { None };
+        planner.plan(&ens, &mut scratch, &obs, &l, prior, &mut rng, &mut out);
     })
 }
 
@@ -276,13 +292,48 @@ pub fn run(a: &BenchArgs) -> Result<()> {
                 n,
                 4,
                 cart.clone(),
-                Task::Cartpole,
+                Task::CartpolePaper,
                 Some(&cartpole_data(5000, 9)?),
+                CemConfig::paper(),
+                false,
             )?,
         ),
         (
             "plan_hopper",
-            plan_entry(n, 11, hop.clone(), Task::Hopper, None)?,
+            plan_entry(
+                n,
+                11,
+                hop.clone(),
+                Task::HopperPaper,
+                None,
+                CemConfig::paper(),
+                false,
+            )?,
+        ),
+        // The project planner (policy prior, tail, kept elites) on the same shapes.
+        (
+            "plan_default",
+            plan_entry(
+                n,
+                4,
+                cart.clone(),
+                Task::Cartpole,
+                Some(&cartpole_data(5000, 9)?),
+                CemConfig::default(),
+                true,
+            )?,
+        ),
+        (
+            "plan_default_hopper",
+            plan_entry(
+                n,
+                11,
+                hop.clone(),
+                Task::Hopper,
+                None,
+                CemConfig::default(),
+                true,
+            )?,
         ),
         ("uncertainty_m2", uncertainty_entry(n, 4, cart.clone(), 2)?),
         ("signals_m2", signals_entry(n, 4, cart.clone(), 2)?),
@@ -332,16 +383,23 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         ));
     }
     // The plans' floors: their multiply-adds at this core's measured FMA peak.
-    let cem = CemConfig::default();
-    let macs = |obs: usize, space: &ActionSpace| -> Result<u64> {
-        Ok(crate::peak::plan_macs(&ensemble(obs, space, 0)?, &cem))
+    let (paper, project) = (CemConfig::paper(), CemConfig::default());
+    let macs = |obs: usize, space: &ActionSpace, cem: &CemConfig| -> Result<u64> {
+        Ok(crate::peak::plan_macs(&ensemble(obs, space, 0)?, cem))
     };
-    let floor = crate::peak::floor(macs(4, &cart)?);
-    let hopper_floor_us = floor.floor_us(macs(11, &ActionSpace::uniform_box(-1.0, 1.0, 3))?);
+    let hop = ActionSpace::uniform_box(-1.0, 1.0, 3);
+    let floor = crate::peak::floor(macs(4, &cart, &paper)?);
+    let hopper_floor_us = floor.floor_us(macs(11, &hop, &paper)?);
+    let default_floor_us = floor.floor_us(macs(4, &cart, &project)?);
+    let default_hopper_floor_us = floor.floor_us(macs(11, &hop, &project)?);
     let share = |k: &str, floor_us: f64| floor_us / median(k, &out);
     let (plan_share, hopper_share) = (
         share("plan", floor.plan_floor_us),
         share("plan_hopper", hopper_floor_us),
+    );
+    let (default_share, default_hopper_share) = (
+        share("plan_default", default_floor_us),
+        share("plan_default_hopper", default_hopper_floor_us),
     );
     if a.json {
         let mut map: serde_json::Map<String, serde_json::Value> = out
@@ -365,6 +423,9 @@ pub fn run(a: &BenchArgs) -> Result<()> {
                 "plan": {"macs": floor.plan_macs, "floor_us": floor.plan_floor_us,
                          "fraction_of_peak": plan_share},
                 "plan_hopper": {"floor_us": hopper_floor_us, "fraction_of_peak": hopper_share},
+                "plan_default": {"floor_us": default_floor_us, "fraction_of_peak": default_share},
+                "plan_default_hopper": {"floor_us": default_hopper_floor_us,
+                                        "fraction_of_peak": default_hopper_share},
             }),
         );
         println!("{}", serde_json::Value::Object(map));
@@ -392,6 +453,11 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             100.0 * plan_share,
             hopper_floor_us,
             100.0 * hopper_share
+        );
+        println!(
+            "the project planner (plan_default): ≥ {default_floor_us:.0} µs, {:.0} % of the peak; plan_default_hopper ≥ {default_hopper_floor_us:.0} µs, {:.0} % (model rows only; the L-layer's rows come on top)",
+            100.0 * default_share,
+            100.0 * default_hopper_share
         );
     }
     Ok(())

@@ -27,7 +27,7 @@ use serde_json::{Value, json};
 
 use crate::serve::{
     ClientPlan, ClientResult, HostedDaemon, Phase, PhaseTally, Schedule, Shift, canary_json,
-    cartpole_spec, run_clients,
+    cartpole_spec, run_clients_beside,
 };
 
 /// The shift `rsca demo` shows unless `--shift` says otherwise: gravity ×10 (9.8 → 98 m/s²),
@@ -90,6 +90,10 @@ pub struct DemoArgs {
     /// Service instance (default: a fresh one for this run).
     #[arg(long)]
     instance: Option<String>,
+    /// Run no control clients (by default each gated client has one beside it: the same
+    /// L-layer alone, always Fast Mode, on the same seeds, shift and clock).
+    #[arg(long)]
+    no_control: bool,
 }
 
 /// `AgentConfig::default()`'s calibration window, as the spec carries it.
@@ -184,10 +188,13 @@ fn phase_json(t: &PhaseTally) -> Value {
         "slow_share": t.slow_share(),
         "mean_alpha": t.mean_alpha(),
         "steps": t.steps,
+        "return": t.mean_return(),
+        "episodes": t.episodes,
     })
 }
 
-/// `{"nominal": {slow_share, mean_alpha, steps}, "shifted": …, "back": …}`.
+/// `{"nominal": {slow_share, mean_alpha, steps, return, episodes}, "shifted": …, "back": …}`
+/// (`return`: mean per episode that ended in the phase, null without one).
 pub(crate) fn phases_json(p: &[PhaseTally; 3]) -> Value {
     let mut m = serde_json::Map::new();
     for ph in Phase::ALL {
@@ -283,6 +290,30 @@ fn print_tables(results: &[ClientResult], bounds: [f64; 4]) {
             println!("       client {i} error: {e}");
         }
     }
+}
+
+/// rsca's return per episode beside the policy alone's, per phase.
+fn print_returns(results: &[ClientResult], control: &[ClientResult], bounds: [f64; 4]) {
+    let ret = |x: Option<f64>| x.map_or("-".into(), |x| format!("{x:.1}"));
+    println!("\nreturn per episode that ended in the phase: rsca vs the same L-layer alone");
+    print!("{:>6}", "client");
+    for (i, ph) in Phase::ALL.into_iter().enumerate() {
+        let head = format!("{} {:.0}–{:.0} s", ph.name(), bounds[i], bounds[i + 1]);
+        print!("   {head:>20}");
+    }
+    println!();
+    let row = |label: &str, a: &[PhaseTally; 3], b: &[PhaseTally; 3]| {
+        print!("{label:>6}");
+        for (x, y) in a.iter().zip(b) {
+            let cell = format!("{} vs {}", ret(x.mean_return()), ret(y.mean_return()));
+            print!("   {cell:>20}");
+        }
+        println!();
+    };
+    for (i, (r, c)) in results.iter().zip(control).enumerate() {
+        row(&i.to_string(), &r.phases, &c.phases);
+    }
+    row("total", &total_phases(results), &total_phases(control));
 }
 
 fn client_json(i: usize, r: &ClientResult) -> Value {
@@ -389,13 +420,27 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
     } else {
         println!("{banner}");
     }
+    // The control: the same L-layer alone (always Fast Mode), beside each gated client on its
+    // seeds, shift and clock; it costs the daemon microseconds a step.
+    let control_plan = ClientPlan {
+        gate: GateConfig {
+            kind: GateKind::AlwaysFast,
+            ..gate.clone()
+        },
+        ..plan.clone()
+    };
+    let control_plan = (!a.no_control && gate.kind != GateKind::AlwaysFast).then_some(control_plan);
     let daemon = HostedDaemon::start(config)?;
     let canary = Canary::start()?;
-    let results = run_clients(&instance, a.clients, &plan);
+    let (results, control) = run_clients_beside(&instance, a.clients, &plan, control_plan.as_ref());
     let log = canary.stop();
     let who = log.attribute(results.iter().flat_map(|r| r.lapses.iter().copied()));
     let report = daemon.stop()?;
-    let failed = results.iter().filter(|r| r.error.is_some()).count();
+    let failed = results
+        .iter()
+        .chain(&control)
+        .filter(|r| r.error.is_some())
+        .count();
     if a.json {
         let total = total_phases(&results);
         let v = json!({
@@ -434,6 +479,19 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
                 "host_misses": who.host,
                 "rsca_misses": who.rsca,
             },
+            "control": if control.is_empty() {
+                Value::Null
+            } else {
+                let t = total_phases(&control);
+                let mut m = serde_json::Map::new();
+                for ph in Phase::ALL {
+                    let p = &t[ph as usize];
+                    m.insert(ph.name().into(), json!({"return": p.mean_return(), "episodes": p.episodes}));
+                }
+                m.insert("gate".into(), json!("always_fast"));
+                m.insert("clients".into(), json!(control.iter().enumerate().map(|(i, r)| client_json(i, r)).collect::<Vec<_>>()));
+                Value::Object(m)
+            },
             "canary": canary_json(&log),
             "daemon": {
                 "sessions": report.accepted,
@@ -445,6 +503,9 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         println!("{v}");
     } else {
         print_tables(&results, bounds);
+        if !control.is_empty() {
+            print_returns(&results, &control, bounds);
+        }
         println!(
             "\ndaemon: {} sessions, {} decisions, {} deadline misses, {} clients lost",
             report.accepted, report.decisions, report.deadline_misses, report.dead_clients

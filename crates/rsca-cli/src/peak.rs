@@ -45,7 +45,18 @@ pub fn plan_macs(ens: &Ensemble, cfg: &CemConfig) -> u64 {
     let per_member: usize = ens.networks().first().map_or(0, |m| {
         m.sizes().windows(2).map(|w| w[0] * w[1]).sum::<usize>()
     });
-    (cfg.samples * cfg.iterations * cfg.horizon * ens.members() * per_member) as u64
+    (plan_rows(cfg) * ens.members() * per_member) as u64
+}
+
+/// Model rows one plan advances per member, without early termination: Alg. 2's N·H·I; the
+/// project planner's P·(H+T) prior rows, (N − P)·(H+T) in the first iteration and, with kept
+/// elites, (N − E)·(H+T) in each later one (its policy rows, the L-layer's forwards, are
+/// not counted).
+pub fn plan_rows(cfg: &CemConfig) -> usize {
+    let (n, e, i) = (cfg.samples, cfg.elites, cfg.iterations);
+    let len = cfg.horizon + cfg.tail;
+    let later = if cfg.keep_elites { n - e } else { n };
+    (n + (i - 1) * later) * len
 }
 
 /// Measures the peak (about 0.2 s) and the floor of a plan of `macs` multiply-adds.
@@ -174,7 +185,9 @@ mod tests {
             .windows(2)
             .map(|w| w[0] * w[1])
             .sum();
-        assert_eq!(plan_macs(&ens, &CemConfig::default()), 7_500 * per as u64);
+        assert_eq!(plan_macs(&ens, &CemConfig::paper()), 7_500 * per as u64);
+        // The project planner: (50 + 2·40)·(10 + 10) rows per member.
+        assert_eq!(plan_rows(&CemConfig::default()), 130 * 20);
         let f = floor(1_000_000);
         assert!(f.peak_gmacs > 0.0 && f.plan_floor_us > 0.0);
         assert!((f.plan_floor_us * f.peak_gmacs * 1e3 - 1e6).abs() < 1.0);

@@ -407,6 +407,10 @@ pub struct PhaseTally {
     pub slow: u64,
     /// Σα over them
     pub alpha_sum: f64,
+    /// episodes that ended in this phase (of the paced run)
+    pub episodes: u64,
+    /// Σ their returns
+    pub returns: f64,
 }
 
 impl PhaseTally {
@@ -418,11 +422,17 @@ impl PhaseTally {
     pub fn mean_alpha(&self) -> Option<f64> {
         (self.steps > 0).then(|| self.alpha_sum / self.steps as f64)
     }
+    /// Mean return per episode that ended in the phase (None without one).
+    pub fn mean_return(&self) -> Option<f64> {
+        (self.episodes > 0).then(|| self.returns / self.episodes as f64)
+    }
     /// Adds another tally.
     pub fn add(&mut self, o: &PhaseTally) {
         self.steps += o.steps;
         self.slow += o.slow;
         self.alpha_sum += o.alpha_sum;
+        self.episodes += o.episodes;
+        self.returns += o.returns;
     }
 }
 
@@ -732,6 +742,9 @@ pub fn run_client(
             Exchange::Done(ret) => {
                 r.episodes += 1;
                 r.returns += ret;
+                let t = &mut r.phases[phase as usize];
+                t.episodes += 1;
+                t.returns += ret;
                 continue;
             }
             Exchange::Decision(d) => d,
@@ -755,22 +768,42 @@ pub fn run_client(
 
 /// Runs `n` clients, each in its own thread, until they finish; they start together.
 pub fn run_clients(instance: &str, n: usize, plan: &ClientPlan) -> Vec<ClientResult> {
+    run_clients_beside(instance, n, plan, None).0
+}
+
+/// [`run_clients`], and with `control` a second set of `n` clients beside them on the same
+/// seeds, shift and clock (client i of both sets: the same session seed, the same
+/// simulator seed, the same ticks) but `control`'s plan: `rsca demo`'s policy-alone clients.
+pub fn run_clients_beside(
+    instance: &str,
+    n: usize,
+    plan: &ClientPlan,
+    control: Option<&ClientPlan>,
+) -> (Vec<ClientResult>, Vec<ClientResult>) {
     let client_stop = AtomicBool::new(false);
-    let start = StartLine::new(n);
+    let sets = 1 + usize::from(control.is_some());
+    let start = StartLine::new(n * sets);
     std::thread::scope(|s| {
-        let hs: Vec<_> = (0..n)
-            .map(|i| {
+        let hs: Vec<_> = (0..n * sets)
+            .map(|j| {
                 let (cs, st) = (&client_stop, &start);
-                let offset = match (plan.stagger, plan.rate > 0.0) {
-                    (true, true) => Duration::from_secs_f64(i as f64 / (n as f64 * plan.rate)),
+                let (i, p) = match control {
+                    Some(c) if j >= n => (j - n, c),
+                    _ => (j, plan),
+                };
+                let offset = match (p.stagger, p.rate > 0.0) {
+                    (true, true) => Duration::from_secs_f64(i as f64 / (n as f64 * p.rate)),
                     _ => Duration::ZERO,
                 };
-                s.spawn(move || run_client(i, instance, plan, offset, cs, st))
+                s.spawn(move || run_client(i, instance, p, offset, cs, st))
             })
             .collect();
-        hs.into_iter()
+        let mut all: Vec<ClientResult> = hs
+            .into_iter()
             .map(|h| h.join().unwrap_or_default())
-            .collect()
+            .collect();
+        let control = all.split_off(n.min(all.len()));
+        (all, control)
     })
 }
 

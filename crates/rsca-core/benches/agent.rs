@@ -40,7 +40,7 @@ fn bench_plan(c: &mut Criterion) {
         let l = vec![0.0f32; space.dim()];
         let mut out = vec![0.0f32; space.dim()];
         c.bench_function(name, |b| {
-            b.iter(|| p.plan(&ens, &mut s, black_box(&obs), &l, &mut rng, &mut out))
+            b.iter(|| p.plan(&ens, &mut s, black_box(&obs), &l, None, &mut rng, &mut out))
         });
     }
 }

@@ -25,7 +25,7 @@ use thiserror::Error;
 use crate::dagger::{Dagger, DaggerConfig, DistillJob};
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
-use crate::planner::{CemConfig, Planner, PlannerError, WarmStart};
+use crate::planner::{CemConfig, PlanOutcome, Planner, PlannerError, RowPolicy, WarmStart};
 use crate::policy::{LPolicy, MlpPolicy, PolicyError, PolicyScratch};
 use crate::replay::{Replay, ReplayError};
 use crate::spec::{ActionSpace, Mode, SpaceError, check_finite};
@@ -80,6 +80,24 @@ pub struct AgentConfig {
     /// Std of Gaussian noise added to the observation before the ensemble measures U
     /// (the noise ablation, §5.6; raw observation units); 0.
     pub obs_noise: f32,
+    /// [project] What the online learning rate's clock t (lr_t = lr_0·0.99^(t/100), App.
+    /// C.7) counts from: `session` (the paper's: every step since the agent began, so a
+    /// long-running session stops learning), `fit` (the last warm-up fit) or `shift` (the
+    /// fit, and every detected shift: α rising through 0.5); `shift`.
+    pub lr_clock: LrClock,
+}
+
+/// [project] What the online learning rate's schedule counts from (see
+/// [`AgentConfig::lr_clock`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrClock {
+    /// Every step of the agent's life (App. C.7 as written).
+    Session,
+    /// Steps since the warm-up fit (or since the agent began, when it arrived fitted).
+    Fit,
+    /// Steps since the fit or the last detected shift, whichever is later.
+    Shift,
 }
 
 impl Default for AgentConfig {
@@ -99,6 +117,7 @@ impl Default for AgentConfig {
             candidate_noise: 0.1,
             lar_gamma_decay: 0.99,
             obs_noise: 0.0,
+            lr_clock: LrClock::Shift,
         }
     }
 }
@@ -311,6 +330,33 @@ impl Decision {
     pub fn action(&self) -> &[f32] {
         &self.action[..self.action_len]
     }
+
+    /// A decision made outside an agent (the lab's oracle planner): `action` (at most
+    /// [`MAX_ACTION_DIM`] floats) by `mode`, with no signals; `done` ends the episode.
+    pub fn external(action: &[f32], mode: Mode, plan_iterations: u32, done: bool) -> Decision {
+        let mut a = [0.0f32; MAX_ACTION_DIM];
+        let n = action.len().min(MAX_ACTION_DIM);
+        a[..n].copy_from_slice(&action[..n]);
+        Decision {
+            action: a,
+            action_len: n,
+            mode,
+            proposed: mode,
+            alpha: if mode == Mode::Slow { 1.0 } else { 0.0 },
+            alpha_raw: 0.0,
+            uncertainty: 0.0,
+            surprise: 0.0,
+            signal: 0.0,
+            trigger: Trigger::None,
+            plan_iterations,
+            trained: false,
+            warming_up: false,
+            phase: Phase::Gating,
+            done,
+            deadline_missed: false,
+            timings: Timings::default(),
+        }
+    }
 }
 
 /// One control step's input from the simulator side.
@@ -402,6 +448,8 @@ pub struct AgentState {
     pub lar_decays: f64,
     /// Training due for the host.
     pub pending: Option<TrainingKind>,
+    /// The step the online learning rate's clock counts from ([`LrClock`]).
+    pub lr_epoch: u64,
     /// Counters.
     pub counters: AgentCounters,
     /// [project] The L-layer's distillation while it runs (`None` before a distilling agent's
@@ -473,6 +521,11 @@ pub struct RscaAgent {
     counters: AgentCounters,
     /// [project] The L-layer's distillation while it runs (see [`RscaAgent::new_distilling`]).
     dagger: Option<Dagger>,
+    /// What the last plan did (iterations, predicted returns of the best sequence and of the
+    /// L-layer's rollout).
+    last_plan: Option<PlanOutcome>,
+    /// The step the online learning rate's clock counts from ([`LrClock`]).
+    lr_epoch: u64,
 }
 
 /// Why an agent refuses a fitted ensemble under `calibration = "nominal"`.
@@ -611,6 +664,8 @@ impl RscaAgent {
             fit_handed_out: false,
             counters: AgentCounters::default(),
             dagger: None,
+            last_plan: None,
+            lr_epoch: 0,
             action,
             config,
         })
@@ -750,6 +805,7 @@ impl RscaAgent {
             calibration_residuals: self.cal_residuals.clone(),
             lar_decays: self.lar_decays,
             pending: self.pending,
+            lr_epoch: self.lr_epoch,
             counters: self.counters,
             distill: self.dagger.clone(),
         }
@@ -784,6 +840,7 @@ impl RscaAgent {
             calibration_residuals,
             lar_decays,
             pending,
+            lr_epoch,
             counters,
             distill,
         } = state;
@@ -847,6 +904,12 @@ impl RscaAgent {
         a.scales = Scales::new(&a.config.gate, a.reference_in_force());
         a.lar_decays = lar_decays;
         a.pending = pending;
+        if lr_epoch > counters.steps {
+            return Err(AgentError::Config(
+                "learning-rate clock starts after the last step".into(),
+            ));
+        }
+        a.lr_epoch = lr_epoch;
         a.counters = counters;
         if let Some(mut d) = distill {
             if !matches!(a.policy, LPolicy::Client) {
@@ -895,6 +958,7 @@ impl RscaAgent {
         let nominal_reference = self.nominal.as_ref().and_then(|n| n.reference());
         if ensemble.reference().is_some() && ensemble.reference() != nominal_reference {
             self.nominal = Some(Arc::clone(&ensemble));
+            self.restart_lr_clock(LrClock::Fit);
         }
         self.ensemble = ensemble;
         self.scales = Scales::new(&self.config.gate, self.reference_in_force());
@@ -1129,6 +1193,7 @@ impl RscaAgent {
                     e.fit(&self.replay)?;
                     e.set_reference(calibrator.reference(e, &self.replay)?)?;
                     self.nominal = Some(Arc::clone(&self.ensemble));
+                    self.restart_lr_clock(LrClock::Fit);
                     self.scales = Scales::new(&self.config.gate, self.reference_in_force());
                     trained = true;
                 }
@@ -1147,8 +1212,8 @@ impl RscaAgent {
                 .is_multiple_of(self.config.train_every as u64)
             {
                 // Unshared (the usual case) this trains in place; shared, it copies first.
-                Arc::make_mut(&mut self.ensemble)
-                    .online_update(&self.replay, self.counters.steps)?;
+                let t = self.lr_clock();
+                Arc::make_mut(&mut self.ensemble).online_update(&self.replay, t)?;
                 self.counters.online_updates += 1;
                 trained = true;
             }
@@ -1167,9 +1232,7 @@ impl RscaAgent {
             .is_multiple_of(self.config.train_every as u64)
         {
             // A newer update supersedes one the host has not picked up.
-            self.pending = Some(TrainingKind::Online {
-                t: self.counters.steps,
-            });
+            self.pending = Some(TrainingKind::Online { t: self.lr_clock() });
         }
         let mut d = if done {
             self.in_episode = false;
@@ -1204,8 +1267,32 @@ impl RscaAgent {
         Ok(d)
     }
 
-    /// The L-layer's action while the session's own pre-training runs (the warm-up or the
-    /// calibration window): the gate is not consulted; `measured` is (D, S, x, trigger).
+    /// t of the online learning rate lr_t = lr_0·0.99^(t/100) ([`LrClock`]).
+    pub fn lr_clock(&self) -> u64 {
+        match self.config.lr_clock {
+            LrClock::Session => self.counters.steps,
+            LrClock::Fit | LrClock::Shift => self.counters.steps - self.lr_epoch,
+        }
+    }
+
+    /// Restarts the learning rate's clock at this step for `why` (a fit or a detected shift),
+    /// if the configured clock counts from it.
+    fn restart_lr_clock(&mut self, why: LrClock) {
+        let restart = match self.config.lr_clock {
+            LrClock::Session => false,
+            LrClock::Fit => why == LrClock::Fit,
+            LrClock::Shift => true,
+        };
+        if restart {
+            self.lr_epoch = self.counters.steps;
+        }
+    }
+
+    /// What the last plan did, if the agent has planned.
+    pub fn last_plan(&self) -> Option<PlanOutcome> {
+        self.last_plan
+    }
+
     /// What every decision leaves for the next step: the transition's start `(obs, action)`
     /// (the surprise's and the replay's s_{t−1}, a_{t−1}) and the decision counters.
     fn note_decision(&mut self, obs: &[f32], action: &[f32], deadline_missed: bool) {
@@ -1222,21 +1309,42 @@ impl RscaAgent {
         &mut self,
         obs: &[f32],
         action: &mut [f32],
+        budgeted: bool,
         over: impl Fn() -> bool,
     ) -> (f32, u32, bool) {
         if !self.planned_last_step {
             self.planner.reset();
         }
         let t_p = Instant::now();
+        // The policy prior and tail need an L-layer that acts on model states; a distilling
+        // agent's teacher plans without one (its L-layer is being learned from these plans).
+        let (policy, pol_scratch, space) = (&self.policy, &mut self.pol_scratch, &self.action);
+        let mut rows =
+            |st: &[f32], n: usize, out: &mut [f32]| policy.act_rows(space, st, n, pol_scratch, out);
+        let prior: Option<&mut dyn RowPolicy> =
+            (policy.acts_on_states() && self.dagger.is_none()).then_some(&mut rows);
+        let cfg = &self.config.planner;
+        let (iters, cap) = (cfg.iterations, cfg.iteration_cap());
+        // Without a budget exactly I iterations (deterministic); with one, up to the anytime
+        // cap while one more fits.
+        let mut keep_going = |it: usize| {
+            if budgeted {
+                it < cap && !over()
+            } else {
+                it < iters
+            }
+        };
         let out = self.planner.plan_within(
             &*self.ensemble,
             &mut self.ens_scratch,
             obs,
             &self.l_action,
+            prior,
             &mut self.rng_plan,
             action,
-            &mut || !over(),
+            &mut keep_going,
         );
+        self.last_plan = Some(out);
         let plan_us = t_p.elapsed().as_secs_f32() * 1e6;
         // A slow, outlier-clamped running mean: one plan stretched by preemption must not
         // make the next steps give up planning.
@@ -1318,7 +1426,7 @@ impl RscaAgent {
                 })
             };
             (plan_us, plan_iterations, deadline_missed) =
-                self.plan_timed(obs, &mut action[..ad], over);
+                self.plan_timed(obs, &mut action[..ad], budget.is_some(), over);
             if collecting
                 && !deadline_missed
                 && let Some(dg) = self.dagger.as_mut()
@@ -1540,7 +1648,12 @@ impl RscaAgent {
             };
             return self.l_layer_only(obs, (u, surprise, signal, trigger), timings);
         }
+        let alpha_before = self.gate.alpha();
         let g: GateStep = self.gate.step(signal, &mut self.rng_gate);
+        if alpha_before < 0.5 && g.alpha >= 0.5 {
+            // A detected shift: the model must learn the new physics at full speed.
+            self.restart_lr_clock(LrClock::Shift);
+        }
         let mut action = [0.0f32; MAX_ACTION_DIM];
 
         let mut plan_us = 0.0;
@@ -1559,7 +1672,7 @@ impl RscaAgent {
         }
         if mode == Mode::Slow {
             (plan_us, plan_iterations, deadline_missed) =
-                self.plan_timed(obs, &mut action[..ad], over);
+                self.plan_timed(obs, &mut action[..ad], budget.is_some(), over);
             self.counters.h_calls += 1;
             self.planned_last_step = true;
         } else {

@@ -160,6 +160,40 @@ impl MlpPolicy {
         }
     }
 
+    /// π_L on `n` states at once (one batched forward): what the planner's policy prior and
+    /// tail call. Allocates only when `n` exceeds every earlier call's.
+    pub fn act_rows(&self, obs: &[f32], n: usize, s: &mut PolicyScratch, out: &mut [f32]) {
+        let d = self.in_mean.len();
+        let od = self.net.out_dim();
+        s.input.resize(n * d, 0.0);
+        for (row, x) in s.input.chunks_exact_mut(d).zip(obs.chunks_exact(d)) {
+            for (((y, &o), m), sd) in row.iter_mut().zip(x).zip(&self.in_mean).zip(&self.in_std) {
+                *y = (o - m) / sd;
+            }
+        }
+        s.out.resize(n * od, 0.0);
+        self.net.forward(&s.input, n, &mut s.nn, &mut s.out);
+        let ad = self.action.dim();
+        for (i, z) in s.out.chunks_exact(od).enumerate() {
+            let a = &mut out[i * ad..(i + 1) * ad];
+            match &self.action {
+                ActionSpace::Discrete { .. } => {
+                    let mut best = 0;
+                    for j in 1..od {
+                        if z[j] > z[best] {
+                            best = j;
+                        }
+                    }
+                    a[0] = best as f32;
+                }
+                ActionSpace::Box { .. } => {
+                    a.copy_from_slice(&z[..ad]);
+                    self.action.clip(a);
+                }
+            }
+        }
+    }
+
     /// H(π_L(·|s)) in nats (the entropy-gating baseline's signal, §6.5).
     pub fn entropy(&self, obs: &[f32], s: &mut PolicyScratch) -> f64 {
         match &self.action {
@@ -553,6 +587,47 @@ enum BinaryPolicy {
     Linear(LinearPolicy),
     Client,
     External(ExternalSource),
+}
+
+impl LPolicy {
+    /// Whether this L-layer can act on states the planner's model predicts (every kind but
+    /// `client`, whose actions exist only for the states the simulator sends): the planner's
+    /// policy prior and tail need it.
+    pub fn acts_on_states(&self) -> bool {
+        !matches!(self, LPolicy::Client)
+    }
+
+    /// π_L on `n` states (`obs_dim` floats each) into `out` (`action.dim()` floats each);
+    /// `client` writes nothing (see [`LPolicy::acts_on_states`]).
+    pub fn act_rows(
+        &self,
+        action: &ActionSpace,
+        states: &[f32],
+        n: usize,
+        scratch: &mut PolicyScratch,
+        out: &mut [f32],
+    ) {
+        let ad = action.dim();
+        let o = states.len().checked_div(n).unwrap_or(0);
+        match self {
+            LPolicy::Mlp(p) => p.act_rows(&states[..n * o], n, scratch, out),
+            LPolicy::Linear(p) => {
+                for i in 0..n {
+                    p.act(&states[i * o..(i + 1) * o], &mut out[i * ad..(i + 1) * ad]);
+                }
+            }
+            LPolicy::External(p) => {
+                for i in 0..n {
+                    p.act(
+                        action,
+                        &states[i * o..(i + 1) * o],
+                        &mut out[i * ad..(i + 1) * ad],
+                    );
+                }
+            }
+            LPolicy::Client => {}
+        }
+    }
 }
 
 impl Serialize for LPolicy {

@@ -47,8 +47,12 @@ pub const MAGIC: [u8; 8] = *b"RSCACKPT";
 /// (`AgentState::distill`, rsca-core's `Dagger`) and the `distill` L-layer in the spec (a
 /// distilled L-layer is the agent's `policy`, so a resumed session does not distil again),
 /// and the ONNX L-layer (the spec's `l_layer` variant 3 and rsca-core's `LPolicy::External`,
-/// stored as its path, size and content hash, bound to the file loaded at resume).
-pub const FORMAT_VERSION: u32 = 3;
+/// stored as its path, size and content hash, bound to the file loaded at resume); 4 the
+/// project planner (the spec's `CemConfig` gains `policy_prior`, `prior_noise`, `tail`,
+/// `keep_elites`, `act`, `max_iterations`; the planner's warm start its carried elites), the
+/// tasks `cartpole_paper` and `hopper_paper`, and the agent's learning-rate clock
+/// (`AgentState::lr_epoch`).
+pub const FORMAT_VERSION: u32 = 4;
 /// Header bytes before the payload.
 pub const HEADER_LEN: usize = 32;
 /// Largest payload a reader accepts (a replay buffer of 1,000,000 transitions fits).

@@ -26,7 +26,7 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// (`LLayerSpec` variant 2), the session's phase in [`ActHeader::flags`] bits 3–4
 /// ([`ACT_FLAG_PHASE_SHIFT`]) and in [`SessionCounters`] (v4, at the old `reserved`), and the
 /// ONNX L-layer (`LLayerSpec::Onnx`, variant 3) with error code 19 (`OnnxInvalid`).
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");

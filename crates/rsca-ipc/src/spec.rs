@@ -843,8 +843,8 @@ mod golden {
     const DOCUMENTED_SPEC: &str = "04 00 02 00 00 cd cc cc cc cc cc ec 3f 00 00 00 00 00 00 e0 3f \
         00 00 00 00 00 00 24 40 00 00 00 00 00 00 00 f0 7f 00 00 00 00 00 00 14 40 33 33 33 \
         33 33 33 e3 3f 9a 99 99 99 99 99 d9 3f 00 00 00 00 00 00 00 e0 3f 00 00 ae 47 e1 7a \
-        14 ae ef 3f 32 0a 03 0a 00 00 80 3f 66 66 66 3f cd cc 4c 3d 00 00 00 00 00 e8 07 e8 \
-        07 0a 90 4e 00 00 00 00 00 00";
+        14 ae ef 3f 32 0a 03 0a 00 00 80 3f 66 66 66 3f cd cc 4c 3d 04 cd cc cc 3d 0a 01 01 \
+        00 00 00 00 00 00 e8 07 e8 07 0a 90 4e 00 00 00 00 00 00";
 
     /// Where `gate.selection` sits (after obs_dim, the action space, the task, the gate kind,
     /// β, τ and k).
@@ -855,10 +855,10 @@ mod golden {
     const CALIBRATION_AT: usize = 72;
     const QUANTILE_AT: usize = 73;
     /// Where `warmup_steps` and `calibration_steps` (each 1000: the varint `e8 07`) sit in it.
-    const WARMUP_AT: usize = 102;
-    const CALIBRATION_STEPS_AT: usize = 104;
+    const WARMUP_AT: usize = 111;
+    const CALIBRATION_STEPS_AT: usize = 113;
     /// Where the L-layer's variant index sits in it (`00`: client).
-    const L_LAYER_AT: usize = 97;
+    const L_LAYER_AT: usize = 106;
 
     /// The documented example: `SessionSpec::default()` with the paper's gate input spelled
     /// out (disagreement, no calibration, q = 0.99, sampled selection) and a calibration
@@ -884,7 +884,7 @@ mod golden {
     fn the_documented_spec_encoding_is_true() {
         let want = documented_bytes();
         assert_eq!(documented().encode().unwrap(), want);
-        assert_eq!(want.len(), 115);
+        assert_eq!(want.len(), 124);
         assert_eq!(SessionSpec::decode(&want).unwrap(), documented());
     }
 

@@ -113,6 +113,10 @@ pub struct SweepConfig {
     pub compare_full_ensemble: bool,
     /// Planning task (default: the environment's); copied into `agent.task`.
     pub task: Option<Task>,
+    /// [project] The agent is the oracle: `agent.planner` with the true simulator as its
+    /// model at every step ([`crate::oracle`]); the gate, ensemble and online learning are
+    /// unused. false.
+    pub oracle: bool,
     /// The L-layer: distilled (default) or an ONNX file.
     pub l_layer: LabLLayer,
     /// Pre-training.
@@ -139,6 +143,7 @@ impl Default for SweepConfig {
             failure_threshold: None,
             compare_full_ensemble: true,
             task: None,
+            oracle: false,
             l_layer: LabLLayer::Distill,
             pretrain: PretrainConfig::default(),
             agent: AgentConfig::default(),

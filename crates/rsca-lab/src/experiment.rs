@@ -32,6 +32,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use rsca_core::gate::{GateConfig, GateKind};
 use rsca_core::metrics;
+use rsca_core::planner::CemConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
@@ -323,25 +324,57 @@ impl Protocol {
                         c
                     };
                     let with_kind = |kind: GateKind, g: GateConfig| GateConfig { kind, ..g };
-                    for (name, label, gate, compare) in [
+                    // (name, label, gate, compare with the Full Ensemble, the paper's
+                    // planner and Eq. 12's reward, oracle)
+                    for (name, label, gate, compare, paper, oracle) in [
                         (
                             "single_policy",
                             "Single Policy",
                             with_kind(GateKind::AlwaysFast, GateConfig::paper()),
+                            false,
+                            false,
+                            false,
+                        ),
+                        (
+                            "oracle_paper",
+                            "Oracle, paper's planner",
+                            with_kind(GateKind::AlwaysSlow, GateConfig::paper()),
+                            false,
+                            true,
+                            true,
+                        ),
+                        (
+                            "oracle",
+                            "Oracle, project planner",
+                            with_kind(GateKind::AlwaysSlow, GateConfig::default()),
+                            false,
+                            false,
+                            true,
+                        ),
+                        (
+                            "full_ensemble_paper",
+                            "Full Ensemble, paper's planner",
+                            with_kind(GateKind::AlwaysSlow, GateConfig::paper()),
+                            false,
+                            true,
                             false,
                         ),
                         // The default gate's config, so that this run is the one RSCA's
                         // comparison plays (one Full-Ensemble run per seed, shared).
                         (
                             "full_ensemble",
-                            "Full Ensemble",
+                            "Full Ensemble, project planner",
                             with_kind(GateKind::AlwaysSlow, GateConfig::default()),
+                            false,
+                            false,
                             false,
                         ),
                         (
                             "rsca_paper",
-                            "RSCA, paper's gate",
+                            "RSCA, paper's gate and planner",
                             GateConfig::paper(),
+                            false,
+                            true,
                             false,
                         ),
                         (
@@ -349,12 +382,23 @@ impl Protocol {
                             "RSCA, project default",
                             GateConfig::default(),
                             true,
+                            false,
+                            false,
                         ),
                     ] {
+                        let mut c = stressed(gate, compare);
+                        c.oracle = oracle;
+                        if paper {
+                            c.agent.planner = CemConfig::paper();
+                            let task = crate::config::env_defaults(env)
+                                .map(|d| d.task.paper())
+                                .unwrap_or(c.agent.task);
+                            c.task = Some(task);
+                        }
                         v.push(VariantDef::new(
                             &format!("{short}-{name}"),
                             &format!("{label} ({env} {knob})"),
-                            stressed(gate, compare),
+                            c,
                         ));
                     }
                 }
@@ -422,8 +466,8 @@ pub const STRESS_STEPS: [(&str, f64); 5] = [
     ("Pendulum-v1", 0.5),
 ];
 
-/// Per seed: `(R − R_single) / (R_full − R_single)`, NaN where the Full Ensemble's and the
-/// Single Policy's returns coincide (nothing to rescue).
+/// Per seed: `(R − R_single) / (R_full − R_single)`, NaN where the reference's (the Full
+/// Ensemble's or an oracle's) and the Single Policy's returns coincide (nothing to rescue).
 pub fn rescue(r: &Stat, single: &Stat, full: &Stat) -> Stat {
     Stat::of(
         r.per_seed
@@ -442,8 +486,11 @@ pub fn rescue(r: &Stat, single: &Stat, full: &Stat) -> Stat {
 }
 
 /// The agents of a stress sweep, in the order they are reported.
-pub const STRESS_AGENTS: [&str; 4] = [
+pub const STRESS_AGENTS: [&str; 7] = [
     "single_policy",
+    "oracle_paper",
+    "oracle",
+    "full_ensemble_paper",
     "full_ensemble",
     "rsca_paper",
     "rsca_default",
@@ -686,6 +733,71 @@ pub struct ExperimentSummary {
     pub variants: Vec<VariantRow>,
     /// what the protocol derives from its variants
     pub findings: Vec<Finding>,
+    /// `stress` only: every loading level of every agent (see [`StressLevel`])
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub levels: Vec<StressLevel>,
+}
+
+/// [project] One level of one agent of a stress sweep while loading: its return, the share
+/// of its decisions the planner made, and how much of what planning can do there it does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StressLevel {
+    /// environment id
+    pub env: String,
+    /// the agent (one of [`STRESS_AGENTS`])
+    pub agent: String,
+    /// knob multiplier
+    pub level: f64,
+    /// mean return per episode
+    #[serde(rename = "return")]
+    pub mean_return: Stat,
+    /// share of decisions in Slow Mode (the Single Policy 0, the oracles and Full Ensembles 1)
+    pub planner_share: Stat,
+    /// (R − R_single) / (R_oracle − R_single) per seed against the oracle with the project
+    /// planner: 1 = all that planning with a perfect model gains, 0 = the L-layer's return;
+    /// NaN where the oracle does not differ from the Single Policy
+    pub rescue_vs_oracle: Stat,
+    /// the same against the oracle with the paper's planner
+    pub rescue_vs_oracle_paper: Stat,
+}
+
+/// The per-level table of a stress experiment (empty for other protocols).
+pub fn stress_levels(defs: &[VariantDef], sums: &[Summary]) -> Vec<StressLevel> {
+    let mut out = Vec::new();
+    for env in crate::detection::ENVS {
+        let short = env.split('-').next().unwrap_or(env).to_lowercase();
+        let get = |a: &str| by_name(defs, sums, &format!("{short}-{a}"));
+        let (Some(single), Some(oracle), Some(oracle_paper)) =
+            (get("single_policy"), get("oracle"), get("oracle_paper"))
+        else {
+            continue;
+        };
+        for a in STRESS_AGENTS {
+            let Some(s) = get(a) else { continue };
+            for l in s.per_level.iter().filter(|l| l.phase == Phase::Load) {
+                fn ret(x: &Summary, level: f64) -> Option<&Stat> {
+                    level_entry(x, Phase::Load, level).map(|e| &e.mean_return)
+                }
+                let (Some(r_s), Some(r_o), Some(r_op)) = (
+                    ret(single, l.level),
+                    ret(oracle, l.level),
+                    ret(oracle_paper, l.level),
+                ) else {
+                    continue;
+                };
+                out.push(StressLevel {
+                    env: env.to_string(),
+                    agent: a.to_string(),
+                    level: l.level,
+                    mean_return: l.mean_return.clone(),
+                    planner_share: l.h_rate.clone(),
+                    rescue_vs_oracle: rescue(&l.mean_return, r_s, r_o),
+                    rescue_vs_oracle_paper: rescue(&l.mean_return, r_s, r_op),
+                });
+            }
+        }
+    }
+    out
 }
 
 impl ExperimentSummary {
@@ -820,6 +932,11 @@ pub fn run(
         quick: opts.quick,
         findings: findings(protocol, &defs, &summaries),
         variants: rows,
+        levels: if protocol == Protocol::Stress {
+            stress_levels(&defs, &summaries)
+        } else {
+            Vec::new()
+        },
     };
     fs::create_dir_all(&dir).map_err(|e| LabError::io(&dir, e))?;
     let json =
@@ -1258,7 +1375,7 @@ pub fn findings(protocol: Protocol, defs: &[VariantDef], sums: &[Summary]) -> Ve
                     }),
                     paired_test(&s_nom.per_seed, &s_top.per_seed),
                 ));
-                for a in ["full_ensemble", "rsca_paper", "rsca_default"] {
+                for a in &STRESS_AGENTS[1..] {
                     let Some(s) = agent(a) else { continue };
                     let Some(r_top) = at(s, top) else { continue };
                     f.push(finding(

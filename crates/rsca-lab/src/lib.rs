@@ -13,6 +13,7 @@
 pub mod config;
 pub mod detection;
 pub mod experiment;
+pub mod oracle;
 pub mod plot;
 pub mod pretrain;
 pub mod protocol;

@@ -11,7 +11,7 @@ use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, RscaAgent};
 use rsca_core::dagger::{Dagger, DaggerConfig};
 use rsca_core::ensemble::{Ensemble, EnsembleScratch, FitReport};
-use rsca_core::planner::Planner;
+use rsca_core::planner::{CemConfig, Planner};
 use rsca_core::policy::{LPolicy, PolicyScratch};
 use rsca_core::replay::Replay;
 use rsca_core::uncertainty::{Calibrator, Reference};
@@ -248,10 +248,12 @@ fn distilled(
     let (mut obs, mut next) = (vec![0.0f32; o], vec![0.0f32; o]);
     // 3. Distillation: CEM acts (round 0), then the L-layer acts and CEM labels (DAgger);
     // the bookkeeping is rsca-core's, shared with the daemon's `l_layer = "distill"`.
+    // The teacher is the paper's CEM on Eq. 12's reward whatever planner the agents use, so
+    // that every agent of an environment (paper's or project's planner) shares one L-layer.
     let mut planner = Planner::new(
-        config.agent.planner.clone(),
+        CemConfig::paper(),
         space.clone(),
-        config.agent.task,
+        config.agent.task.paper(),
         o,
     )?;
     let mut scratch = EnsembleScratch::new();
@@ -280,7 +282,15 @@ fn distilled(
         let (mut ep_ret, mut ep_t) = (0.0, 0);
         while !dagger.round_full() {
             dagger.guess(&obs, &mut pol_scratch, rng, &mut l_guess);
-            planner.plan(ensemble, &mut scratch, &obs, &l_guess, rng, &mut cem_a);
+            planner.plan(
+                ensemble,
+                &mut scratch,
+                &obs,
+                &l_guess,
+                None,
+                rng,
+                &mut cem_a,
+            );
             dagger.record(&obs, &cem_a);
             let act = if dagger.cem_acts() { &cem_a } else { &l_guess };
             let out = env.step(act, &mut next)?;

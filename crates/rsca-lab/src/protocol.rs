@@ -7,7 +7,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rsca_core::Mode;
-use rsca_core::agent::{RscaAgent, StepInput};
+use rsca_core::agent::{Decision, RscaAgent, StepInput};
 use rsca_envs::Env;
 use serde::{Deserialize, Serialize};
 
@@ -297,13 +297,46 @@ pub fn run_sweep(
     )
 }
 
+/// What acts in a protocol run: the RSCA agent, or the oracle planner
+/// ([`crate::oracle::OracleAgent`]), which must see the simulator's physics of each episode.
+pub trait Controller {
+    /// An episode at `env`'s current physics is about to start.
+    fn begin_episode(&mut self, _env: &dyn Env) -> Result<(), LabError> {
+        Ok(())
+    }
+    /// The episode's first decision.
+    fn reset(&mut self, obs: &[f32]) -> Result<Decision, LabError>;
+    /// One step (see [`RscaAgent::step`]).
+    fn step(&mut self, input: &StepInput<'_>) -> Result<Decision, LabError>;
+    /// (H-layer calls, decisions) so far.
+    fn calls(&self) -> (u64, u64);
+    /// Mean difficulty tag of the replay buffer (NaN without one).
+    fn buffer_mean_difficulty(&self) -> f64;
+}
+
+impl Controller for RscaAgent {
+    fn reset(&mut self, obs: &[f32]) -> Result<Decision, LabError> {
+        Ok(RscaAgent::reset(self, obs, None)?)
+    }
+    fn step(&mut self, input: &StepInput<'_>) -> Result<Decision, LabError> {
+        Ok(RscaAgent::step(self, input)?)
+    }
+    fn calls(&self) -> (u64, u64) {
+        let c = self.counters();
+        (c.h_calls, c.decisions)
+    }
+    fn buffer_mean_difficulty(&self) -> f64 {
+        self.replay().mean_difficulty().unwrap_or(f64::NAN)
+    }
+}
+
 /// Runs `agent` through `plan` on `env`. Episode `i` of the run starts from
 /// `env.reset(seed = episode_seed + i)`, so two agents of the same seed meet the same initial
 /// states. A record's buffer mean difficulty is the buffer's when its last episode ended.
 /// `on_episode(last_of_record)` is called after each episode, with `true` when the next
 /// episode belongs to another record (or none follows).
 pub fn run_plan(
-    agent: &mut RscaAgent,
+    agent: &mut dyn Controller,
     env: &mut dyn Env,
     plan: &Plan,
     max_episode_steps: usize,
@@ -349,7 +382,8 @@ pub fn run_plan(
             slow_proposed: 0,
             slow_executed: 0,
         };
-        let mut d = agent.reset(&obs, None)?;
+        agent.begin_episode(env)?;
+        let mut d = agent.reset(&obs)?;
         let mut last_mode: Option<Mode> = None;
         loop {
             // Book-keeping of the decision just made.
@@ -396,18 +430,18 @@ pub fn run_plan(
             }
         }
         rec.episodes.push(ep);
-        rec.buffer_mean_difficulty = agent.replay().mean_difficulty().unwrap_or(f64::NAN);
+        rec.buffer_mean_difficulty = agent.buffer_mean_difficulty();
         let last_of_record = plan
             .episodes
             .get(episode_index + 1)
             .is_none_or(|next| next.record != li);
         on_episode(last_of_record);
     }
-    let c = agent.counters();
+    let (h_calls, decisions) = agent.calls();
     Ok(RunRecord {
         levels: records,
-        h_calls: c.h_calls,
-        decisions: c.decisions,
+        h_calls,
+        decisions,
         trace,
         plan_us,
         step_us,

@@ -195,6 +195,7 @@ impl RunJob {
     pub fn always_slow(&self) -> bool {
         self.gate_override() == Some(GateKind::AlwaysSlow)
             || self.config.agent.gate.kind == GateKind::AlwaysSlow
+            || self.config.oracle
     }
 }
 
@@ -267,13 +268,23 @@ fn play_one(job: &RunJob, shared: &Shared, progress: &dyn Progress) -> Result<Ru
         .max_episode_steps
         .unwrap_or(usize::MAX)
         .min(env.max_episode_steps());
-    let mut agent = agent_for(
-        &config.agent,
-        job.seed,
-        job.gate_override(),
-        env.as_ref(),
-        &pre,
-    )?;
+    let mut agent: Box<dyn protocol::Controller> = if config.oracle {
+        Box::new(crate::oracle::OracleAgent::new(
+            config.agent.planner.clone(),
+            config.agent.task,
+            env.as_ref(),
+            pretrain::as_l_policy(&pre.policy),
+            job.seed,
+        )?)
+    } else {
+        Box::new(agent_for(
+            &config.agent,
+            job.seed,
+            job.gate_override(),
+            env.as_ref(),
+            &pre,
+        )?)
+    };
     let episode_seed = job.seed.wrapping_mul(100_003).wrapping_add(17);
     let plan = match config.schedule {
         Schedule::ForwardBackward => Plan::forward_backward(&levels, config.episodes_per_level),
@@ -294,7 +305,7 @@ fn play_one(job: &RunJob, shared: &Shared, progress: &dyn Progress) -> Result<Ru
         }
     };
     protocol::run_plan(
-        &mut agent,
+        agent.as_mut(),
         env.as_mut(),
         &plan,
         cap,
@@ -330,10 +341,10 @@ struct PretrainKey<'a> {
     env: &'a str,
     seed: u64,
     max_episode_steps: Option<usize>,
+    /// the teacher's reward (Eq. 12's where the task has one)
     task: rsca_core::task::Task,
     pretrain: &'a crate::config::PretrainConfig,
     ensemble: &'a rsca_core::ensemble::EnsembleConfig,
-    planner: &'a rsca_core::planner::CemConfig,
     /// the calibration reference's candidates (Box spaces)
     box_candidates: usize,
     candidate_noise: f32,
@@ -345,10 +356,9 @@ pub fn pretrain_key(config: &SweepConfig, seed: u64) -> String {
         env: &config.env,
         seed,
         max_episode_steps: config.max_episode_steps,
-        task: config.agent.task,
+        task: config.agent.task.paper(),
         pretrain: &config.pretrain,
         ensemble: &config.agent.ensemble,
-        planner: &config.agent.planner,
         box_candidates: config.agent.box_candidates,
         candidate_noise: config.agent.candidate_noise,
     };

@@ -60,7 +60,7 @@ fn balance(gravity: f64, seed: u64) -> usize {
     let mut scratch = None;
     let mut a = [0.0f32];
     for t in 0..500 {
-        planner.plan(&model, &mut scratch, &obs, &[0.0], &mut rng, &mut a);
+        planner.plan(&model, &mut scratch, &obs, &[0.0], None, &mut rng, &mut a);
         let out = env.step(&a, &mut obs).unwrap();
         if out.terminated {
             return t + 1;
