@@ -2,7 +2,8 @@
 # The project's test command (README "Run the tests"; .ci/run calls exactly this).
 # Formatting and lints first (cheap, and they fail fast), then every test of the workspace,
 # then the Python package: a .venv with the pinned test dependencies, the extension built by
-# maturin and installed into it, ruff, and pytest against real gymnasium, MuJoCo and pybullet.
+# maturin and installed into it, ruff, and pytest against real gymnasium, MuJoCo and pybullet;
+# then the C API (scripts/test_c.sh: librsca, a C test program, the MuJoCo C examples).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,8 +20,9 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "== cargo test"
 log=$(mktemp)
 pylog=$(mktemp)
+clog=$(mktemp)
 wheels=$(mktemp -d)
-trap 'rm -rf "$log" "$pylog" "$wheels"' EXIT
+trap 'rm -rf "$log" "$pylog" "$clog" "$wheels"' EXIT
 set +e
 cargo test --workspace --locked --no-fail-fast 2>&1 | tee "$log"
 rust_status=${PIPESTATUS[0]}
@@ -66,6 +68,15 @@ if [ "$pytest_status" -ne 0 ]; then
     python_status=1
 fi
 
+# The C API (crates/rsca-c, bindings/c, examples/c): librsca from the dev profile `cargo test`
+# built, the C test program compiled with cc against a real `rsca serve`, the MuJoCo examples
+# against the .venv's mujoco wheel. Its closing line is "c: N passed, M failed".
+echo "== c: librsca, the C test program against rsca serve, the MuJoCo examples (scripts/test_c.sh)"
+set +e
+./scripts/test_c.sh 2>&1 | tee "$clog"
+c_status=${PIPESTATUS[0]}
+set -e
+
 # One closing line per language (cargo prints one per test binary, the last of which is often
 # an empty doc-test run; pytest's own summary line counts errors apart from failures).
 awk '/^test result:/ { p += $4; f += $6 } END { printf "rust: %d passed, %d failed\n", p, f }' "$log"
@@ -77,6 +88,13 @@ if [ -z "$summary" ]; then
     py_failed=$((py_failed + 1))  # pytest did not get to its summary
 fi
 echo "python: ${py_passed} passed, ${py_failed} failed"
-if [ "$rust_status" -ne 0 ] || [ "$python_status" -ne 0 ] || [ "$py_failed" -ne 0 ]; then
+c_line=$(grep -E '^c: [0-9]+ passed, [0-9]+ failed$' "$clog" | tail -n 1 || true)
+if [ -z "$c_line" ]; then
+    c_line="c: 0 passed, 1 failed"  # the C stage did not get to its closing line
+    c_status=1
+fi
+echo "$c_line"
+if [ "$rust_status" -ne 0 ] || [ "$python_status" -ne 0 ] || [ "$py_failed" -ne 0 ] \
+    || [ "$c_status" -ne 0 ]; then
     exit 1
 fi

@@ -69,7 +69,8 @@ pub fn deterministic_files(root: &Path) -> Vec<(String, Vec<u8>)> {
 /// package cannot use `CARGO_BIN_EXE_rsca`, and a nested `cargo build` would resolve features
 /// apart from the outer `cargo test` and rebuild half the workspace, so this only checks: a
 /// missing binary, or one older than a crate's `src/` file or `Cargo.toml` (every crate under
-/// `crates/` is in the binary), stops the test with what to run instead of testing stale code.
+/// `crates/` but `rsca-c`, the C ABI, is in the binary), stops the test with what to run
+/// instead of testing stale code.
 pub fn rsca() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
@@ -92,6 +93,7 @@ pub fn rsca() -> &'static Path {
             .into_iter()
             .flatten()
             .flatten()
+            .filter(|c| c.file_name() != NOT_IN_THE_BINARY)
             .flat_map(|c| {
                 let toml = c.path().join("Cargo.toml");
                 let t = std::fs::metadata(&toml).and_then(|m| m.modified()).ok();
@@ -105,6 +107,9 @@ pub fn rsca() -> &'static Path {
         p
     })
 }
+
+/// The crate under `crates/` that the `rsca` binary does not contain (librsca, the C ABI).
+const NOT_IN_THE_BINARY: &str = "rsca-c";
 
 /// The most recently modified `.rs` file under `dir`.
 fn newest_source(dir: &Path) -> Option<(SystemTime, PathBuf)> {
