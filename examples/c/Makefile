@@ -20,7 +20,7 @@ RSCA_LIB_DIR ?= $(TARGET_DIR)/$(PROFILE)
 
 CC ?= cc
 CFLAGS ?= -O2 -g -Wall -Wextra -std=c11
-CPPFLAGS += -I$(ROOT)/bindings/c/include -I$(MUJOCO_DIR)/include -D_GNU_SOURCE \
+CPPFLAGS += -I$(ROOT)/bindings/c/include -I$(MUJOCO_DIR)/include \
             -DRSCA_EXAMPLE_DIR='"$(CURDIR)"'
 LDLIBS += -L$(RSCA_LIB_DIR) -lrsca -Wl,-rpath,$(RSCA_LIB_DIR) \
           $(MUJOCO_DIR)/libmujoco.so.4.0.1 -Wl,-rpath,$(MUJOCO_DIR) -lm -lpthread

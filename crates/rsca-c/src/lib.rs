@@ -324,6 +324,8 @@ fn connect(
     version: u32,
 ) -> Result<Client, FfiError> {
     signals::preserve().map_err(|e| FfiError::new(RSCA_ERR_INTERNAL, e))?;
+    // iceoryx2's "no config file was loaded" notice is noise for a C program's stderr.
+    rsca_ipc::quiet_iceoryx2_log();
     if version == PROTOCOL_VERSION {
         return Ok(Client::connect(instance, spec, opts)?);
     }
@@ -436,11 +438,17 @@ unsafe fn with_client(
     }))
 }
 
-/// Copies a reply's action into the caller's buffer.
+/// Copies a reply's action into the caller's buffer (`RSCA_DONE` for a DONE reply, which
+/// carries none).
 ///
 /// # Safety
-/// `out` has been checked by [`check_out`]: non-NULL, with room for `want` floats.
-unsafe fn write_action(r: &Reply<'_>, out: *mut f32, want: usize) -> Result<rsca_status, FfiError> {
+/// `out` is NULL or points to `m` writable floats.
+unsafe fn write_action(
+    r: &Reply<'_>,
+    out: *mut f32,
+    m: usize,
+    want: usize,
+) -> Result<rsca_status, FfiError> {
     if r.is_done() {
         return Ok(RSCA_DONE);
     }
@@ -453,7 +461,9 @@ unsafe fn write_action(r: &Reply<'_>, out: *mut f32, want: usize) -> Result<rsca
             ),
         ));
     }
-    // SAFETY: checked by the caller before the exchange: `out` non-NULL with `m >= want`.
+    // A DECISION to a terminal step (which the daemon answers DONE) finds no buffer here.
+    check_out(out, m, want)?;
+    // SAFETY: `out` is non-NULL with room for `m >= want` floats (checked just above).
     unsafe { std::ptr::copy_nonoverlapping(r.action.as_ptr(), out, want) };
     Ok(RSCA_OK)
 }
@@ -514,7 +524,7 @@ pub unsafe extern "C" fn rsca_reset_ex(
             check_out(action_out, m, c.action_dim)?;
             let want = c.action_dim;
             let r = c.inner.reset(obs, ca)?;
-            write_action(&r, action_out, want)
+            write_action(&r, action_out, m, want)
         })
     }
 }
@@ -626,7 +636,7 @@ pub unsafe extern "C" fn rsca_step_ex(
                 ca,
                 tag,
             )?;
-            write_action(&r, action_out, want)
+            write_action(&r, action_out, m, want)
         })
     }
 }
