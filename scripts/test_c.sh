@@ -47,7 +47,7 @@ fi
 example="" callback=""
 if "$py" -c 'import mujoco' 2>/dev/null; then
     make -C examples/c --no-print-directory PYTHON="$(command -v "$py")" \
-        CARGO_FLAGS=--locked >/dev/null
+        CARGO_FLAGS="--locked --quiet" >/dev/null
     example=examples/c/inverted_pendulum
     callback=examples/c/control_callback
 else

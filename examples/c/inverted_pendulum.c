@@ -8,7 +8,8 @@
  * then the paced run has three phases of equal length, nominal, shifted (gravity × --shift,
  * 4 by default, which makes the L-layer drop the pole every few seconds) and back. Per phase
  * it prints the Slow-Mode share, mean α, the return (Σ reward, 1 per upright step), falls,
- * deadline misses and round-trip percentiles.
+ * deadline misses and round-trip percentiles (of the hybrid wait by default: a wake-up from
+ * blocking after the 10 ms sleep; `--wait spin` spins a core for the lowest latency).
  *
  *   cargo run -p rsca-cli -- serve --instance demo &     # or: rsca serve --instance demo
  *   make -C examples/c && ./examples/c/inverted_pendulum --instance demo --seconds 20
@@ -48,8 +49,8 @@ static double quantile(double *v, long n, double q) {
 static void usage(void) {
     fprintf(stderr,
             "usage: inverted_pendulum [--instance NAME] [--seconds S] [--rate HZ] [--shift G]\n"
-            "                         [--warmup N] [--calibration-steps N] [--seed N] [--xml "
-            "FILE]\n");
+            "                         [--warmup N] [--calibration-steps N] [--seed N]\n"
+            "                         [--wait hybrid|spin|block] [--xml FILE]\n");
 }
 
 static void fail(rsca_client *c, const char *what, rsca_status s) {
@@ -64,6 +65,7 @@ int main(int argc, char **argv) {
     double seconds = 20.0, rate = 100.0, shift = 4.0;
     unsigned warmup = 1000, calibration = 1000;
     unsigned long seed = 0;
+    rsca_options opts = {0}; /* hybrid wait (spin 20 us, then block), 5 s timeout */
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         if (!v) {
@@ -78,6 +80,9 @@ int main(int argc, char **argv) {
         else if (!strcmp(a, "--calibration-steps")) calibration = (unsigned)strtoul(v, NULL, 10);
         else if (!strcmp(a, "--seed")) seed = strtoul(v, NULL, 10);
         else if (!strcmp(a, "--xml")) xml = v;
+        else if (!strcmp(a, "--wait") && !strcmp(v, "spin")) opts.wait = RSCA_WAIT_SPIN;
+        else if (!strcmp(a, "--wait") && !strcmp(v, "block")) opts.wait = RSCA_WAIT_BLOCK;
+        else if (!strcmp(a, "--wait") && !strcmp(v, "hybrid")) opts.wait = RSCA_WAIT_HYBRID;
         else {
             usage();
             return 2;
@@ -101,7 +106,7 @@ int main(int argc, char **argv) {
     char spec[1024];
     pendulum_spec(spec, sizeof spec, warmup, calibration, deadline_us, seed);
     rsca_client *c = NULL;
-    rsca_status s = rsca_client_connect(instance, spec, NULL, &c);
+    rsca_status s = rsca_client_connect(instance, spec, &opts, &c);
     if (s != RSCA_OK) {
         fail(NULL, "connect", s);
         fprintf(stderr, "(is `rsca serve --instance %s` running?)\n", instance);

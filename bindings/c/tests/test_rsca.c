@@ -535,7 +535,7 @@ static void test_programs(const char *example, const char *callback, const char 
         fputs(out, stdout);
         CHECK(WIFEXITED(st) && WEXITSTATUS(st) == 0, "mjcb_control example exit status %d",
               st);
-        CHECK(strstr(out, "control_callback: 3000 steps") != NULL, "it ran its steps");
+        CHECK(strstr(out, "then 3000 gated ones") != NULL, "it reached gating and ran its steps");
     }
     if (hpp && *hpp) {
         char *argv[] = {(char *)hpp, inst, NULL};

@@ -301,7 +301,11 @@ fn client_options(opts: Option<&rsca_options>) -> Result<(ClientOptions, u32), F
             format!("options.timeout_ms is {}, at most 3600000", o.timeout_ms),
         ));
     }
-    let timeout_ms = if o.timeout_ms == 0 { 5000 } else { o.timeout_ms };
+    let timeout_ms = if o.timeout_ms == 0 {
+        5000
+    } else {
+        o.timeout_ms
+    };
     let version = if o.protocol_version == 0 {
         PROTOCOL_VERSION
     } else {
@@ -1028,7 +1032,10 @@ mod tests {
         }
         for (o, p) in rsca_error_code::ALL[1..].iter().zip(ErrorCode::ALL) {
             assert_eq!(*o as u32, p.as_u32(), "{o:?} vs {p:?}");
-            assert_eq!(format!("{o:?}"), format!("RSCA_CODE_{}", screaming(&format!("{p:?}"))));
+            assert_eq!(
+                format!("{o:?}"),
+                format!("RSCA_CODE_{}", screaming(&format!("{p:?}")))
+            );
             // SAFETY: a static NUL-terminated string.
             let name = unsafe { CStr::from_ptr(rsca_error_code_name(p.as_u32())) };
             assert_eq!(name.to_str().unwrap(), format!("{o:?}"));
@@ -1066,13 +1073,26 @@ mod tests {
             assert!(n > 7);
             assert_eq!(CStr::from_ptr(buf.as_ptr()).to_bytes().len(), 7);
             assert_eq!(
-                rsca_client_connect(std::ptr::null(), spec.as_ptr(), std::ptr::null(), std::ptr::null_mut()),
+                rsca_client_connect(
+                    std::ptr::null(),
+                    spec.as_ptr(),
+                    std::ptr::null(),
+                    std::ptr::null_mut()
+                ),
                 RSCA_ERR_NULL_POINTER
             );
             let obs = [0f32; 4];
             let mut act = [0f32; 1];
             assert_eq!(
-                rsca_step(std::ptr::null_mut(), obs.as_ptr(), 4, 0.0, 0, act.as_mut_ptr(), 1),
+                rsca_step(
+                    std::ptr::null_mut(),
+                    obs.as_ptr(),
+                    4,
+                    0.0,
+                    0,
+                    act.as_mut_ptr(),
+                    1
+                ),
                 RSCA_ERR_NULL_POINTER
             );
             assert_eq!(rsca_close(std::ptr::null_mut()), RSCA_OK);
