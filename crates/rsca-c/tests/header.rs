@@ -20,11 +20,21 @@ fn the_checked_in_header_is_current() {
         std::fs::write(&header, &generated).expect("write rsca.h");
         return;
     }
-    let checked_in = std::fs::read(&header).unwrap_or_default();
-    assert!(
-        checked_in == generated,
-        "bindings/c/include/rsca.h is stale: run `RSCA_BLESS=1 cargo test -p rsca-c --test \
-         header` and commit the header (generated:\n{})",
-        String::from_utf8_lossy(&generated)
-    );
+    let checked_in = std::fs::read_to_string(&header).unwrap_or_default();
+    let generated = String::from_utf8_lossy(&generated);
+    if checked_in != generated {
+        let (line, (ours, theirs)) = checked_in
+            .lines()
+            .chain(std::iter::repeat(""))
+            .zip(generated.lines().chain(std::iter::repeat("")))
+            .enumerate()
+            .find(|(_, (a, b))| a != b)
+            .unwrap_or((0, ("", "")));
+        panic!(
+            "bindings/c/include/rsca.h is stale: run `RSCA_BLESS=1 cargo test -p rsca-c --test \
+             header` and commit the header. First difference, line {}:\n  checked in: {ours}\n  \
+             generated:  {theirs}",
+            line + 1
+        );
+    }
 }
