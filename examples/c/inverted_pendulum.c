@@ -63,7 +63,7 @@ int main(int argc, char **argv) {
     const char *instance = "default";
     const char *xml = RSCA_EXAMPLE_DIR "/inverted_pendulum.xml";
     double seconds = 20.0, rate = 100.0, shift = 4.0;
-    unsigned warmup = 1000, calibration = 1000;
+    unsigned warmup = 3000, calibration = 3000;
     unsigned long seed = 0;
     rsca_options opts = {0}; /* hybrid wait (spin 20 us, then block), 5 s timeout */
     for (int i = 1; i < argc; i++) {

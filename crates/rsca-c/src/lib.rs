@@ -204,7 +204,8 @@ fn guard<T>(
     };
     r.map_err(|e| {
         set_thread_error(&e);
-        if let Some(c) = client
+        // A refused concurrent call leaves the client's own last error (the other thread's).
+        if let Some(c) = client.filter(|_| e.status != RSCA_ERR_BUSY)
             && let Ok(mut l) = c.last_error.lock()
         {
             *l = Some(e.clone());
