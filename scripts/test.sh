@@ -68,10 +68,15 @@ if [ "$pytest_status" -ne 0 ]; then
     python_status=1
 fi
 
-# The C API (crates/rsca-c, bindings/c, examples/c): librsca from the dev profile `cargo test`
-# built, the C test program compiled with cc against a real `rsca serve`, the MuJoCo examples
+# The C API (crates/rsca-c, bindings/c, examples/c): librsca as `cargo test` built it, the
+# C test program compiled with cc against a real `rsca serve`, the MuJoCo examples
 # against the .venv's mujoco wheel. Its closing line is "c: N passed, M failed".
 echo "== c: librsca, the C test program against rsca serve, the MuJoCo examples (scripts/test_c.sh)"
+# `cargo test --workspace` built librsca for rsca-c's own tests (target/debug/deps, the
+# workspace's features): the C stage links that one rather than building it again.
+if [ -f "$target_dir/debug/deps/librsca.so" ] && [ -f "$target_dir/debug/deps/librsca.a" ]; then
+    export RSCA_LIB_DIR="$target_dir/debug/deps"
+fi
 set +e
 ./scripts/test_c.sh 2>&1 | tee "$clog"
 c_status=${PIPESTATUS[0]}

@@ -35,9 +35,13 @@ check:
 	       "(pip install mujoco==4.0.1, or make PYTHON=... / MUJOCO_DIR=...)" >&2; exit 1; }
 	@test -n "$(TARGET_DIR)" || { echo "cargo metadata failed (is cargo on PATH?)" >&2; exit 1; }
 
-# cargo decides whether librsca is current (a no-op when it is).
+# cargo decides whether librsca is current (a no-op when it is); CARGO_BUILD=0 links the
+# librsca in RSCA_LIB_DIR as it is.
+CARGO_BUILD ?= 1
 librsca:
+ifneq ($(CARGO_BUILD),0)
 	cd $(ROOT) && $(CARGO) build -p rsca-c $(CARGO_FLAGS)
+endif
 
 %: %.c pendulum.h $(ROOT)/bindings/c/include/rsca.h librsca
 	$(CC) $(CPPFLAGS) $(CFLAGS) -o $@ $< $(LDLIBS)
