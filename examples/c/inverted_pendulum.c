@@ -5,8 +5,9 @@
  * --rate 1000), a linear LQR L-layer carried in the session spec, and the daemon gating
  * between it and its CEM planner. Like `rsca demo`: the session first warms up as fast as it
  * can at nominal physics (warm-up transitions, the ensemble's fit, the calibration window);
- * then the paced run has three phases of equal length, nominal, shifted (gravity × --shift,
- * 4 by default, which makes the L-layer drop the pole every few seconds) and back. Per phase
+ * then the paced run has three phases of equal length, nominal, shifted (--shift KNOB=MULT:
+ * cart_mass=10 by default, which makes the L-layer drop the pole every few seconds; also
+ * gravity=4, pole_mass=…) and back. Per phase
  * it prints the Slow-Mode share, mean α, the return (Σ reward, 1 per upright step), falls,
  * deadline misses and round-trip percentiles (of the hybrid wait by default: a wake-up from
  * blocking after the 10 ms sleep; `--wait spin` spins a core for the lowest latency).
@@ -48,7 +49,8 @@ static double quantile(double *v, long n, double q) {
 
 static void usage(void) {
     fprintf(stderr,
-            "usage: inverted_pendulum [--instance NAME] [--seconds S] [--rate HZ] [--shift G]\n"
+            "usage: inverted_pendulum [--instance NAME] [--seconds S] [--rate HZ]\n"
+            "                         [--shift gravity|cart_mass|pole_mass=MULTIPLIER]\n"
             "                         [--warmup N] [--calibration-steps N] [--seed N]\n"
             "                         [--wait hybrid|spin|block] [--xml FILE]\n");
 }
@@ -62,7 +64,8 @@ static void fail(rsca_client *c, const char *what, rsca_status s) {
 int main(int argc, char **argv) {
     const char *instance = "default";
     const char *xml = RSCA_EXAMPLE_DIR "/inverted_pendulum.xml";
-    double seconds = 20.0, rate = 100.0, shift = 4.0;
+    double seconds = 20.0, rate = 100.0, shift = 10.0;
+    const char *knob = "cart_mass";
     unsigned warmup = 3000, calibration = 3000;
     unsigned long seed = 0;
     rsca_options opts = {0}; /* hybrid wait (spin 20 us, then block), 5 s timeout */
@@ -75,7 +78,18 @@ int main(int argc, char **argv) {
         if (!strcmp(a, "--instance")) instance = v;
         else if (!strcmp(a, "--seconds")) seconds = atof(v);
         else if (!strcmp(a, "--rate")) rate = atof(v);
-        else if (!strcmp(a, "--shift")) shift = atof(v);
+        else if (!strcmp(a, "--shift")) {
+            /* KNOB=MULTIPLIER, as `rsca demo --shift` */
+            const char *eq = strchr(v, '=');
+            if (!eq) {
+                usage();
+                return 2;
+            }
+            static char name[32];
+            snprintf(name, sizeof name, "%.*s", (int)(eq - v), v);
+            knob = name;
+            shift = atof(eq + 1);
+        }
         else if (!strcmp(a, "--warmup")) warmup = (unsigned)strtoul(v, NULL, 10);
         else if (!strcmp(a, "--calibration-steps")) calibration = (unsigned)strtoul(v, NULL, 10);
         else if (!strcmp(a, "--seed")) seed = strtoul(v, NULL, 10);
@@ -89,7 +103,10 @@ int main(int argc, char **argv) {
         }
         i++;
     }
-    if (!(seconds > 0 && rate >= 1 && rate <= 10000 && shift > 0)) {
+    int is_gravity = !strcmp(knob, "gravity"), is_cart = !strcmp(knob, "cart_mass"),
+        is_pole = !strcmp(knob, "pole_mass");
+    if (!(seconds > 0 && rate >= 1 && rate <= 10000 && shift > 0) ||
+        !(is_gravity || is_cart || is_pole)) {
         usage();
         return 2;
     }
@@ -99,7 +116,10 @@ int main(int argc, char **argv) {
     if (!m) return 1;
     mjData *d = mj_makeData(m);
     int pole = mj_name2id(m, mjOBJ_BODY, "pole");
-    double g0 = m->opt.gravity[2];
+    /* The knob: gravity, or a body's mass with its inertia (the same shape, k times heavier). */
+    int body = is_cart ? mj_name2id(m, mjOBJ_BODY, "cart") : pole;
+    double g0 = m->opt.gravity[2], mass0 = m->body_mass[body], inertia0[3];
+    for (int i = 0; i < 3; i++) inertia0[i] = m->body_inertia[3 * body + i];
 
     /* A plan that would overrun half the period answers early (and counts a miss). */
     unsigned deadline_us = (unsigned)(0.5e6 / rate);
@@ -112,9 +132,9 @@ int main(int argc, char **argv) {
         fprintf(stderr, "(is `rsca serve --instance %s` running?)\n", instance);
         return 1;
     }
-    printf("rsca %s, MuJoCo %s: InvertedPendulum at %.0f Hz for %.0f s, gravity x%g in the "
-           "middle third\n",
-           rsca_version(), mj_versionString(), rate, seconds, shift);
+    printf("rsca %s, MuJoCo %s: InvertedPendulum at %.0f Hz for %.0f s, %s x%g in the middle "
+           "third\n",
+           rsca_version(), mj_versionString(), rate, seconds, knob, shift);
 
     float obs[4], act[1];
     rsca_info info;
@@ -166,8 +186,15 @@ int main(int argc, char **argv) {
     clock_gettime(CLOCK_MONOTONIC, &next);
     for (long k = 0; k < 3 * per; k++) {
         int p = (int)(k / per);
-        if (k == per) m->opt.gravity[2] = g0 * shift;
-        if (k == 2 * per) m->opt.gravity[2] = g0;
+        if (k == per || k == 2 * per) {
+            double f = k == per ? shift : 1.0;
+            if (is_gravity) {
+                m->opt.gravity[2] = g0 * f;
+            } else {
+                m->body_mass[body] = mass0 * f;
+                for (int i = 0; i < 3; i++) m->body_inertia[3 * body + i] = inertia0[i] * f;
+            }
+        }
         d->ctrl[0] = act[0];
         pendulum_push(m, d, pole, rate);
         mj_step(m, d);
