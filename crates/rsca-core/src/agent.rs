@@ -2063,7 +2063,9 @@ mod tests {
             step(&mut a, t);
         }
         let job = a.take_training_job().expect("online update due at step 40");
-        assert_eq!(job.kind, TrainingKind::Online { t: 40 });
+        // The learning rate's clock counts from the fit, which arrived at step 32.
+        assert_eq!(job.kind, TrainingKind::Online { t: 8 });
+        assert_eq!(a.lr_clock(), 8);
         let trained = job.run().unwrap();
         assert_eq!(trained.online_updates(), 1);
         a.set_ensemble(Arc::new(trained)).unwrap();
