@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -80,7 +81,15 @@ def test_for_env_with_no_policy_distils_then_gates_and_balances(daemon: rsca.Dae
                 modes.append(c.last.mode)
                 obs, r, term, trunc, _ = env.step(a)
                 ret += float(r)
-                a = c.step(obs, r, term, trunc)
+                if k == 0 and len(modes) <= 2:
+                    # An action= sent to the gating distill session is ignored: said once.
+                    with warnings.catch_warnings(record=True) as w:
+                        warnings.simplefilter("always")
+                        a = c.step(obs, r, term, trunc, action=a)
+                    said = [x for x in w if "l_layer='client'" in str(x.message)]
+                    assert len(said) == (1 if len(modes) == 1 else 0), [str(x.message) for x in w]
+                else:
+                    a = c.step(obs, r, term, trunc)
             returns.append(ret)
             assert c.last.phase == "gating"
     slow = modes.count("slow") / len(modes)
@@ -102,6 +111,13 @@ def test_for_env_defaults_to_distill_and_needs_no_action(daemon: rsca.Daemon) ->
     # An explicit L-layer still wins, and a plain Client keeps "client".
     with rsca.Client.for_env(env, instance=daemon.instance, l_layer="client") as c:
         assert json.loads(c.spec_json)["l_layer"] == "client"
+    # planner="paper": Alg. 2 on Eq. 12's reward.
+    paper = build_spec(4, 2, task="cartpole", planner="paper")
+    assert paper["task"] == "cartpole_paper"
+    assert paper["planner"]["policy_prior"] == 0 and paper["planner"]["act"] == "mean"
+    assert json.loads(rsca._rsca.validate_spec(json.dumps(paper)))["planner"]["tail"] == 0
+    with pytest.raises(rsca.SpecError, match="planner"):
+        build_spec(4, 2, task="cartpole", planner="fast")
     spec = build_spec(4, 2, task="cartpole", l_layer={"distill": {"epochs": 5}})
     assert spec["l_layer"]["distill"] == {"distill_steps": 3000, "dagger_rounds": 2, "epochs": 5}
     with pytest.raises(rsca.SpecError, match="distill"):

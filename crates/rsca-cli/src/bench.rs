@@ -125,9 +125,14 @@ fn plan_entry(
     let mut planner = Planner::new(cem, space.clone(), task, obs_dim)?;
     let mut scratch = EnsembleScratch::new();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let obs: Vec<f32> = (0..obs_dim)
+    let mut obs: Vec<f32> = (0..obs_dim)
         .map(|_| rng.random_range(-0.05..0.05))
         .collect();
+    if matches!(task, Task::Hopper | Task::HopperPaper) {
+        // A healthy height: from z ≈ 0 every rollout would end at its first step and the
+        // plan would skip the rest (rollouts that have ended are not advanced).
+        obs[0] = 1.25;
+    }
     let l = vec![0.0f32; space.dim()];
     let mut out = vec![0.0f32; space.dim()];
     measure(n, 50, || {

@@ -6,6 +6,7 @@ import json
 import math
 import numbers
 import os
+import warnings
 from typing import Any, Callable
 
 from . import _rsca
@@ -87,7 +88,7 @@ def build_spec(
     *,
     task: str | None = None,
     gate: Any = None,
-    planner: dict[str, Any] | None = None,
+    planner: dict[str, Any] | str | None = None,
     l_layer: Any = "client",
     seed: int = 0,
     name: str | None = None,
@@ -129,9 +130,26 @@ def build_spec(
     g = _gate_of(gate)
     if g is not None:
         spec["gate"] = g
-    if planner is not None:
+    if planner == "paper":
+        # Alg. 2 exactly, on Eq. 12's reward where the task has one (CemConfig::paper()).
+        spec["planner"] = dict(PAPER_PLANNER)
+        if task in ("cartpole", "hopper"):
+            spec["task"] = task + "_paper"
+    elif isinstance(planner, str):
+        raise SpecError(f"planner must be 'paper' or a dict of CEM fields, got {planner!r}")
+    elif planner is not None:
         spec["planner"] = dict(planner)
     return spec
+
+
+#: The paper's CEM (Alg. 2): the project planner's additions switched off.
+PAPER_PLANNER = {
+    "policy_prior": 0,
+    "tail": 0,
+    "keep_elites": False,
+    "act": "mean",
+    "max_iterations": 0,
+}
 
 
 class Client(_rsca._Client):
@@ -172,7 +190,11 @@ class Client(_rsca._Client):
             (in (0, 1)). An unknown name or a quantile outside (0, 1) raises
             :class:`rsca.SpecError` before anything is sent. Every field left out takes
             :func:`rsca.default_gate` (this build's ``GateConfig::default()``).
-        planner: CEM fields (``samples``, ``elites``, ``iterations``, ``horizon``, …).
+        planner: CEM fields (``samples``, ``elites``, ``iterations``, ``horizon``,
+            ``policy_prior``, ``tail``, ``keep_elites``, ``act``, ``max_iterations``, …) over
+            the project planner's defaults (the L-layer's own rollout is a candidate of every
+            plan, continued ``tail`` steps past the horizon); ``"paper"``: the paper's CEM
+            (Alg. 2) on Eq. 12's reward (``cartpole_paper``, ``hopper_paper``).
         l_layer: ``"client"`` (you pass ``action=`` with every reset/step: your policy's
             action for that observation), a callable ``policy(obs) -> action`` (called for
             you), a linear policy ``(weights, bias)`` that the daemon evaluates,
@@ -224,7 +246,7 @@ class Client(_rsca._Client):
         *,
         task: str | None = None,
         gate: Any = None,
-        planner: dict[str, Any] | None = None,
+        planner: dict[str, Any] | str | None = None,
         l_layer: Any = "client",
         seed: int = 0,
         name: str | None = None,
@@ -285,10 +307,18 @@ class Client(_rsca._Client):
         Without an ``l_layer`` the daemon learns one (``l_layer="distill"``), so
         ``Client.for_env(env)`` then ``reset(obs)`` / ``step(obs, r, term, trunc)`` works with
         no policy at all: the session warms up at random, distils its L-layer from CEM, then
-        gates (``client.last.phase``)."""
+        gates (``client.last.phase``). Actions passed with ``action=`` to such a session only
+        steer its warm-up; once it gates, its own distilled L-layer acts and yours is
+        ignored, which the client says once with a :class:`UserWarning` naming
+        ``l_layer="client"`` (your policy as the L-layer: pass that, or a callable)."""
         kw.setdefault("task", task_for_env(env))
         if kw.get("l_layer") is None:
             kw["l_layer"] = "distill"
+        distill = kw["l_layer"] == "distill" or (
+            isinstance(kw["l_layer"], dict) and "distill" in kw["l_layer"]
+        )
+        if distill and cls is Client:
+            cls = _DistillClient
         return cls(env.observation_space, env.action_space, **kw)
 
     def __enter__(self) -> Client:
@@ -300,6 +330,36 @@ class Client(_rsca._Client):
     def __repr__(self) -> str:
         state = "closed" if self.closed else "open"
         return f"<rsca.Client {state} instance={self.instance!r} session={self.session_id[:8]}>"
+
+
+class _DistillClient(Client):
+    """A :meth:`Client.for_env` session whose L-layer the daemon distils: an ``action=`` sent
+    once the session gates is ignored there, so it warns once."""
+
+    _warned = False
+
+    def step(  # type: ignore[override]
+        self,
+        obs: Any,
+        reward: float,
+        terminated: bool = False,
+        truncated: bool = False,
+        action: Any = None,
+        difficulty: float | None = None,
+    ) -> Any:
+        if action is not None and not self._warned:
+            last = self.last
+            if last is not None and last.phase == "gating":
+                self._warned = True
+                warnings.warn(
+                    "this session's L-layer is the one the daemon distilled "
+                    "(l_layer='distill', for_env's default): the action= you pass only "
+                    "steered its warm-up and is ignored now; to gate your own policy, "
+                    "connect with l_layer='client' (or l_layer=your_policy)",
+                    UserWarning,
+                    stacklevel=2,
+                )
+        return super().step(obs, reward, terminated, truncated, action, difficulty)
 
 
 class _PolicyClient(Client):

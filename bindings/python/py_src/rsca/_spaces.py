@@ -20,7 +20,17 @@ _TASKS = {
     "Ant": "ant",
 }
 
-TASKS = ("cartpole", "acrobot", "mountaincar", "pendulum", "hopper", "ant", "learned")
+TASKS = (
+    "cartpole",
+    "acrobot",
+    "mountaincar",
+    "pendulum",
+    "hopper",
+    "ant",
+    "learned",
+    "cartpole_paper",
+    "hopper_paper",
+)
 
 
 def obs_dim_of(space: Any) -> int:
