@@ -161,9 +161,30 @@ fn demo_runs_clients_through_the_daemon_and_reports_the_gate_per_phase() {
         "{out}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    // Two tables: the gate per phase, then latency and misses (from its header line on).
+    // Three tables: the gate per phase, latency and misses (from its header line on), then
+    // the return per phase beside the control's (the same L-layer alone).
     let at = out.find("\nclient decisions").expect("the latency table");
-    let (gate, latency) = out.split_at(at);
+    let (gate, rest) = out.split_at(at);
+    let at = rest.find("\nreturn per episode").expect("the return table");
+    let (latency, returns) = rest.split_at(at);
+    assert!(returns.contains("rsca vs the same L-layer alone"), "{out}");
+    // One row per client and the total, each phase "rsca vs control" (or - without an
+    // episode that ended there).
+    let ret_rows: Vec<&str> = returns
+        .lines()
+        .filter(|l| {
+            let w = l.trim_start();
+            w.starts_with("total")
+                || w.split_whitespace()
+                    .next()
+                    .is_some_and(|x| x.parse::<u32>().is_ok())
+        })
+        .collect();
+    assert_eq!(ret_rows.len(), 4, "{out}");
+    assert!(
+        ret_rows.iter().all(|r| r.matches(" vs ").count() == 3),
+        "{out}"
+    );
     assert!(gate.contains("the gate per phase"), "{out}");
     for phase in ["nominal", "shifted", "back"] {
         assert!(gate.contains(phase), "{out}");
@@ -206,7 +227,8 @@ fn demo_runs_clients_through_the_daemon_and_reports_the_gate_per_phase() {
         // The warm-up is over before the paced run: its nominal phase is gated too.
         assert!(gated.iter().all(|&n| n > 0), "{out}");
     }
-    assert!(out.contains("daemon: 3 sessions"), "{out}");
+    // Three gated sessions and their three controls.
+    assert!(out.contains("daemon: 6 sessions"), "{out}");
 }
 
 /// The phase shares and α of a `--json` phases object, checked for shape; returns the steps.
@@ -282,7 +304,28 @@ fn demo_json_is_one_object_with_every_phase() {
         }
     }
     assert_eq!(check_phases(&v["total"]["phases"]), sum);
-    assert_eq!(v["daemon"]["sessions"], 2);
+    // Beside the two gated sessions, their controls: the same L-layer alone, never planning.
+    assert_eq!(v["daemon"]["sessions"], 4);
+    let control = &v["control"];
+    assert_eq!(control["gate"], "always_fast", "{control}");
+    let cc = control["clients"].as_array().unwrap();
+    assert_eq!(cc.len(), 2);
+    for c in cc {
+        for name in ["nominal", "shifted", "back"] {
+            let share = c["phases"][name]["slow_share"].as_f64();
+            assert!(share.is_none_or(|x| x == 0.0), "{c}");
+        }
+    }
+    for name in ["nominal", "shifted", "back"] {
+        for p in [&v["total"]["phases"][name], &control[name]] {
+            let r = &p["return"];
+            assert!(
+                r.is_null() || r.as_f64().is_some_and(f64::is_finite),
+                "{name}: {p}"
+            );
+            assert_eq!(r.is_null(), p["episodes"] == 0, "{name}: {p}");
+        }
+    }
     let d = rsca_core::agent::AgentConfig::default();
     assert_eq!(
         v["calibration_steps"].as_u64(),

@@ -478,10 +478,11 @@ fn detection_quick_writes_every_row_and_the_rules_choice() {
     }
 }
 
-/// `rsca experiment stress --quick`: per environment the four agents over the knob's range,
-/// their per-level returns and H-layer shares, and the findings the report reads.
+/// `rsca experiment stress --quick`: per environment the seven agents (the oracles and both
+/// planners included) over the knob's range, their per-level returns and H-layer shares, the
+/// per-level table with rescue vs the oracle, and the findings the report reads.
 #[test]
-fn stress_quick_writes_the_four_agents_per_environment() {
+fn stress_quick_writes_the_seven_agents_per_environment() {
     let dir = Temp(std::env::temp_dir().join(format!("rsca-stress-{}", std::process::id())));
     let o = rsca()
         .args(["experiment", "stress", "--quick", "--threads", "2", "--out"])
@@ -491,7 +492,30 @@ fn stress_quick_writes_the_four_agents_per_environment() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = json(&dir.0.join("stress/summary.json"));
     let variants = s["variants"].as_array().unwrap();
-    assert_eq!(variants.len(), 5 * 4);
+    assert_eq!(variants.len(), 5 * 7);
+    // Every loading level of every agent: return, planner share, rescue vs both oracles.
+    let table = s["levels"].as_array().unwrap();
+    assert_eq!(table.len(), 5 * 7 * 5);
+    for l in table {
+        let what = format!("{} {} {}", l["env"], l["agent"], l["level"]);
+        finite(&l["return"]["mean"], &what);
+        let share = finite(&l["planner_share"]["mean"], &what);
+        assert!(l["rescue_vs_oracle"]["per_seed"].is_array(), "{what}");
+        assert!(l["rescue_vs_oracle_paper"]["per_seed"].is_array(), "{what}");
+        let agent = l["agent"].as_str().unwrap();
+        if agent.starts_with("oracle") || agent.starts_with("full_ensemble") {
+            assert_eq!(share, 1.0, "{what}");
+        }
+        // The oracle's rescue against itself is 1 wherever it differs from the Single Policy.
+        if agent == "oracle" {
+            for r in l["rescue_vs_oracle"]["per_seed"].as_array().unwrap() {
+                assert!(
+                    r.is_null() || (r.as_f64().unwrap() - 1.0).abs() < 1e-9,
+                    "{what}"
+                );
+            }
+        }
+    }
     for env in [
         "cartpole",
         "acrobot",
@@ -501,6 +525,9 @@ fn stress_quick_writes_the_four_agents_per_environment() {
     ] {
         for a in [
             "single_policy",
+            "oracle_paper",
+            "oracle",
+            "full_ensemble_paper",
             "full_ensemble",
             "rsca_paper",
             "rsca_default",
@@ -516,7 +543,9 @@ fn stress_quick_writes_the_four_agents_per_environment() {
                 let h = finite(&l["h_rate"]["mean"], &what);
                 match a {
                     "single_policy" => assert_eq!(h, 0.0, "{what}"),
-                    "full_ensemble" => assert_eq!(h, 1.0, "{what}"),
+                    "full_ensemble" | "full_ensemble_paper" | "oracle" | "oracle_paper" => {
+                        assert_eq!(h, 1.0, "{what}")
+                    }
                     _ => assert!((0.0..=1.0).contains(&h), "{what}"),
                 }
             }

@@ -89,19 +89,6 @@ fn until_detected(a: &mut RscaAgent) -> usize {
     panic!("the shift was never detected");
 }
 
-/// The online update the host is asked for next, and its t.
-fn next_online_t(a: &mut RscaAgent, obs: &[f32]) -> u64 {
-    for _ in 0..10 {
-        step(a, obs);
-        if let Some(job) = a.take_training_job()
-            && let TrainingKind::Online { t } = job.kind
-        {
-            return t;
-        }
-    }
-    panic!("no online update asked for in 10 steps");
-}
-
 #[test]
 fn an_old_sessions_learning_rate_after_a_shift_is_a_fresh_ones() {
     let mut old = agent(LrClock::Shift);
@@ -115,19 +102,31 @@ fn an_old_sessions_learning_rate_after_a_shift_is_a_fresh_ones() {
     assert_eq!(old.lr_clock(), 200_000);
     let mut fresh = agent(LrClock::Shift);
     fresh.reset(&NEAR, None).unwrap();
-    assert_eq!(until_detected(&mut old), until_detected(&mut fresh));
+    // α may sit at a different level in the two before the shift, so the detections may
+    // take different numbers of steps; each restarts its clock.
+    until_detected(&mut old);
+    until_detected(&mut fresh);
     assert_eq!(old.lr_clock(), 0);
     assert_eq!(fresh.lr_clock(), 0);
-    // From there both clocks, and so both learning rates, run in step.
-    let lr = |t: u64| ensemble().online_lr(t);
-    for _ in 0..5 {
-        let (a, b) = (
-            next_online_t(&mut old, &FAR),
-            next_online_t(&mut fresh, &FAR),
-        );
-        assert_eq!(old.lr_clock(), fresh.lr_clock());
-        assert_eq!(lr(a), lr(b));
+    // An update asked for before the shift (and never taken here) is superseded by the
+    // next one; drop it.
+    old.take_training_job();
+    fresh.take_training_job();
+    // From there both clocks, and so both learning rates, run in step: after i more steps
+    // both read i, and every online update either asks for carries that t.
+    for i in 1..=50u64 {
+        for a in [&mut old, &mut fresh] {
+            step(a, &FAR);
+            assert_eq!(a.lr_clock(), i);
+            if let Some(job) = a.take_training_job()
+                && let TrainingKind::Online { t } = job.kind
+            {
+                assert_eq!(t, i);
+            }
+        }
     }
+    let lr = |t: u64| ensemble().online_lr(t);
+    assert_eq!(lr(old.lr_clock()), lr(fresh.lr_clock()));
     // The paper's clock would have left the old session at 0.99^2000 ≈ 2e-9 of lr_0.
     let mut paper = agent(LrClock::Session);
     paper.reset(&NEAR, None).unwrap();
