@@ -32,7 +32,6 @@ use rsca_ipc::{
 };
 
 pub mod error;
-mod signals;
 
 pub use error::rsca_status;
 use error::{FfiError, rsca_status::*, set_thread_error, thread_error};
@@ -328,7 +327,7 @@ fn connect(
     opts: ClientOptions,
     version: u32,
 ) -> Result<Client, FfiError> {
-    signals::preserve().map_err(|e| FfiError::new(RSCA_ERR_INTERNAL, e))?;
+    rsca_ipc::signals::preserve().map_err(|e| FfiError::new(RSCA_ERR_INTERNAL, e))?;
     // iceoryx2's "no config file was loaded" notice is noise for a C program's stderr.
     rsca_ipc::quiet_iceoryx2_log();
     if version == PROTOCOL_VERSION {

@@ -37,6 +37,7 @@ pub mod pacing;
 pub mod protocol;
 pub mod server;
 mod services;
+pub mod signals;
 pub mod spec;
 pub mod telemetry;
 mod wait;
