@@ -25,6 +25,7 @@ use thiserror::Error;
 use crate::dagger::{Dagger, DaggerConfig, DistillJob};
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
+use crate::lifecycle::{Due, Lifecycle, Stages};
 use crate::planner::{CemConfig, PlanOutcome, Planner, PlannerError, RowPolicy, WarmStart};
 use crate::policy::{LPolicy, MlpPolicy, PolicyError, PolicyScratch};
 use crate::replay::{Replay, ReplayError};
@@ -167,54 +168,7 @@ pub enum AgentError {
     Distill(#[from] PolicyError),
 }
 
-/// Where an agent is in its life (reported with every decision): the session's own
-/// pre-training first (warm-up, distillation, calibration window), then the gate.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Phase {
-    /// The gate decides (Alg. 1): pre-training is over.
-    #[default]
-    Gating,
-    /// Collecting `warmup_steps` transitions for the first ensemble fit; the L-layer acts (a
-    /// distilling agent: the client's action, else a random one).
-    Warmup,
-    /// [project] Distilling the L-layer from CEM with DAgger rounds ([`crate::dagger`]): CEM
-    /// plans every step; it acts in round 0, the L-layer so far in later rounds.
-    Distilling,
-    /// The calibration window (`calibration_steps`): the L-layer acts while the gate's signals
-    /// are recorded for the nominal reference.
-    Calibrating,
-}
-
-impl Phase {
-    /// Every phase, in the order of their wire codes (`Phase::ALL[code]`).
-    pub const ALL: [Phase; 4] = [
-        Phase::Gating,
-        Phase::Warmup,
-        Phase::Distilling,
-        Phase::Calibrating,
-    ];
-
-    /// The wire code (0 gating, 1 warmup, 2 distilling, 3 calibrating).
-    pub fn code(self) -> u32 {
-        self as u32
-    }
-
-    /// The phase of a wire code (`None` for codes ≥ 4).
-    pub fn from_code(code: u32) -> Option<Phase> {
-        Phase::ALL.get(code as usize).copied()
-    }
-
-    /// Its name: `gating`, `warmup`, `distilling`, `calibrating`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Phase::Gating => "gating",
-            Phase::Warmup => "warmup",
-            Phase::Distilling => "distilling",
-            Phase::Calibrating => "calibrating",
-        }
-    }
-}
+pub use crate::lifecycle::Phase;
 
 /// What an agent asks its host to train when it does not train itself (`online_training =
 /// false`): run [`TrainingJob::run`] anywhere, then hand the result to
@@ -526,6 +480,8 @@ pub struct RscaAgent {
     last_plan: Option<PlanOutcome>,
     /// The step the online learning rate's clock counts from ([`LrClock`]).
     lr_epoch: u64,
+    /// Where the agent is in its life (warm-up → distil → calibrate → gate).
+    life: Lifecycle,
 }
 
 /// Why an agent refuses a fitted ensemble under `calibration = "nominal"`.
@@ -624,7 +580,9 @@ impl RscaAgent {
             0
         };
         let seed = config.seed;
+        let life = Lifecycle::new(Self::stages(&config, false), ensemble.is_fitted());
         Ok(RscaAgent {
+            life,
             obs_dim,
             ensemble,
             replay,
@@ -700,19 +658,26 @@ impl RscaAgent {
             a.action.clone(),
             seed ^ 0x0d15_7111,
         )?);
+        a.life = Lifecycle::new(Self::stages(&a.config, true), a.ensemble.is_fitted());
         Ok(a)
     }
 
     /// Where the agent is in its life: the phase its next decision is made in.
     pub fn phase(&self) -> Phase {
-        if self.fit_pending() {
-            Phase::Warmup
-        } else if self.dagger.is_some() {
-            Phase::Distilling
-        } else if self.calibrating() {
-            Phase::Calibrating
-        } else {
-            Phase::Gating
+        self.life.phase()
+    }
+
+    /// The stages of a life under `config` ([`crate::lifecycle`]): a warm-up of its own, a
+    /// distillation, and a calibration window where the agent warms up itself, calibrates
+    /// on the nominal reference and its gate reads the signal.
+    fn stages(config: &AgentConfig, distil: bool) -> Stages {
+        Stages {
+            warmup_steps: config.warmup_steps,
+            distil,
+            calibrate: config.warmup_steps > 0
+                && config.calibration_steps > 0
+                && config.gate.calibration == Calibration::Nominal
+                && config.gate.kind.reads_signal(),
         }
     }
 
@@ -760,6 +725,7 @@ impl RscaAgent {
             self.policy = LPolicy::Mlp(p);
             // The gate starts (or its calibration window opens) with the new L-layer.
             self.planned_last_step = false;
+            self.life.distilled();
         }
         Ok(())
     }
@@ -922,6 +888,12 @@ impl RscaAgent {
             d.check_restored(obs_dim, &a.action)?;
             a.dagger = Some(d);
         }
+        a.life = Lifecycle::resume(
+            Self::stages(&a.config, a.dagger.is_some()),
+            a.ensemble.is_fitted(),
+            a.dagger.is_some(),
+            a.reference.is_some(),
+        );
         Ok(a)
     }
     /// The ensemble.
@@ -959,6 +931,10 @@ impl RscaAgent {
         if ensemble.reference().is_some() && ensemble.reference() != nominal_reference {
             self.nominal = Some(Arc::clone(&ensemble));
             self.restart_lr_clock(LrClock::Fit);
+        }
+        if ensemble.is_fitted() {
+            // The host's warm-up fit is in (later swaps change no phase).
+            self.life.fitted();
         }
         self.ensemble = ensemble;
         self.scales = Scales::new(&self.config.gate, self.reference_in_force());
@@ -1047,24 +1023,12 @@ impl RscaAgent {
     /// `warmup_steps`) or its calibration window (`calibration_steps`). The L-layer acts and
     /// the gate is not consulted meanwhile.
     pub fn is_warming_up(&self) -> bool {
-        self.fit_pending() || self.dagger.is_some() || self.calibrating()
+        self.life.is_warming_up()
     }
 
     /// The warm-up fit has not happened yet.
     fn fit_pending(&self) -> bool {
-        self.config.warmup_steps > 0 && !self.ensemble.is_fitted()
-    }
-
-    /// The calibration window is open: fitted, nominal calibration of a gate that reads the
-    /// signal, reference not yet measured.
-    fn calibrating(&self) -> bool {
-        self.config.warmup_steps > 0
-            && self.config.calibration_steps > 0
-            && self.config.gate.calibration == Calibration::Nominal
-            && self.config.gate.kind.reads_signal()
-            && self.ensemble.is_fitted()
-            && self.dagger.is_none()
-            && self.reference.is_none()
+        self.life.phase() == Phase::Warmup
     }
     /// The replay buffer.
     pub fn replay(&self) -> &Replay {
@@ -1182,58 +1146,24 @@ impl RscaAgent {
         }
         self.transition_ready = true;
         self.counters.steps += 1;
-        let mut train_us = 0.0;
-        let mut trained = false;
-        if self.config.online_training {
+        let due = self.life.training_due(
+            self.counters.steps,
+            self.replay.len(),
+            self.config.train_every,
+        );
+        let (trained, train_us) = if self.config.online_training {
             let tt = Instant::now();
-            if self.fit_pending() {
-                if self.replay.len() >= self.config.warmup_steps {
-                    let calibrator = self.calibrator();
-                    let e = Arc::make_mut(&mut self.ensemble);
-                    e.fit(&self.replay)?;
-                    e.set_reference(calibrator.reference(e, &self.replay)?)?;
-                    self.nominal = Some(Arc::clone(&self.ensemble));
-                    self.restart_lr_clock(LrClock::Fit);
-                    self.scales = Scales::new(&self.config.gate, self.reference_in_force());
-                    trained = true;
-                }
-            } else if let Some(d) = &mut self.dagger {
-                // Distillation: a full round is fitted here, inside the step (deterministic);
-                // no online update meanwhile, the teacher's model stays the warm-up fit.
-                if d.fit_due() {
-                    let job = d.job();
-                    let p = job.run().inspect_err(|_| d.job_dropped())?;
-                    self.set_distilled(job.round, p)?;
-                    trained = true;
-                }
-            } else if self
-                .counters
-                .steps
-                .is_multiple_of(self.config.train_every as u64)
-            {
-                // Unshared (the usual case) this trains in place; shared, it copies first.
-                let t = self.lr_clock();
-                Arc::make_mut(&mut self.ensemble).online_update(&self.replay, t)?;
-                self.counters.online_updates += 1;
-                trained = true;
-            }
-            if trained {
-                train_us = tt.elapsed().as_secs_f32() * 1e6;
-            }
-        } else if self.fit_pending() {
-            if self.replay.len() >= self.config.warmup_steps && !self.fit_handed_out {
-                self.pending = Some(TrainingKind::Fit);
-            }
-        } else if self.dagger.is_some() {
-            // The host takes full rounds with take_distill_job; no online update meanwhile.
-        } else if self
-            .counters
-            .steps
-            .is_multiple_of(self.config.train_every as u64)
-        {
-            // A newer update supersedes one the host has not picked up.
-            self.pending = Some(TrainingKind::Online { t: self.lr_clock() });
-        }
+            let trained = self.train_inline(due)?;
+            let us = if trained {
+                tt.elapsed().as_secs_f32() * 1e6
+            } else {
+                0.0
+            };
+            (trained, us)
+        } else {
+            self.schedule_training(due);
+            (false, 0.0)
+        };
         let mut d = if done {
             self.in_episode = false;
             Decision {
@@ -1265,6 +1195,54 @@ impl RscaAgent {
         d.timings.train_us = train_us;
         d.timings.total_us = t0.elapsed().as_secs_f32() * 1e6;
         Ok(d)
+    }
+
+    /// Runs the training `due` inside the step (`online_training`): the warm-up fit and its
+    /// reference, a full distillation round, or an online update. Returns whether it trained.
+    fn train_inline(&mut self, due: Due) -> Result<bool, AgentError> {
+        match due {
+            Due::Nothing => Ok(false),
+            Due::Fit => {
+                let calibrator = self.calibrator();
+                let e = Arc::make_mut(&mut self.ensemble);
+                e.fit(&self.replay)?;
+                e.set_reference(calibrator.reference(e, &self.replay)?)?;
+                self.nominal = Some(Arc::clone(&self.ensemble));
+                self.restart_lr_clock(LrClock::Fit);
+                self.scales = Scales::new(&self.config.gate, self.reference_in_force());
+                self.life.fitted();
+                Ok(true)
+            }
+            Due::DistilRound => {
+                // A full round is fitted here, inside the step (deterministic).
+                let Some(d) = self.dagger.as_mut().filter(|d| d.fit_due()) else {
+                    return Ok(false);
+                };
+                let job = d.job();
+                let p = job.run().inspect_err(|_| d.job_dropped())?;
+                self.set_distilled(job.round, p)?;
+                Ok(true)
+            }
+            Due::Online => {
+                // Unshared (the usual case) this trains in place; shared, it copies first.
+                let t = self.lr_clock();
+                Arc::make_mut(&mut self.ensemble).online_update(&self.replay, t)?;
+                self.counters.online_updates += 1;
+                Ok(true)
+            }
+        }
+    }
+
+    /// Leaves the training `due` for the host (`online_training` false): the warm-up fit once
+    /// (until it is handed back or dropped), the latest online update (a newer one supersedes
+    /// one the host has not picked up). Distillation rounds go through
+    /// [`RscaAgent::take_distill_job`].
+    fn schedule_training(&mut self, due: Due) {
+        match due {
+            Due::Fit if !self.fit_handed_out => self.pending = Some(TrainingKind::Fit),
+            Due::Online => self.pending = Some(TrainingKind::Online { t: self.lr_clock() }),
+            Due::Fit | Due::DistilRound | Due::Nothing => {}
+        }
     }
 
     /// t of the online learning rate lr_t = lr_0·0.99^(t/100) ([`LrClock`]).
@@ -1404,7 +1382,10 @@ impl RscaAgent {
     fn distilling(&mut self, obs: &[f32], budget: Option<(Instant, Duration)>) -> Decision {
         let ad = self.action.dim();
         let Some(dg) = self.dagger.as_mut() else {
-            unreachable!("distilling() is called only while a distillation runs")
+            // The lifecycle is in Distilling only while a distillation runs; were it not, the
+            // L-layer (the client's action) answers rather than the step failing.
+            let timings = Timings::default();
+            return self.l_layer_only(obs, (0.0, 0.0, 0.0, Trigger::None), timings);
         };
         let t_pol = Instant::now();
         dg.guess(
@@ -1501,17 +1482,60 @@ impl RscaAgent {
             }
             self.reference = Some(r);
             self.scales = Scales::new(&self.config.gate, self.reference_in_force());
+            self.life.calibrated();
         }
     }
 
-    /// Alg. 1 on a validated observation.
+    /// Alg. 1 on a validated observation, in the phase the lifecycle is in: warm-up and the
+    /// calibration window let the L-layer act (the window records the gate's signals), the
+    /// distillation lets CEM plan, and the gate decides after them.
     fn decide(
         &mut self,
         obs: &[f32],
         client_action: Option<&[f32]>,
         budget: Option<(Instant, Duration)>,
     ) -> Decision {
-        let ad = self.action.dim();
+        let policy_us = self.l_layer_action(obs, client_action);
+        let phase = self.life.phase();
+        match phase {
+            Phase::Warmup => {
+                // Nothing to measure with yet: the L-layer acts and the data is collected.
+                self.prev_signal_obs.copy_from_slice(obs);
+                self.transition_ready = false;
+                let timings = Timings {
+                    policy_us,
+                    ..Timings::default()
+                };
+                self.l_layer_only(obs, (0.0, 0.0, 0.0, Trigger::None), timings)
+            }
+            Phase::Distilling => self.distilling(obs, budget),
+            Phase::Calibrating | Phase::Gating => {
+                let t_u = Instant::now();
+                let (u, fresh) = self.measure(obs);
+                if phase == Phase::Calibrating && fresh {
+                    // May end the window: the gate input below is then on the new scale.
+                    self.record_calibration(u);
+                }
+                let (signal, trigger) = self.gate_input(obs, u);
+                let timings = Timings {
+                    policy_us,
+                    uncertainty_us: t_u.elapsed().as_secs_f32() * 1e6,
+                    ..Timings::default()
+                };
+                let measured = (u, self.last_surprise, signal, trigger);
+                if phase == Phase::Calibrating {
+                    // The calibration window: the L-layer acts, the gate is not consulted.
+                    self.l_layer_only(obs, measured, timings)
+                } else {
+                    self.gated(obs, measured, timings, budget)
+                }
+            }
+        }
+    }
+
+    /// π_L(s) into `l_action` (the client's action for a client L-layer; a distilling
+    /// agent's warm-up without one acts at random); returns its µs.
+    fn l_layer_action(&mut self, obs: &[f32], client_action: Option<&[f32]>) -> f32 {
         let t_pol = Instant::now();
         match (&self.policy, client_action) {
             (_, Some(a)) if matches!(self.policy, LPolicy::Client) => {
@@ -1526,23 +1550,15 @@ impl RscaAgent {
                 crate::dagger::random_action(&self.action, &mut self.rng_plan, &mut self.l_action)
             }
         }
-        let policy_us = t_pol.elapsed().as_secs_f32() * 1e6;
-        if !self.fit_pending() && self.dagger.is_some() {
-            return self.distilling(obs, budget);
-        }
-        if self.fit_pending() {
-            // Nothing to measure with yet: the L-layer acts and the data is collected.
-            self.prev_signal_obs.copy_from_slice(obs);
-            self.transition_ready = false;
-            let timings = Timings {
-                policy_us,
-                ..Timings::default()
-            };
-            return self.l_layer_only(obs, (0.0, 0.0, 0.0, Trigger::None), timings);
-        }
+        t_pol.elapsed().as_secs_f32() * 1e6
+    }
 
-        // Candidate actions a_i ~ π_L(s) (SPEC §3).
-        let t_u = Instant::now();
+    /// The gate's signals at `obs` (SPEC §3): D(s_t) over candidate actions a_i ~ π_L(s) and,
+    /// after a stored transition, its one-step surprise pushed into S's window, in one batched
+    /// forward pass (on the observation plus the configured noise). Returns D and whether a
+    /// new surprise was measured.
+    fn measure(&mut self, obs: &[f32]) -> (f64, bool) {
+        let ad = self.action.dim();
         let m = self.config.candidates().fill(
             &self.action,
             &self.l_action,
@@ -1558,7 +1574,6 @@ impl RscaAgent {
         } else {
             obs
         };
-        // D(s_t) and, after a stored transition, its surprise: one forward pass.
         let last = self.transition_ready.then_some((
             &self.prev_signal_obs[..],
             &self.prev_action[..],
@@ -1611,26 +1626,26 @@ impl RscaAgent {
             }
         };
         self.residual_in_nominal = frozen.is_some();
-        let sig_has_surprise = one_step.is_some();
         if let Some(sv) = one_step {
             self.last_surprise = self.surprise_window.push(sv);
         }
-
-        let surprise = self.last_surprise;
         self.prev_signal_obs.copy_from_slice(u_obs);
         self.transition_ready = false;
-        let calibrating = self.calibrating();
-        if calibrating && sig_has_surprise {
-            self.record_calibration(u);
-        }
-        let (x_u, u_trigger) = self.scales.gate_input(self.config.gate.signal, u, surprise);
-        let uncertainty_us = t_u.elapsed().as_secs_f32() * 1e6;
+        (u, one_step.is_some())
+    }
+
+    /// The gate input x_t from D and S (calibrated: [`Scales::gate_input`]), with Lag-Aware
+    /// Replay's decay count; returns what the gate reads (x_t, or the L-layer's entropy for
+    /// the entropy gate) with its trigger.
+    fn gate_input(&mut self, obs: &[f32], u: f64) -> (f64, Trigger) {
+        let (x_u, u_trigger) =
+            self.scales
+                .gate_input(self.config.gate.signal, u, self.last_surprise);
         self.last_signal = x_u;
         if x_u < self.config.gate.tau {
             self.lar_decays += 1.0;
         }
-
-        let (signal, trigger) = if self.config.gate.kind == GateKind::Entropy {
+        if self.config.gate.kind == GateKind::Entropy {
             let h = match &self.policy {
                 LPolicy::Mlp(p) => p.entropy(obs, &mut self.pol_scratch),
                 _ => 0.0,
@@ -1638,16 +1653,21 @@ impl RscaAgent {
             (h, Trigger::Entropy)
         } else {
             (x_u, u_trigger)
-        };
-        if calibrating {
-            // The calibration window: the L-layer acts, the gate is not consulted.
-            let timings = Timings {
-                policy_us,
-                uncertainty_us,
-                ..Timings::default()
-            };
-            return self.l_layer_only(obs, (u, surprise, signal, trigger), timings);
         }
+    }
+
+    /// The gate decides (Eq. 2, Alg. 1): α_t from the measured signal, then the L-layer's
+    /// action in Fast Mode or a CEM plan in Slow Mode (within the budget: see
+    /// [`RscaAgent::step_within`]).
+    fn gated(
+        &mut self,
+        obs: &[f32],
+        measured: (f64, f64, f64, Trigger),
+        timings: Timings,
+        budget: Option<(Instant, Duration)>,
+    ) -> Decision {
+        let ad = self.action.dim();
+        let (u, surprise, signal, trigger) = measured;
         let alpha_before = self.gate.alpha();
         let g: GateStep = self.gate.step(signal, &mut self.rng_gate);
         if alpha_before < 0.5 && g.alpha >= 0.5 {
@@ -1655,7 +1675,6 @@ impl RscaAgent {
             self.restart_lr_clock(LrClock::Shift);
         }
         let mut action = [0.0f32; MAX_ACTION_DIM];
-
         let mut plan_us = 0.0;
         let mut plan_iterations = 0;
         let mut deadline_missed = false;
@@ -1697,13 +1716,7 @@ impl RscaAgent {
             phase: Phase::Gating,
             done: false,
             deadline_missed,
-            timings: Timings {
-                uncertainty_us,
-                policy_us,
-                plan_us,
-                train_us: 0.0,
-                total_us: 0.0,
-            },
+            timings: Timings { plan_us, ..timings },
         }
     }
 }
