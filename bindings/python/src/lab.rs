@@ -59,7 +59,15 @@ fn options(seeds: Option<usize>, quick: bool, gate_json: &str) -> PyResult<Exper
     }
     gate.validate()
         .map_err(|e| spec_error(format!("gate options: {e}")))?;
-    Ok(ExperimentOptions { seeds, quick, gate })
+    Ok(ExperimentOptions {
+        seeds,
+        quick,
+        gate,
+        lifecycle: Default::default(),
+        plan_model: Default::default(),
+        horizon: None,
+        tail: None,
+    })
 }
 
 /// `name` (a protocol or `all`) as the protocols `rsca experiment` runs, in its order.

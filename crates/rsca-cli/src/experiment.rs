@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use rsca_lab::config::{LabLifecycle, PlanModel};
 use rsca_lab::detection::{self, DetectionOptions};
 use rsca_lab::experiment::{self, ExperimentOptions, ExperimentOutput, Protocol};
 use rsca_lab::report::{self, Configuration, ReportColumn, ReportOptions};
@@ -63,6 +64,46 @@ pub struct ExperimentArgs {
     /// becomes each unit's CPUs.
     #[arg(long, value_name = "ADDRESS")]
     ray: Option<String>,
+    /// How the agents begin: `pretrained` (the paper's App. C.7: a 50,000-transition fit, the
+    /// distilled L-layer, the nominal model and reference of pre-training) or `daemon` (what a
+    /// session of `rsca serve` lives through: a 1,000-transition warm-up fit, the 5,000-decision
+    /// calibration window and online updates, inline and deterministic, with pre-training's
+    /// L-layer as the user's policy).
+    #[arg(long, value_enum, default_value = "pretrained")]
+    lifecycle: LifecycleArg,
+    /// The pre-trained model the agents plan on: `random` (App. C.7's random-policy fit) or
+    /// `nominal` (the fit on random plus L-layer data that S is measured against).
+    #[arg(long, value_enum, default_value = "random")]
+    plan_model: PlanModelArg,
+    /// The project planner's horizon H (the paper's planner keeps Alg. 2's 10).
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// The project planner's tail T: L-layer steps after the horizon (0 = none).
+    #[arg(long)]
+    tail: Option<usize>,
+}
+
+/// `--plan-model`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlanModelArg {
+    Random,
+    Nominal,
+}
+
+/// `--lifecycle`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LifecycleArg {
+    Pretrained,
+    Daemon,
+}
+
+impl From<LifecycleArg> for LabLifecycle {
+    fn from(l: LifecycleArg) -> Self {
+        match l {
+            LifecycleArg::Pretrained => LabLifecycle::Pretrained,
+            LifecycleArg::Daemon => LabLifecycle::Daemon,
+        }
+    }
 }
 
 pub fn run(a: &ExperimentArgs) -> Result<()> {
@@ -118,6 +159,16 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         if protocols.is_empty() {
             bail!("--ray runs the protocols (a name or all), not `detection`");
         }
+        if a.lifecycle == LifecycleArg::Daemon
+            || a.plan_model == PlanModelArg::Nominal
+            || a.horizon.is_some()
+            || a.tail.is_some()
+        {
+            bail!(
+                "--lifecycle, --plan-model, --horizon and --tail run here: the Ray driver runs \
+                 the defaults"
+            );
+        }
         return ray(a, address);
     }
     crate::configure_threads(a.threads)?;
@@ -134,6 +185,13 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         seeds: a.seeds,
         quick: a.quick,
         gate,
+        lifecycle: a.lifecycle.into(),
+        plan_model: match a.plan_model {
+            PlanModelArg::Random => PlanModel::Random,
+            PlanModelArg::Nominal => PlanModel::Nominal,
+        },
+        horizon: a.horizon,
+        tail: a.tail,
     };
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
     let shared = Shared::default();
@@ -251,7 +309,8 @@ fn ray(a: &ExperimentArgs, address: &str) -> Result<()> {
 
 /// `rsca experiment detection`: runs it and prints the shifts, the rule's table and its choice.
 fn detection(a: &ExperimentArgs) -> Result<()> {
-    let opts = DetectionOptions::new(a.seeds, a.quick);
+    let mut opts = DetectionOptions::new(a.seeds, a.quick);
+    opts.lifecycle = a.lifecycle.into();
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
     let shared = Shared::default();
     let t0 = Instant::now();

@@ -316,7 +316,7 @@ impl SessionSpec {
             name: None,
             model_group: None,
             deadline_us: None,
-            warmup_steps: 1000,
+            warmup_steps: rsca_core::lifecycle::DAEMON_WARMUP_STEPS as u32,
             calibration_steps: 5000,
             train_every: 10,
             replay_capacity: 10_000,

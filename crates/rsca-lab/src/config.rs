@@ -75,6 +75,35 @@ pub enum LabLLayer {
     Onnx(String),
 }
 
+/// [project] How a sweep's agents begin (issue 23 part 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LabLifecycle {
+    /// App. C.7: the agent arrives pre-trained (the 50,000-transition random-policy fit, the
+    /// nominal model and the reference of [`crate::pretrain`]) and gates from its first step.
+    #[default]
+    Pretrained,
+    /// The daemon's session lifecycle (rsca-core's [`rsca_core::lifecycle`]): an untrained
+    /// ensemble, a warm-up of `agent.warmup_steps` nominal transitions (the daemon's 1,000
+    /// when 0) with the L-layer acting, the fit, the calibration window
+    /// (`agent.calibration_steps`) and online updates, all inline and deterministic, before
+    /// the sweep's plan starts. The L-layer is pre-training's (the user's own policy).
+    Daemon,
+}
+
+/// [project] Which pre-trained model a pre-trained agent plans on (and measures D with, and
+/// trains online).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanModel {
+    /// App. C.7: the fit on random-policy data alone.
+    #[default]
+    Random,
+    /// The nominal model: the same fit on the random-policy data plus L-layer episodes
+    /// (pre-training's step 5), which knows the states the L-layer visits.
+    Nominal,
+}
+
 /// A forward–backward sweep (§4.2) on a built-in environment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -119,6 +148,12 @@ pub struct SweepConfig {
     pub oracle: bool,
     /// The L-layer: distilled (default) or an ONNX file.
     pub l_layer: LabLLayer,
+    /// [project] How the agents begin: pre-trained (the paper's) or through the daemon's
+    /// session lifecycle; `pretrained`.
+    pub lifecycle: LabLifecycle,
+    /// [project] The pre-trained model the agent plans on (pre-trained lifecycle only: a
+    /// session has one model, its own fit); `random`.
+    pub plan_model: PlanModel,
     /// Pre-training.
     pub pretrain: PretrainConfig,
     /// The agent (gate, planner, ensemble, replay, noise); `agent.task` is set from `task`.
@@ -145,6 +180,8 @@ impl Default for SweepConfig {
             task: None,
             oracle: false,
             l_layer: LabLLayer::Distill,
+            lifecycle: LabLifecycle::Pretrained,
+            plan_model: PlanModel::Random,
             pretrain: PretrainConfig::default(),
             agent: AgentConfig::default(),
         }

@@ -42,7 +42,7 @@ use rsca_core::uncertainty::{Calibration, Scales, Signal, Trigger};
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
-use crate::config::SweepConfig;
+use crate::config::{LabLifecycle, SweepConfig};
 use crate::plot;
 use crate::pretrain::{self, Pretrained};
 use crate::results::{Stat, null_as_nan};
@@ -261,6 +261,8 @@ pub struct DetectionOptions {
     pub segment_steps: usize,
     /// environments (default [`ENVS`])
     pub envs: Vec<String>,
+    /// [project] how the agents begin: pre-trained, or the daemon's session lifecycle
+    pub lifecycle: LabLifecycle,
 }
 
 impl DetectionOptions {
@@ -271,6 +273,7 @@ impl DetectionOptions {
             quick,
             segment_steps: if quick { 300 } else { 1000 },
             envs: ENVS.iter().map(|s| s.to_string()).collect(),
+            lifecycle: LabLifecycle::Pretrained,
         }
     }
 
@@ -280,6 +283,7 @@ impl DetectionOptions {
             env: env.to_string(),
             seeds: self.seeds,
             compare_full_ensemble: false,
+            lifecycle: self.lifecycle,
             ..SweepConfig::default()
         };
         if self.quick {
@@ -351,7 +355,7 @@ pub fn run_one(
     let mut agent_cfg = config.agent.clone();
     agent_cfg.seed = seed;
     agent_cfg.gate = variant.gate.clone();
-    let mut agent = pretrain::agent(agent_cfg, env.as_ref(), pre)?;
+    let mut agent = pretrain::lab_agent(config, agent_cfg, env.as_ref(), pre)?;
     // The plotted signals are calibrated at the variant's q (0.99 for uncalibrated ones), so
     // every trace reads against the same line x/τ = 1.
     let plot_gate = GateConfig {
@@ -363,14 +367,19 @@ pub fn run_one(
         },
         ..variant.gate.clone()
     };
-    let plot_scales = Scales::new(&plot_gate, pre.ensemble.reference());
+    // The agent's reference and nominal model: pre-training's, or (daemon lifecycle) the ones
+    // its own warm-up fit and calibration window measured.
+    let reference = agent.reference_in_force().cloned();
+    let plot_scales = Scales::new(&plot_gate, reference.as_ref());
     let tau = variant.gate.tau;
-    let nominal_error = pre
-        .ensemble
-        .reference()
-        .map_or(f64::NAN, |r| r.nominal_error());
+    let nominal_error = reference.as_ref().map_or(f64::NAN, |r| r.nominal_error());
     // The nominal model's units: those of its one-step error beside the oracle.
-    let out_std = pre.nominal.normaliser().out_std.clone();
+    let out_std = agent
+        .nominal_model()
+        .unwrap_or(&pre.nominal)
+        .normaliser()
+        .out_std
+        .clone();
     let o = env.obs_dim();
     let mut obs = vec![0.0f32; o];
     let mut nominal_obs = vec![0.0f32; o];

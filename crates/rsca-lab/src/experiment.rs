@@ -36,7 +36,7 @@ use rsca_core::planner::CemConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
-use crate::config::{Schedule, SweepConfig};
+use crate::config::{LabLifecycle, PlanModel, Schedule, SweepConfig};
 use crate::plot::{self, Band};
 use crate::protocol::Phase;
 use crate::results::{self, LevelSummary, Stat, Summary};
@@ -469,13 +469,21 @@ pub const STRESS_STEPS: [(&str, f64); 5] = [
 /// Per seed: `(R − R_single) / (R_full − R_single)`, NaN where the reference's (the Full
 /// Ensemble's or an oracle's) and the Single Policy's returns coincide (nothing to rescue).
 pub fn rescue(r: &Stat, single: &Stat, full: &Stat) -> Stat {
+    rescue_above(r, single, full, 1e-9)
+}
+
+/// [`rescue`], NaN for a seed where the reference gains less than `min_gain` over the Single
+/// Policy: a ratio over a gain that small says nothing (one episode's luck), and it would
+/// swamp the mean. The stress table uses 5 % of the way from the environment's floor to the
+/// Single Policy's nominal return.
+pub fn rescue_above(r: &Stat, single: &Stat, full: &Stat, min_gain: f64) -> Stat {
     Stat::of(
         r.per_seed
             .iter()
             .zip(&single.per_seed)
             .zip(&full.per_seed)
             .map(|((r, s), f)| {
-                if (f - s).abs() < 1e-9 {
+                if (f - s).abs() < min_gain.max(1e-9) {
                     f64::NAN
                 } else {
                     (r - s) / (f - s)
@@ -484,6 +492,10 @@ pub fn rescue(r: &Stat, single: &Stat, full: &Stat) -> Stat {
             .collect(),
     )
 }
+
+/// The share of the way from the floor to the Single Policy's nominal return below which an
+/// oracle's gain is too small for a rescue ratio ([`rescue_above`]).
+pub const RESCUE_MIN_GAIN: f64 = 0.05;
 
 /// The agents of a stress sweep, in the order they are reported.
 pub const STRESS_AGENTS: [&str; 7] = [
@@ -508,6 +520,16 @@ pub struct ExperimentOptions {
     /// `quantile` and `selection` (the protocols set the rest); `GateConfig::default()` is
     /// the project default, `GateConfig::paper()` the paper's.
     pub gate: GateConfig,
+    /// [project] How every protocol's agents begin: pre-trained (the paper's) or through the
+    /// daemon's session lifecycle (`--lifecycle daemon`).
+    pub lifecycle: LabLifecycle,
+    /// [project] The pre-trained model the agents plan on (`--plan-model`).
+    pub plan_model: PlanModel,
+    /// [project] Overrides of the project planner's horizon H and tail T (`--horizon`,
+    /// `--tail`: candidates of the rule; the paper's planner keeps Alg. 2's).
+    pub horizon: Option<usize>,
+    /// See [`ExperimentOptions::horizon`].
+    pub tail: Option<usize>,
 }
 
 impl ExperimentOptions {
@@ -543,6 +565,18 @@ impl ExperimentOptions {
         if g.quantile != d.quantile {
             c.push_str(&format!(" --quantile {}", g.quantile));
         }
+        if self.lifecycle == LabLifecycle::Daemon {
+            c.push_str(" --lifecycle daemon");
+        }
+        if self.plan_model == PlanModel::Nominal {
+            c.push_str(" --plan-model nominal");
+        }
+        if let Some(h) = self.horizon {
+            c.push_str(&format!(" --horizon {h}"));
+        }
+        if let Some(t) = self.tail {
+            c.push_str(&format!(" --tail {t}"));
+        }
         c
     }
 
@@ -552,6 +586,10 @@ impl ExperimentOptions {
             seeds,
             quick,
             gate: GateConfig::default(),
+            lifecycle: LabLifecycle::Pretrained,
+            plan_model: PlanModel::Random,
+            horizon: None,
+            tail: None,
         }
     }
 }
@@ -569,6 +607,14 @@ fn base(env: &str, episodes: usize, opts: &ExperimentOptions) -> SweepConfig {
         c = c.quick();
     }
     c.seeds = opts.seed_count();
+    c.lifecycle = opts.lifecycle;
+    c.plan_model = opts.plan_model;
+    if let Some(h) = opts.horizon {
+        c.agent.planner.horizon = h;
+    }
+    if let Some(t) = opts.tail {
+        c.agent.planner.tail = t;
+    }
     let g = &mut c.agent.gate;
     g.signal = opts.gate.signal;
     g.calibration = opts.gate.calibration;
@@ -755,7 +801,8 @@ pub struct StressLevel {
     pub planner_share: Stat,
     /// (R − R_single) / (R_oracle − R_single) per seed against the oracle with the project
     /// planner: 1 = all that planning with a perfect model gains, 0 = the L-layer's return;
-    /// NaN where the oracle does not differ from the Single Policy
+    /// NaN for a seed where the oracle gains less than [`RESCUE_MIN_GAIN`] of the way from
+    /// the floor to the Single Policy's nominal return
     pub rescue_vs_oracle: Stat,
     /// the same against the oracle with the paper's planner
     pub rescue_vs_oracle_paper: Stat,
@@ -772,6 +819,13 @@ pub fn stress_levels(defs: &[VariantDef], sums: &[Summary]) -> Vec<StressLevel> 
         else {
             continue;
         };
+        let nominal = single
+            .per_level
+            .iter()
+            .find(|l| l.phase == Phase::Load)
+            .map_or(f64::NAN, |l| l.mean_return.mean);
+        let min_gain = RESCUE_MIN_GAIN * (nominal - crate::detection::return_floor(env)).abs();
+        let min_gain = if min_gain.is_finite() { min_gain } else { 0.0 };
         for a in STRESS_AGENTS {
             let Some(s) = get(a) else { continue };
             for l in s.per_level.iter().filter(|l| l.phase == Phase::Load) {
@@ -791,8 +845,8 @@ pub fn stress_levels(defs: &[VariantDef], sums: &[Summary]) -> Vec<StressLevel> 
                     level: l.level,
                     mean_return: l.mean_return.clone(),
                     planner_share: l.h_rate.clone(),
-                    rescue_vs_oracle: rescue(&l.mean_return, r_s, r_o),
-                    rescue_vs_oracle_paper: rescue(&l.mean_return, r_s, r_op),
+                    rescue_vs_oracle: rescue_above(&l.mean_return, r_s, r_o, min_gain),
+                    rescue_vs_oracle_paper: rescue_above(&l.mean_return, r_s, r_op, min_gain),
                 });
             }
         }
@@ -1855,6 +1909,27 @@ fn plots(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rescue_is_the_share_of_the_oracles_gain_and_nan_where_the_gain_is_too_small() {
+        let st = |v: &[f64]| Stat::of(v.to_vec());
+        let (single, oracle) = (st(&[100.0, 100.0, 100.0]), st(&[200.0, 101.0, 100.0]));
+        let r = st(&[150.0, 101.0, 90.0]);
+        // Seed 0: half the gain. Seed 1: a gain of 1 (below 5) says nothing. Seed 2: none.
+        let x = rescue_above(&r, &single, &oracle, 5.0);
+        assert_eq!(x.per_seed[0], 0.5);
+        assert!(x.per_seed[1].is_nan() && x.per_seed[2].is_nan());
+        assert_eq!(x.mean, 0.5);
+        // Without the floor seed 1 counts fully (1.0), seed 2 is still undefined.
+        let y = rescue(&r, &single, &oracle);
+        assert_eq!(y.per_seed[1], 1.0);
+        assert!(y.per_seed[2].is_nan());
+        // Below the Single Policy is negative.
+        assert_eq!(
+            rescue(&st(&[50.0]), &st(&[100.0]), &st(&[200.0])).mean,
+            -0.5
+        );
+    }
 
     fn stat(v: &[f64]) -> Stat {
         Stat::of(v.to_vec())

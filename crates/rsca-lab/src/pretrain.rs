@@ -8,9 +8,10 @@ use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 
 use rsca_core::ActionSpace;
-use rsca_core::agent::{AgentConfig, RscaAgent};
+use rsca_core::agent::{AgentConfig, Phase, RscaAgent, StepInput};
 use rsca_core::dagger::{Dagger, DaggerConfig};
 use rsca_core::ensemble::{Ensemble, EnsembleScratch, FitReport};
+use rsca_core::lifecycle::DAEMON_WARMUP_STEPS;
 use rsca_core::planner::{CemConfig, Planner};
 use rsca_core::policy::{LPolicy, PolicyScratch};
 use rsca_core::replay::Replay;
@@ -19,7 +20,7 @@ use rsca_envs::Env;
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
-use crate::config::{LabLLayer, SweepConfig};
+use crate::config::{LabLLayer, LabLifecycle, PlanModel, SweepConfig};
 
 /// The pre-trained models of one seed and what their training measured.
 #[derive(Debug, Clone)]
@@ -30,6 +31,9 @@ pub struct Pretrained {
     /// [project] the nominal model S is measured against (random-policy data and L-layer
     /// episodes of its own; see step 5 of [`pretrain`]); frozen in every agent
     pub nominal: Arc<Ensemble>,
+    /// [project] the nominal model's own reference (D measured on it too), for agents that
+    /// plan on it ([`crate::config::PlanModel::Nominal`])
+    pub nominal_reference: Reference,
     /// the L-layer: distilled, or the sweep's ONNX file
     pub policy: LPolicy,
     /// what pre-training measured
@@ -207,6 +211,7 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     let rows: Vec<usize> = (0..cal.len()).collect();
     let of_paper = calibrator.reference_on(&ensemble, &cal, &rows)?;
     let of_nominal = calibrator.reference_on(&nominal, &cal, &rows)?;
+    let nominal_reference = of_nominal.clone();
     let reference = Reference {
         disagreement: of_paper.disagreement,
         ..of_nominal
@@ -227,6 +232,7 @@ pub fn pretrain(config: &SweepConfig, seed: u64) -> Result<Pretrained, LabError>
     Ok(Pretrained {
         ensemble,
         nominal: Arc::new(nominal),
+        nominal_reference,
         policy,
         report,
     })
@@ -345,6 +351,103 @@ pub fn agent(config: AgentConfig, env: &dyn Env, pre: &Pretrained) -> Result<Rsc
         as_l_policy(&pre.policy),
     )?;
     a.set_nominal_model(Arc::clone(&pre.nominal))?;
+    Ok(a)
+}
+
+/// An agent of `config` as the sweep's lifecycle starts it: around the pre-trained models
+/// ([`agent`]), or through the daemon's session lifecycle ([`session_agent`]).
+pub fn lab_agent(
+    sweep: &SweepConfig,
+    config: AgentConfig,
+    env: &dyn Env,
+    pre: &Pretrained,
+) -> Result<RscaAgent, LabError> {
+    match sweep.lifecycle {
+        LabLifecycle::Pretrained if sweep.plan_model == PlanModel::Nominal => {
+            // The nominal model (its own reference: D from it too) plans and learns online;
+            // its frozen copy measures S.
+            let mut e = (*pre.nominal).clone();
+            e.set_reference(pre.nominal_reference.clone())?;
+            let mut a = RscaAgent::new(
+                config,
+                env.obs_dim(),
+                env.action_space(),
+                e,
+                as_l_policy(&pre.policy),
+            )?;
+            a.set_nominal_model(Arc::clone(&pre.nominal))?;
+            Ok(a)
+        }
+        LabLifecycle::Pretrained => agent(config, env, pre),
+        LabLifecycle::Daemon => session_agent(sweep, config, env, pre),
+    }
+}
+
+/// [project] An agent that has lived through the daemon's session lifecycle
+/// ([`rsca_core::lifecycle`]) at nominal physics: an untrained ensemble, `warmup_steps`
+/// transitions with pre-training's L-layer acting (the daemon's 1,000 when the config says
+/// 0), the fit and its reference, the calibration window, the online updates, all trained
+/// inline (deterministic for the seed), on nominal episodes of their own (reset seeds apart
+/// from the plan's). Returned at its first gating decision; the plan then starts a new
+/// episode. Its nominal model is its own warm-up fit, as a session's is.
+pub fn session_agent(
+    sweep: &SweepConfig,
+    mut config: AgentConfig,
+    env: &dyn Env,
+    pre: &Pretrained,
+) -> Result<RscaAgent, LabError> {
+    if config.warmup_steps == 0 {
+        config.warmup_steps = DAEMON_WARMUP_STEPS;
+    }
+    config.online_training = true;
+    let (o, space) = (env.obs_dim(), env.action_space());
+    let seed = config.seed;
+    let mut ens_cfg = config.ensemble.clone();
+    ens_cfg.seed = ens_cfg.seed.wrapping_add(seed.wrapping_mul(1000));
+    let ensemble = Ensemble::new(
+        o,
+        space.clone(),
+        config.task.needs_learned_reward(),
+        ens_cfg,
+    )?;
+    let limit = (config.warmup_steps + config.calibration_steps) as u64 + 100_000;
+    let mut a = RscaAgent::new(config, o, space, ensemble, as_l_policy(&pre.policy))?;
+    let mut env = env.boxed_clone();
+    env.set_difficulty(env.nominal_difficulty())?;
+    let level = env.difficulty();
+    let cap = sweep
+        .max_episode_steps
+        .unwrap_or(usize::MAX)
+        .min(env.max_episode_steps());
+    let mut obs = vec![0.0f32; o];
+    let mut episode = 0u64;
+    while a.phase() != Phase::Gating {
+        if a.counters().steps > limit {
+            return Err(LabError::Invalid(format!(
+                "the session lifecycle did not reach gating within {limit} steps (phase {})",
+                a.phase().name()
+            )));
+        }
+        env.reset(
+            Some(seed.wrapping_mul(41).wrapping_add(700_000 + episode)),
+            &mut obs,
+        );
+        episode += 1;
+        let mut d = a.reset(&obs, None)?;
+        let mut t = 0;
+        while !d.done && a.phase() != Phase::Gating {
+            let out = env.step(d.action(), &mut obs)?;
+            t += 1;
+            d = a.step(&StepInput {
+                obs: &obs,
+                reward: out.reward as f32,
+                terminated: out.terminated,
+                truncated: out.truncated || t >= cap,
+                difficulty: level,
+                client_action: None,
+            })?;
+        }
+    }
     Ok(a)
 }
 

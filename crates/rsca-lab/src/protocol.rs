@@ -364,6 +364,8 @@ pub fn run_plan(
         .collect();
     let mut plan_us = Vec::new();
     let mut step_us = Vec::new();
+    // The plan's own calls: a session lifecycle's warm-up and calibration came before it.
+    let (h_before, decisions_before) = agent.calls();
     for (episode_index, pe) in plan.episodes.iter().enumerate() {
         let li = pe.record;
         let rec = records.get_mut(li).ok_or_else(|| {
@@ -438,6 +440,7 @@ pub fn run_plan(
         on_episode(last_of_record);
     }
     let (h_calls, decisions) = agent.calls();
+    let (h_calls, decisions) = (h_calls - h_before, decisions - decisions_before);
     Ok(RunRecord {
         levels: records,
         h_calls,

@@ -83,6 +83,7 @@ pub struct SweepOutput {
 }
 
 fn agent_for(
+    sweep: &SweepConfig,
     cfg: &AgentConfig,
     seed: u64,
     kind: Option<GateKind>,
@@ -94,7 +95,7 @@ fn agent_for(
     if let Some(k) = kind {
         c.gate.kind = k;
     }
-    pretrain::agent(c, env, pre)
+    pretrain::lab_agent(sweep, c, env, pre)
 }
 
 /// Runs the sweep protocol for every seed and returns the raw records (nothing shared with
@@ -278,6 +279,7 @@ fn play_one(job: &RunJob, shared: &Shared, progress: &dyn Progress) -> Result<Ru
         )?)
     } else {
         Box::new(agent_for(
+            config,
             &config.agent,
             job.seed,
             job.gate_override(),
