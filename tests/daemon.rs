@@ -421,7 +421,9 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
     let header = text.lines().next().unwrap_or_default();
-    for col in ["mean U", "mean S", "mean x", "fired", "Σ fired", "phase"] {
+    for col in [
+        "mean U", "mean S", "mean x", "fired", "iters", "cut%", "Σ fired", "prior", "phase",
+    ] {
         assert!(header.contains(col), "no column {col:?} in:\n{text}");
     }
     let row = |id: &str| -> Vec<String> {
@@ -441,12 +443,17 @@ fn top_once_lists_the_live_sessions_from_telemetry() {
     );
     assert_ne!(r[4], r[5], "U and S are different signals ({r:?})");
     assert_eq!((r[7].as_str(), r[8].as_str()), ("S", "100%"), "{r:?}");
+    // …iters, cut%: no time budget, so every plan ran its I = 3 iterations, the cap.
+    assert_eq!((r[9].as_str(), r[10].as_str()), ("3.0/3", "0%"), "{r:?}");
     // …lat p50, lat p99, misses, step, diff, Σ misses, Σ fired (from the counters).
-    assert_eq!((r[15].as_str(), r[16].as_str()), ("S", "100%"), "{r:?}");
+    assert_eq!((r[17].as_str(), r[18].as_str()), ("S", "100%"), "{r:?}");
+    // …errors, swaps, eps, ckpt fail, prior (a linear L-layer: yes), phase.
+    assert_eq!(r[r.len() - 2], "yes", "{r:?}");
     assert_eq!(r.last().map(String::as_str), Some("gating"), "{r:?}");
     let f = row(&fast_id);
     assert_eq!(f[7], "-", "the planner never acted: {f:?}");
-    assert_eq!(f[14], "-", "nor in the totals: {f:?}");
+    assert_eq!((f[8].as_str(), f[9].as_str()), ("-/3", "-"), "{f:?}");
+    assert_eq!(f[16], "-", "nor in the totals: {f:?}");
     assert_eq!(f.last().map(String::as_str), Some("warmup"), "{f:?}");
     drop((slow, fast));
     signal(&daemon, "-TERM");

@@ -10,6 +10,19 @@
 //! transitions and the fit), `distilling` (an `l_layer = "distill"` session learning its
 //! L-layer from CEM), `calibrating` (the calibration window: the L-layer acts, the gate waits)
 //! or `gating`.
+//!
+//! `iters` is the planner's work against its budget: the interval's mean CEM iterations per
+//! plan / the session's iteration cap (with a time budget, the anytime `max_iterations`, at
+//! least I; without one, exactly I), e.g. `3.0/3` or `5.2/12`; `-` before the slash when
+//! nothing planned in the interval. `cut%` is the share of the interval's plans that the time
+//! budget cut below I. `prior` says whether the planner rolls the L-layer π_L through the
+//! learned model (its policy-prior rows and its tail): `yes` for the L-layers that act on
+//! many rows (linear, ONNX, distilled); `no` for a client-side L-layer (`l_layer =
+//! "client"`): π_L runs in the client's process on real states only, so the planner cannot
+//! roll it through the model and plans without prior and tail (the session's log says so at
+//! its first plan); a `distill` session also shows `no` until its L-layer is distilled.
+//! `off`: the spec's planner asks for neither (`policy_prior = 0`, `tail = 0`, Alg. 2). `?`:
+//! no counters record of the session yet.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -19,7 +32,8 @@ use clap::Args;
 use hdrhistogram::Histogram;
 use rsca_core::agent::Phase;
 use rsca_ipc::protocol::{
-    MODE_SLOW, TRIGGER_DISAGREEMENT, TRIGGER_ENTROPY, TRIGGER_NONE, TRIGGER_SURPRISE, act_phase,
+    MODE_SLOW, PRIOR_NO, PRIOR_OFF, PRIOR_YES, TRIGGER_DISAGREEMENT, TRIGGER_ENTROPY, TRIGGER_NONE,
+    TRIGGER_SURPRISE, act_phase,
 };
 use rsca_ipc::{
     CountersSubscriber, SessionCounters, SessionId, TelemetryRecord, TelemetrySubscriber,
@@ -48,6 +62,10 @@ struct Row {
     surprise: f64,
     signal: f64,
     misses: u64,
+    /// Decisions for which CEM ran, their iterations, and those the time budget cut below I.
+    plans: u64,
+    plan_iterations: u64,
+    plans_cut: u64,
     last_step: u64,
     difficulty: f32,
     /// The latest record's phase (warmup, distilling, calibrating, gating).
@@ -55,7 +73,92 @@ struct Row {
     lat: Option<Histogram<u64>>,
 }
 
-/// The `state` cell.
+impl Row {
+    fn new() -> Self {
+        Row {
+            steps: 0,
+            slow: 0,
+            slow_by_trigger: [0; 4],
+            alpha: 0.0,
+            u: 0.0,
+            surprise: 0.0,
+            signal: 0.0,
+            misses: 0,
+            plans: 0,
+            plan_iterations: 0,
+            plans_cut: 0,
+            last_step: 0,
+            difficulty: f32::NAN,
+            phase: Phase::Warmup,
+            lat: Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
+        }
+    }
+
+    /// Adds one telemetry record.
+    fn add(&mut self, r: &TelemetryRecord) {
+        self.steps += 1;
+        if r.mode == MODE_SLOW {
+            self.slow += 1;
+            let code = if r.trigger <= TRIGGER_ENTROPY {
+                r.trigger
+            } else {
+                TRIGGER_NONE
+            };
+            self.slow_by_trigger[code as usize] += 1;
+        }
+        if r.plan_iterations > 0 {
+            self.plans += 1;
+            self.plan_iterations += u64::from(r.plan_iterations);
+            // A plan flagged as a deadline miss stopped below I (rsca-core's step_within).
+            self.plans_cut += u64::from(r.deadline_missed != 0);
+        }
+        self.alpha += r.alpha;
+        self.u += r.uncertainty;
+        self.surprise += r.surprise;
+        self.signal += r.signal;
+        self.misses += u64::from(r.deadline_missed);
+        self.last_step = r.step;
+        self.difficulty = r.difficulty;
+        self.phase = act_phase(r.flags);
+        if let Some(h) = self.lat.as_mut() {
+            let _ = h.record((r.latency_us as u64).max(1));
+        }
+    }
+}
+
+/// The `iters` cell: mean iterations per plan over the interval / the session's iteration
+/// cap (`-` without plans, `?` without a counters record).
+fn iters(plans: u64, iterations: u64, cap: Option<u32>) -> String {
+    let mean = if plans == 0 {
+        "-".to_string()
+    } else {
+        format!("{:.1}", iterations as f64 / plans as f64)
+    };
+    match cap {
+        Some(c) => format!("{mean}/{c}"),
+        None => format!("{mean}/?"),
+    }
+}
+
+/// The `cut%` cell: the share of the interval's plans the time budget cut short.
+fn cut(plans: u64, cut: u64) -> String {
+    if plans == 0 {
+        "-".into()
+    } else {
+        format!("{:.0}%", 100.0 * cut as f64 / plans as f64)
+    }
+}
+
+/// The `prior` cell from the session's counters (see the module doc).
+fn prior(c: Option<&SessionCounters>) -> &'static str {
+    match c.map(|c| c.prior) {
+        Some(PRIOR_YES) => "yes",
+        Some(PRIOR_NO) => "no",
+        Some(PRIOR_OFF) => "off",
+        Some(_) | None => "?",
+    }
+}
+
 /// The `phase` cell: where the session is in its life, from its latest record's flags.
 fn phase(p: Phase) -> &'static str {
     p.name()
@@ -112,7 +215,7 @@ fn table(
     secs: f64,
 ) -> String {
     let mut s = format!(
-        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>7}\n",
+        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>7} {:>5} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>5} {:>7}\n",
         "session",
         "steps/s",
         "slow%",
@@ -121,6 +224,8 @@ fn table(
         "mean S",
         "mean x",
         "fired",
+        "iters",
+        "cut%",
         "lat p50µs",
         "lat p99µs",
         "misses",
@@ -132,14 +237,16 @@ fn table(
         "swaps",
         "eps",
         "ckpt fail",
+        "prior",
         "phase"
     );
     for (id, r) in rows {
         let n = r.steps.max(1) as f64;
         let q = |p| r.lat.as_ref().map_or(0, |h| h.value_at_quantile(p));
-        let t = totals.get(id).copied().unwrap_or_default();
+        let latest = totals.get(id);
+        let t = latest.copied().unwrap_or_default();
         s += &format!(
-            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9.2e} {:>9.2e} {:>7} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>7}\n",
+            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9.2e} {:>9.2e} {:>7} {:>7} {:>5} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>5} {:>7}\n",
             id.to_string(),
             r.steps as f64 / secs,
             100.0 * r.slow as f64 / n,
@@ -148,6 +255,8 @@ fn table(
             r.surprise / n,
             r.signal / n,
             fired(r.slow_by_trigger),
+            iters(r.plans, r.plan_iterations, latest.map(|c| c.iteration_cap)),
+            cut(r.plans, r.plans_cut),
             q(0.5),
             q(0.99),
             r.misses,
@@ -159,6 +268,7 @@ fn table(
             t.weight_swaps,
             t.episodes,
             checkpoint_health(&t),
+            prior(latest),
             phase(r.phase)
         );
     }
@@ -183,41 +293,7 @@ pub fn top(a: &TopArgs) -> Result<()> {
             buf.clear();
             sub.drain_into(&mut buf)?;
             for r in &buf {
-                let e = rows.entry(r.session_id()).or_insert_with(|| Row {
-                    steps: 0,
-                    slow: 0,
-                    slow_by_trigger: [0; 4],
-                    alpha: 0.0,
-                    u: 0.0,
-                    surprise: 0.0,
-                    signal: 0.0,
-                    misses: 0,
-                    last_step: 0,
-                    difficulty: f32::NAN,
-                    phase: Phase::Warmup,
-                    lat: Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
-                });
-                e.steps += 1;
-                if r.mode == MODE_SLOW {
-                    e.slow += 1;
-                    let code = if r.trigger <= TRIGGER_ENTROPY {
-                        r.trigger
-                    } else {
-                        TRIGGER_NONE
-                    };
-                    e.slow_by_trigger[code as usize] += 1;
-                }
-                e.alpha += r.alpha;
-                e.u += r.uncertainty;
-                e.surprise += r.surprise;
-                e.signal += r.signal;
-                e.misses += u64::from(r.deadline_missed);
-                e.last_step = r.step;
-                e.difficulty = r.difficulty;
-                e.phase = act_phase(r.flags);
-                if let Some(h) = e.lat.as_mut() {
-                    let _ = h.record((r.latency_us as u64).max(1));
-                }
+                rows.entry(r.session_id()).or_insert_with(Row::new).add(r);
             }
             cbuf.clear();
             counters.drain_into(&mut cbuf)?;
@@ -270,17 +346,11 @@ mod tests {
     fn phase_says_where_the_session_is_in_its_life() {
         let row = |phase| Row {
             steps: 10,
-            slow: 0,
-            slow_by_trigger: [0; 4],
-            alpha: 0.0,
-            u: 0.0,
-            surprise: 0.0,
-            signal: 0.0,
-            misses: 0,
             last_step: 10,
             difficulty: 9.8,
             phase,
             lat: None,
+            ..Row::new()
         };
         let warm = SessionId { hi: 1, lo: 1 };
         let gated = SessionId { hi: 2, lo: 2 };
@@ -303,6 +373,84 @@ mod tests {
         assert_eq!(last(warm), "warmup");
         assert_eq!(last(gated), "gating");
         assert_eq!(last(distilling), "distilling");
+    }
+
+    #[test]
+    fn iters_cut_and_prior_show_the_planner_s_work_against_its_budget() {
+        let rec = |plan_iterations, deadline_missed| TelemetryRecord {
+            session_hi: 7,
+            mode: if plan_iterations > 0 { MODE_SLOW } else { 0 },
+            plan_iterations,
+            deadline_missed,
+            ..TelemetryRecord::default()
+        };
+        // An anytime session (cap 12, I = 3) over one interval: five plans, one of them cut to
+        // 2 iterations by the budget, and one Fast-Mode decision.
+        let mut r = Row::new();
+        for (it, miss) in [(12, 0), (6, 0), (2, 1), (4, 0), (2, 0), (0, 0)] {
+            r.add(&rec(it, miss));
+        }
+        assert_eq!(
+            (r.steps, r.plans, r.plan_iterations, r.plans_cut),
+            (6, 5, 26, 1)
+        );
+        assert_eq!(iters(r.plans, r.plan_iterations, Some(12)), "5.2/12");
+        assert_eq!(cut(r.plans, r.plans_cut), "20%");
+        assert_eq!(iters(4, 12, Some(3)), "3.0/3");
+        assert_eq!(iters(0, 0, Some(3)), "-/3");
+        assert_eq!(iters(2, 6, None), "3.0/?");
+        assert_eq!(cut(0, 0), "-");
+        let c = |prior| SessionCounters {
+            prior,
+            ..SessionCounters::default()
+        };
+        assert_eq!(prior(Some(&c(PRIOR_YES))), "yes");
+        assert_eq!(prior(Some(&c(PRIOR_NO))), "no");
+        assert_eq!(prior(Some(&c(PRIOR_OFF))), "off");
+        assert_eq!(prior(Some(&c(9))), "?");
+        assert_eq!(prior(None), "?");
+
+        // The table: a client-L-layer session with its counters, and one without any yet.
+        let client = SessionId { hi: 7, lo: 0 };
+        let other = SessionId { hi: 8, lo: 0 };
+        let mut o = Row::new();
+        o.add(&TelemetryRecord {
+            session_hi: 8,
+            ..rec(3, 0)
+        });
+        let totals = BTreeMap::from([(
+            client,
+            SessionCounters {
+                session_hi: 7,
+                iteration_cap: 12,
+                prior: PRIOR_NO,
+                ..SessionCounters::default()
+            },
+        )]);
+        let t = table(&BTreeMap::from([(client, r), (other, o)]), &totals, 1.0);
+        let lines: Vec<&str> = t.lines().collect();
+        let header: Vec<&str> = lines[0].split_whitespace().collect();
+        assert!(
+            lines[0].contains(" fired   iters  cut% "),
+            "iters and cut% follow fired: {t}"
+        );
+        assert_eq!(header[header.len() - 2..], ["prior", "phase"], "{t}");
+        let cells = |id: SessionId| -> Vec<String> {
+            let l = lines
+                .iter()
+                .find(|l| l.starts_with(&id.to_string()))
+                .unwrap();
+            l.split_whitespace().map(str::to_string).collect()
+        };
+        // session, steps/s, slow%, mean α, mean U, mean S, mean x, fired (2 tokens), iters, cut%…
+        let a = cells(client);
+        assert_eq!((a[9].as_str(), a[10].as_str()), ("5.2/12", "20%"), "{t}");
+        assert_eq!(a[a.len() - 2], "no", "{t}");
+        let b = cells(other);
+        assert_eq!((b[9].as_str(), b[10].as_str()), ("3.0/?", "0%"), "{t}");
+        assert_eq!(b[b.len() - 2], "?", "{t}");
+        // The width stays that of one wide terminal line.
+        assert!(lines.iter().all(|l| l.chars().count() <= 240), "{t}");
     }
 
     #[test]

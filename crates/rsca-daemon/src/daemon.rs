@@ -19,7 +19,9 @@ use rsca_core::agent::{AgentConfig, StepInput};
 use rsca_core::dagger::DaggerConfig;
 use rsca_core::ensemble::EnsembleConfig;
 use rsca_core::policy::{LPolicy, LinearPolicy};
-use rsca_ipc::protocol::{ObsKind, act_flags, mode_to_u32, trigger_to_u32};
+use rsca_ipc::protocol::{
+    ObsKind, PRIOR_NO, PRIOR_OFF, PRIOR_YES, act_flags, mode_to_u32, trigger_to_u32,
+};
 use rsca_ipc::{
     CountersPublisher, ErrorCode, LLayerSpec, Resume, Server, ServerOptions, SessionCounters,
     SessionEndpoint, SessionId, SessionSpec, TelemetryPublisher, TelemetryRecord, WaitStrategy,
@@ -32,7 +34,7 @@ use crate::SessionError;
 use crate::checkpoint::{Checkpoint, CheckpointError, Source, Store};
 use crate::config::{DaemonConfig, SessionWait};
 use crate::group::Groups;
-use crate::session::{Request, Session, SessionSettings};
+use crate::session::{Prior, Request, Session, SessionSettings};
 use crate::trainer::Trainer;
 
 /// Why the daemon could not start or had to stop.
@@ -449,9 +451,10 @@ impl Tally {
             latency_max_us: self.latency.as_ref().map_or(0.0, |h| h.max() as f32),
             age_s: self.started.elapsed().as_secs_f32(),
             closed: u32::from(closed),
-            checkpoint_failures: self.writes.as_ref().map_or(0, |w| {
-                u32::try_from(w.failures.load(Ordering::Relaxed)).unwrap_or(u32::MAX)
-            }),
+            checkpoint_failures: self
+                .writes
+                .as_ref()
+                .map_or(0, |w| saturating_u32(w.failures.load(Ordering::Relaxed))),
             slow_disagreement: s.slow_disagreement,
             slow_surprise: s.slow_surprise,
             checkpoint_failing: self
@@ -460,6 +463,19 @@ impl Tally {
                 .map_or(0, |w| u32::from(w.failing.load(Ordering::Acquire))),
             // The phase of the session's next decision.
             phase: session.agent().phase().code(),
+            plans: s.plans,
+            plan_iterations: s.plan_iterations,
+            plans_cut: s.plans_cut,
+            iterations: saturating_u32(session.agent().config().planner.iterations as u64),
+            iteration_cap: saturating_u32(session.iteration_cap() as u64),
+            budget_us: session
+                .deadline()
+                .map_or(0, |d| saturating_u32(d.as_micros() as u64)),
+            prior: match session.prior() {
+                Prior::Yes => PRIOR_YES,
+                Prior::No => PRIOR_NO,
+                Prior::Off => PRIOR_OFF,
+            },
         }
     }
 
@@ -475,6 +491,11 @@ impl Tally {
             let _ = p.publish(&self.counters(id, session, closed));
         }
     }
+}
+
+/// `v`, or `u32::MAX` if it does not fit (a counters field).
+fn saturating_u32(v: u64) -> u32 {
+    u32::try_from(v).unwrap_or(u32::MAX)
 }
 
 /// Consecutive failed hello waits after which the daemon gives up (1 s of them).
@@ -598,6 +619,9 @@ fn serve_session(
                                 shared.deadline_misses.fetch_add(1, Ordering::Relaxed);
                             }
                             let r = ep.reply_decision(&d, d.deadline_missed);
+                            if let Some(why) = session.take_no_prior_note() {
+                                info!(session = %id, "the planner runs without a policy prior or tail: {why}");
+                            }
                             if let Some(sv) = saving.as_mut() {
                                 sv.save(&session, &shared, false);
                             }
@@ -618,6 +642,8 @@ fn serve_session(
                                     signal: d.signal,
                                     trigger: trigger_to_u32(d.trigger),
                                     flags: act_flags(&d),
+                                    plan_iterations: d.plan_iterations,
+                                    reserved: 0,
                                 });
                             }
                             r
@@ -903,6 +929,147 @@ impl Daemon {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use rsca_core::ActionSpace;
+    use rsca_core::gate::GateKind;
+    use rsca_core::planner::CemConfig;
+    use rsca_core::task::Task;
+    use rsca_envs::{CartPole, Env};
+
+    /// A CartPole session whose planner acts at every gated step, after a short warm-up fitted
+    /// inside the step.
+    fn planning_spec(l_layer: LLayerSpec) -> SessionSpec {
+        let mut s = SessionSpec::new(4, ActionSpace::Discrete { n: 2 }, Task::Cartpole);
+        s.l_layer = l_layer;
+        s.gate.kind = GateKind::AlwaysSlow;
+        s.warmup_steps = 20;
+        s.calibration_steps = 0;
+        s.inline_training = true;
+        s.seed = 5;
+        s
+    }
+
+    fn linear() -> LLayerSpec {
+        LLayerSpec::Linear {
+            weights: vec![0.0, -0.1, -1.0, -0.5, 0.0, 0.1, 1.0, 0.5],
+            bias: vec![0.0; 2],
+        }
+    }
+
+    fn open(spec: &SessionSpec) -> Session {
+        let settings = settings_from_spec(spec, &DaemonConfig::default()).unwrap();
+        Session::new(settings, &Groups::new()).unwrap()
+    }
+
+    /// `steps` STEPs of CartPole (a client L-layer's action is 0 or 1 in turn); returns the
+    /// decisions' (plans, iterations) as the replies told them.
+    fn drive(session: &mut Session, steps: usize) -> (u64, u64) {
+        let trainer = Trainer::start(1, 4).unwrap();
+        let client = matches!(session.agent().policy(), LPolicy::Client);
+        let mut env = CartPole::new();
+        let mut obs = [0.0f32; 4];
+        env.reset(Some(5), &mut obs);
+        let (mut plans, mut iterations) = (0, 0);
+        let mut count = |d: &rsca_core::agent::Decision| {
+            plans += u64::from(d.plan_iterations > 0);
+            iterations += u64::from(d.plan_iterations);
+        };
+        let act = |i: usize| [(i % 2) as f32];
+        let reset = |session: &mut Session, obs: &[f32], i| {
+            let a = act(i);
+            let req = Request::Reset {
+                obs,
+                client_action: client.then_some(&a[..]),
+            };
+            session.handle(req, &trainer).unwrap()
+        };
+        let mut d = reset(session, &obs, 0);
+        count(&d);
+        for i in 1..=steps {
+            let o = env.step(d.action(), &mut obs).unwrap();
+            let a = act(i);
+            let input = StepInput {
+                obs: &obs,
+                reward: o.reward as f32,
+                terminated: o.terminated,
+                truncated: o.truncated,
+                difficulty: f64::NAN,
+                client_action: client.then_some(&a[..]),
+            };
+            d = session.handle(Request::Step { input }, &trainer).unwrap();
+            count(&d);
+            if d.done {
+                env.reset(None, &mut obs);
+                d = reset(session, &obs, i);
+                count(&d);
+            }
+        }
+        (plans, iterations)
+    }
+
+    #[test]
+    fn the_counters_carry_the_plans_their_iterations_and_the_prior() {
+        let id = SessionId { hi: 1, lo: 2 };
+        // A client L-layer: every gated decision plans its I = 3 iterations, without a prior.
+        let mut s = open(&planning_spec(LLayerSpec::Client));
+        assert_eq!(s.take_no_prior_note(), None, "no plan yet");
+        let (plans, iterations) = drive(&mut s, 60);
+        let c = Tally::new(None).counters(id, &s, false);
+        assert!(plans >= 30, "the planner acted after the warm-up: {plans}");
+        assert_eq!((c.plans, c.plan_iterations), (plans, iterations));
+        assert_eq!(c.plan_iterations, 3 * c.plans);
+        assert_eq!(c.plans, c.slow, "every plan was a Slow-Mode decision");
+        assert_eq!(c.plans_cut, 0);
+        assert_eq!((c.iterations, c.iteration_cap, c.budget_us), (3, 3, 0));
+        assert_eq!(c.prior, PRIOR_NO);
+        // The first plan left one note for the log, naming the client L-layer.
+        let note = s.take_no_prior_note().expect("a note after the first plan");
+        assert!(note.contains("client"), "{note}");
+        assert_eq!(s.take_no_prior_note(), None, "once per session");
+
+        // A linear L-layer, with a time budget and the anytime cap: the planner gets the
+        // prior, and a budget of 1 s lets every plan run to the cap.
+        let mut spec = planning_spec(linear());
+        spec.planner.max_iterations = 12;
+        spec.deadline_us = Some(1_000_000);
+        let mut s = open(&spec);
+        let (plans, iterations) = drive(&mut s, 40);
+        let c = Tally::new(None).counters(id, &s, false);
+        assert!(plans >= 10, "{plans}");
+        assert_eq!((c.plans, c.plan_iterations), (plans, iterations));
+        assert_eq!(c.plan_iterations, 12 * c.plans);
+        assert_eq!(c.plans_cut, 0);
+        assert_eq!(
+            (c.iterations, c.iteration_cap, c.budget_us),
+            (3, 12, 1_000_000)
+        );
+        assert_eq!(c.prior, PRIOR_YES);
+        assert_eq!(s.take_no_prior_note(), None);
+    }
+
+    #[test]
+    fn the_prior_is_off_for_alg_2_and_waits_for_a_distilled_l_layer() {
+        let id = SessionId::default();
+        let counters = |spec: &SessionSpec| Tally::new(None).counters(id, &open(spec), false);
+        // Alg. 2 asks for no prior, whatever the L-layer.
+        for l in [LLayerSpec::Client, linear()] {
+            let mut spec = planning_spec(l);
+            spec.planner = CemConfig::paper();
+            assert_eq!(counters(&spec).prior, PRIOR_OFF);
+        }
+        // A distilling session plans without one until its L-layer is distilled.
+        let spec = planning_spec(LLayerSpec::Distill {
+            distill_steps: 10,
+            dagger_rounds: 1,
+            epochs: 1,
+        });
+        assert_eq!(counters(&spec).prior, PRIOR_NO);
+        // Nothing planned yet: no plans, and no budget without a deadline.
+        let c = counters(&planning_spec(linear()));
+        assert_eq!((c.plans, c.plan_iterations, c.plans_cut), (0, 0, 0));
+        assert_eq!((c.prior, c.iteration_cap, c.budget_us), (PRIOR_YES, 3, 0));
+    }
+
     #[test]
     fn a_log_budget_lets_one_line_through_per_period_and_counts_the_rest() {
         let mut b = super::LogBudget::new(std::time::Duration::from_millis(50));

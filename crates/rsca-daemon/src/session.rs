@@ -79,6 +79,43 @@ pub struct SessionStats {
     pub deadline_misses: u64,
     /// weight swaps received from the trainer
     pub swaps: u64,
+    /// decisions for which CEM ran (Slow Mode, and a distillation's labelling plans)
+    pub plans: u64,
+    /// CEM iterations over all plans
+    pub plan_iterations: u64,
+    /// plans the time budget cut below the configured iterations I
+    pub plans_cut: u64,
+}
+
+/// Whether a session's planner rolls its L-layer through the model (the project planner's
+/// policy-prior rows and tail; rsca-core's `LPolicy::acts_on_states`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Prior {
+    /// It does: the L-layer (linear, ONNX, distilled) acts on the model's states.
+    Yes,
+    /// The planner is configured for a prior or a tail but plans without both: the L-layer
+    /// is the client's (it acts in the client's process, on real states only), or it is
+    /// still being distilled from these plans.
+    No,
+    /// The spec's planner asks for neither (`policy_prior = 0`, `tail = 0`: Alg. 2).
+    Off,
+}
+
+impl Prior {
+    /// Why the planner has no prior, for a [`Prior::No`] session's log.
+    fn reason(self, distilling: bool) -> Option<&'static str> {
+        match self {
+            Prior::No if distilling => Some(
+                "the L-layer is still being distilled from these plans, so there is none to \
+                 roll through the model yet",
+            ),
+            Prior::No => Some(
+                "the L-layer is client-side (l_layer = client): it acts in the client's process \
+                 on real states only, so the planner cannot roll it through the model",
+            ),
+            Prior::Yes | Prior::Off => None,
+        }
+    }
 }
 
 /// A live session.
@@ -92,6 +129,8 @@ pub struct Session {
     deadline: Option<Duration>,
     closed: bool,
     stats: SessionStats,
+    /// Set by the session's first plan when it runs without a prior: why, for one log line.
+    no_prior_note: Option<&'static str>,
 }
 
 impl Session {
@@ -156,6 +195,7 @@ impl Session {
             deadline: settings.deadline,
             closed: false,
             stats: SessionStats::default(),
+            no_prior_note: None,
         })
     }
 
@@ -216,6 +256,41 @@ impl Session {
     /// The agent (read-only).
     pub fn agent(&self) -> &RscaAgent {
         &self.agent
+    }
+
+    /// The per-decision time budget (the spec's `deadline_us` or the daemon's default).
+    pub fn deadline(&self) -> Option<Duration> {
+        self.deadline
+    }
+
+    /// The most CEM iterations one plan may run: with a time budget the planner's anytime cap
+    /// (`CemConfig::iteration_cap`), without one exactly its `iterations`.
+    pub fn iteration_cap(&self) -> usize {
+        let cfg = &self.agent.config().planner;
+        if self.deadline.is_some() {
+            cfg.iteration_cap()
+        } else {
+            cfg.iterations
+        }
+    }
+
+    /// Whether the planner gets the L-layer's policy prior now (it does as soon as the
+    /// L-layer acts on model states; a `distill` session's does once it is distilled).
+    pub fn prior(&self) -> Prior {
+        let cfg = &self.agent.config().planner;
+        if cfg.policy_prior == 0 && cfg.tail == 0 {
+            Prior::Off
+        } else if self.agent.policy().acts_on_states() && self.agent.distillation().is_none() {
+            Prior::Yes
+        } else {
+            Prior::No
+        }
+    }
+
+    /// Once, after the session's first plan if that plan had no policy prior ([`Prior::No`]):
+    /// why, for the session's log.
+    pub fn take_no_prior_note(&mut self) -> Option<&'static str> {
+        self.no_prior_note.take()
     }
 
     /// Ends the session: later requests get [`SessionError::Closed`].
@@ -304,6 +379,16 @@ impl Session {
                     }
                 }
                 self.stats.deadline_misses += u64::from(d.deadline_missed);
+                if d.plan_iterations > 0 {
+                    if self.stats.plans == 0 {
+                        let distilling = self.agent.distillation().is_some();
+                        self.no_prior_note = self.prior().reason(distilling);
+                    }
+                    self.stats.plans += 1;
+                    self.stats.plan_iterations += u64::from(d.plan_iterations);
+                    let i = self.agent.config().planner.iterations;
+                    self.stats.plans_cut += u64::from((d.plan_iterations as usize) < i);
+                }
             }
             Err(_) => self.stats.errors += 1,
         }

@@ -25,7 +25,10 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// and the checkpoint-write health in [`SessionCounters`] (v3); 6 the `distill` L-layer
 /// (`LLayerSpec` variant 2), the session's phase in [`ActHeader::flags`] bits 3–4
 /// ([`ACT_FLAG_PHASE_SHIFT`]) and in [`SessionCounters`] (v4, at the old `reserved`), and the
-/// ONNX L-layer (`LLayerSpec::Onnx`, variant 3) with error code 19 (`OnnxInvalid`).
+/// ONNX L-layer (`LLayerSpec::Onnx`, variant 3) with error code 19 (`OnnxInvalid`); 7 the
+/// project planner's fields in `CemConfig`, the tasks `cartpole_paper` and `hopper_paper`,
+/// [`TelemetryRecord`] v3 (the plan's iterations) and [`SessionCounters`] v5 (plans,
+/// iterations, cut plans, the iteration cap, the time budget, the policy prior).
 pub const PROTOCOL_VERSION: u32 = 7;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
@@ -621,13 +624,13 @@ pub fn decode_message(bytes: &[u8; MESSAGE_LEN]) -> String {
     String::from_utf8_lossy(&bytes[..end]).into_owned()
 }
 
-/// One step of one session as the daemon reports it on `telemetry`. 80 bytes, align 8.
+/// One step of one session as the daemon reports it on `telemetry`. 88 bytes, align 8.
 ///
-/// Version 2 (protocol 3) appended `surprise`, `signal`, `trigger` and `flags`; the type name
-/// carries the version, so a monitor built for version 1 cannot open the service and misread
-/// records.
+/// Version 2 (protocol 3) appended `surprise`, `signal`, `trigger` and `flags`; version 3
+/// (protocol 7) `plan_iterations` and `reserved`. The type name carries the version, so a
+/// monitor built for another version cannot open the service and misread records.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rsca_telemetry_v2")]
+#[type_name("rsca_telemetry_v3")]
 #[repr(C)]
 pub struct TelemetryRecord {
     /// [`SessionId::hi`].
@@ -657,6 +660,12 @@ pub struct TelemetryRecord {
     /// The reply's [`ActHeader::flags`]: [`ACT_FLAG_TRAINED`], [`ACT_FLAG_WARMING_UP`], the
     /// phase ([`act_phase`]).
     pub flags: u32,
+    /// CEM iterations this decision's plan ran ([`ActHeader::plan_iterations`]; 0 when CEM
+    /// did not run). With `deadline_missed`, the time budget cut the plan below the spec's
+    /// `iterations`.
+    pub plan_iterations: u32,
+    /// Zero.
+    pub reserved: u32,
 }
 
 impl TelemetryRecord {
@@ -671,13 +680,14 @@ impl TelemetryRecord {
 
 /// A session's running totals as the daemon reports them on `counters`: published every
 /// counters period (1 s by default) while the session lives and once more, with `closed = 1`,
-/// when it ends. 112 bytes, align 8.
+/// when it ends. 152 bytes, align 8, no padding.
 ///
 /// Version 2 (protocol 3) appended the Slow-Mode decisions per trigger; version 3 (protocol 5)
-/// the checkpoint-write health; version 4 (protocol 6) the phase, at version 3's `reserved`.
-/// The type name carries the version.
+/// the checkpoint-write health; version 4 (protocol 6) the phase, at version 3's `reserved`;
+/// version 5 (protocol 7) the planner's work against its budget (`plans` … `prior`, from
+/// offset 112). The type name carries the version.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rsca_counters_v4")]
+#[type_name("rsca_counters_v5")]
 #[repr(C)]
 pub struct SessionCounters {
     /// [`SessionId::hi`].
@@ -719,7 +729,38 @@ pub struct SessionCounters {
     /// The session's phase at its last decision (rsca-core's `Phase::code`: 0 gating,
     /// 1 warmup, 2 distilling, 3 calibrating).
     pub phase: u32,
+    /// Decisions for which CEM ran (Slow Mode, and a distillation's labelling plans, which
+    /// may be applied in Fast Mode); at least one iteration each.
+    pub plans: u64,
+    /// CEM iterations over all of `plans`.
+    pub plan_iterations: u64,
+    /// Plans the time budget cut short: fewer iterations than the spec's `iterations` I.
+    pub plans_cut: u64,
+    /// The spec's I (`CemConfig::iterations`): a plan runs this many without a time budget.
+    pub iterations: u32,
+    /// The most iterations one plan may run, its budget in iterations: with a time budget,
+    /// `CemConfig::iteration_cap` (the anytime `max_iterations`, at least I); without one, I.
+    pub iteration_cap: u32,
+    /// The session's time budget per decision (its `deadline_us`, or the daemon's default),
+    /// µs; 0 = none.
+    pub budget_us: u32,
+    /// Whether the planner rolls the L-layer through the model: [`PRIOR_YES`] (the policy
+    /// prior rows and the tail), [`PRIOR_NO`] (it cannot: a `client` L-layer, or one still
+    /// being distilled) or [`PRIOR_OFF`] (the spec's planner asks for neither).
+    pub prior: u32,
 }
+
+/// [`SessionCounters::prior`]: the planner plans without a policy prior and tail although its
+/// configuration asks for them, because the L-layer cannot act on the model's states (a
+/// `client` L-layer acts in the client's process; a `distill` session's L-layer is being
+/// learned from these very plans).
+pub const PRIOR_NO: u32 = 0;
+/// [`SessionCounters::prior`]: the planner's policy-prior rows and tail roll the L-layer
+/// (linear, ONNX, distilled) through the model.
+pub const PRIOR_YES: u32 = 1;
+/// [`SessionCounters::prior`]: the spec's planner has `policy_prior = 0` and `tail = 0`
+/// (Alg. 2): there is no prior to give, whatever the L-layer.
+pub const PRIOR_OFF: u32 = 2;
 
 impl SessionCounters {
     /// The session id it carries.
@@ -935,18 +976,31 @@ mod tests {
         assert_eq!(offset_of!(ActHeader, message), 80);
         assert_eq!(offset_of!(ActHeader, surprise), 160);
         assert_eq!(offset_of!(ActHeader, signal), 168);
-        assert_eq!(size_of::<TelemetryRecord>(), 80);
+        assert_eq!(size_of::<TelemetryRecord>(), 88);
+        assert_eq!(align_of::<TelemetryRecord>(), 8);
         assert_eq!(offset_of!(TelemetryRecord, mode), 40);
         assert_eq!(offset_of!(TelemetryRecord, deadline_missed), 52);
         assert_eq!(offset_of!(TelemetryRecord, surprise), 56);
         assert_eq!(offset_of!(TelemetryRecord, signal), 64);
         assert_eq!(offset_of!(TelemetryRecord, trigger), 72);
-        assert_eq!(size_of::<SessionCounters>(), 112);
+        assert_eq!(offset_of!(TelemetryRecord, flags), 76);
+        assert_eq!(offset_of!(TelemetryRecord, plan_iterations), 80);
+        assert_eq!(offset_of!(TelemetryRecord, reserved), 84);
+        assert_eq!(size_of::<SessionCounters>(), 152);
         assert_eq!(align_of::<SessionCounters>(), 8);
         assert_eq!(offset_of!(SessionCounters, latency_p50_us), 64);
         assert_eq!(offset_of!(SessionCounters, closed), 80);
         assert_eq!(offset_of!(SessionCounters, slow_disagreement), 88);
         assert_eq!(offset_of!(SessionCounters, slow_surprise), 96);
+        assert_eq!(offset_of!(SessionCounters, checkpoint_failing), 104);
+        assert_eq!(offset_of!(SessionCounters, phase), 108);
+        assert_eq!(offset_of!(SessionCounters, plans), 112);
+        assert_eq!(offset_of!(SessionCounters, plan_iterations), 120);
+        assert_eq!(offset_of!(SessionCounters, plans_cut), 128);
+        assert_eq!(offset_of!(SessionCounters, iterations), 136);
+        assert_eq!(offset_of!(SessionCounters, iteration_cap), 140);
+        assert_eq!(offset_of!(SessionCounters, budget_us), 144);
+        assert_eq!(offset_of!(SessionCounters, prior), 148);
         assert_eq!(HELLO_MAGIC, 0x4f4c_4548_4143_5352);
     }
 

@@ -260,6 +260,8 @@ fn telemetry_reaches_a_monitor() {
             signal: 0.7,
             trigger: rsca_ipc::protocol::TRIGGER_SURPRISE,
             flags: rsca_ipc::protocol::ACT_FLAG_WARMING_UP,
+            plan_iterations: 7,
+            reserved: 0,
         };
         assert_eq!(publisher.publish(&r).expect("publish"), 1);
     }
@@ -268,10 +270,12 @@ fn telemetry_reaches_a_monitor() {
     assert_eq!(got.len(), 10);
     assert_eq!(got[9].step, 9);
     assert_eq!(got[0].session_id().lo, 2);
-    // The fields of telemetry version 2 arrive intact.
+    // The fields of telemetry version 2 arrive intact…
     assert_eq!((got[3].surprise, got[3].signal), (2.5, 0.7));
     assert_eq!(got[3].trigger, rsca_ipc::protocol::TRIGGER_SURPRISE);
     assert_eq!(got[3].flags, rsca_ipc::protocol::ACT_FLAG_WARMING_UP);
+    // …and version 3's.
+    assert_eq!(got[3].plan_iterations, 7);
     drop((publisher, monitor, server));
     common::assert_clean(&inst);
 }
