@@ -4,9 +4,10 @@ gravity 9.8 → 98 → 9.8 m/s² (a step held through the middle third of the ru
 ``rsca demo``: a change that hurts a balancing policy, where the paper's 9.8 → 15 changes the
 transition by less than the model's own error). Prints tick lateness and act latency
 percentiles, ticks late by more than 2 ms, deadline misses (each sorted by a stall canary into
-the host's and the rest), and per phase (nominal, shifted, back) the Slow-Mode share, mean α
-and steps; ``--json`` prints all of it as one JSON object (the ``phases`` of ``rsca demo
---json``).
+the host's and the rest), and per phase (nominal, shifted, back) the Slow-Mode share, mean α,
+steps and the mean return per episode beside the control's (the same L-layer alone) and their
+ratio; ``--json`` prints all of it as one JSON object (the ``phases`` of ``rsca demo --json``,
+each with its ``return``, and ``control.<phase>.return``).
 
     python examples/python/control_100hz.py                # 60 s
     python examples/python/control_100hz.py --seconds 5    # a short run
@@ -17,6 +18,17 @@ Pacing: sleep to 1 ms before the tick, then spin to it (``time.sleep`` alone is 
 at g = 9.8 (as fast as it can), then the paced loop runs its three phases with a 5 ms deadline
 per decision (half the period). Measure on an idle machine: a parallel build makes any 100 Hz
 loop late.
+
+The control: the same linear L-layer alone (``argmax(W·obs)``, what the daemon computes as its
+L-layer, here in numpy: no daemon, no planner) on a second CartPole-v1 stepped in lockstep, in
+the same tick, after rsca's act has been timed; the same reset seed (then the same reset
+sequence), the same gravity at the same ticks. Its step (printed) costs tens to a few hundred
+µs of the 10 ms period, after rsca's act and before the sleep to the next tick: it takes
+nothing from the pacing, and it stays out of the act latency. An episode's return counts in
+the phase in which the episode ends (an episode begun before a phase boundary counts in the
+later one); an episode still running when the run ends is not counted, and a phase in which a
+side ended no episode prints ``—`` (JSON null). CartPole's episodes last up to 500 ticks
+(5 s), so in a short run the nominal phase usually ends none.
 """
 
 from __future__ import annotations
@@ -31,7 +43,7 @@ import numpy as np
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
-from rsca.phases import PhaseTally, phase_at
+from rsca.phases import PHASES, PhaseTally, phase_at
 
 W = np.array([[0.0, -0.1, -1.0, -0.5], [0.0, 0.1, 1.0, 0.5]], np.float32)
 
@@ -52,6 +64,7 @@ def main() -> None:
     g0 = 9.8
     period = 1.0 / a.rate
     env = gym.make("CartPole-v1")
+    env_alone = gym.make("CartPole-v1")  # the control's
     instance = a.instance or _rsca.random_instance("hz")
     daemon = rsca.Daemon.attach(instance) if a.instance else rsca.Daemon(instance)
     with (
@@ -71,10 +84,14 @@ def main() -> None:
         lapses: list[tuple[int, int]] = []
         late_ms: list[float] = []
         act_us: list[float] = []
+        control_us: list[float] = []
         tally = PhaseTally()
+        control = PhaseTally()  # the L-layer alone: only its returns
         misses = episodes = 0
         obs, _ = env.reset(seed=1)
         action = client.reset(obs)
+        obs_alone, _ = env_alone.reset(seed=1)
+        ret = ret_alone = 0.0  # the running episodes' returns
         n = int(a.seconds * a.rate)
         start = time.perf_counter() + 0.05
         g = g0
@@ -85,6 +102,7 @@ def main() -> None:
             if want != g:
                 g = want
                 shift.set_cartpole_gravity(env, g)
+                shift.set_cartpole_gravity(env_alone, g)
             due = start + tick * period
             now = time.perf_counter()
             if due - now > 0.001:
@@ -97,7 +115,10 @@ def main() -> None:
             t0 = time.perf_counter()
             obs, r, term, trunc, _ = env.step(action)
             action = client.step(obs, r, term, trunc, difficulty=g)
-            if action is None:
+            ret += float(r)
+            if action is None:  # the episode ended: its return counts in this phase
+                tally.add_return(phase, ret)
+                ret = 0.0
                 episodes += 1
                 obs, _ = env.reset()
                 action = client.reset(obs)
@@ -107,12 +128,22 @@ def main() -> None:
             misses += last.deadline_missed
             if last.deadline_missed:
                 lapses.append((int(t0 * 1e9), int(time.perf_counter() * 1e9)))
+            # The control's step, in the same tick.
+            t1 = time.perf_counter()
+            obs_alone, r, term, trunc, _ = env_alone.step(int(np.argmax(W @ obs_alone)))
+            ret_alone += float(r)
+            if term or trunc:
+                control.add_return(phase, ret_alone)
+                ret_alone = 0.0
+                obs_alone, _ = env_alone.reset()
+            control_us.append((time.perf_counter() - t1) * 1e6)
         seen = canary.stop()
         host, own = canary.attribute(lapses)
     late = sum(x > 2.0 for x in late_ms)
+    control_episodes = sum(control[p].episodes for p in PHASES)
     print(
         f"{n} ticks at {a.rate:g} Hz over {a.seconds:g} s, g = {g0} → {a.g} → {g0}, "
-        f"{episodes} episodes ended",
+        f"{episodes} episodes ended (the L-layer alone: {control_episodes})",
         file=out,
     )
     print(
@@ -125,6 +156,11 @@ def main() -> None:
         f"p99 {pct(act_us, 99):.1f}  max {max(act_us):.1f}",
         file=out,
     )
+    print(
+        f"the control's step (env.step + the L-layer in numpy): p50 {pct(control_us, 50):.1f}  "
+        f"p99 {pct(control_us, 99):.1f} µs",
+        file=out,
+    )
     print(f"deadline misses {misses}", file=out)
     print(
         f"late ticks and misses: {own} not explained by a host stall, {host} in one "
@@ -133,7 +169,7 @@ def main() -> None:
         file=out,
     )
     g_of = {"nominal": f"g {g0:g}", "shifted": f"g {a.g:g}", "back": f"g {g0:g}"}
-    print(tally.table(labels=g_of), file=out)
+    print(tally.table(labels=g_of, control=control), file=out)
     if a.json:
         print(
             tally.to_json(
@@ -155,6 +191,11 @@ def main() -> None:
                 host_misses=host,
                 rsca_misses=own,
                 canary=seen,
+                control={
+                    **control.returns(),
+                    "episodes": control_episodes,
+                    "step_us": {"p50": pct(control_us, 50), "p99": pct(control_us, 99)},
+                },
             )
         )
 

@@ -1,8 +1,9 @@
 """MuJoCo Hopper-v5 through the rsca daemon: torso mass ×1 → ×3 → ×1 (nominal, shifted, back:
 a step held through the middle phase) with continuous actions and the planner's hopper task
 reward (Eq. 12: forward velocity, control cost, height penalty); prints, per phase, the
-Slow-Mode share, mean α, steps, mean U and the mean return; ``--json`` prints one JSON object
-(the ``phases`` of ``rsca demo --json``).
+Slow-Mode share, mean α, steps, mean U and the mean return per episode beside the control's
+(the same L-layer alone) and their ratio; ``--json`` prints one JSON object (the ``phases`` of
+``rsca demo --json``, each with its ``return``, and ``control.<phase>.return``).
 
     python examples/python/mujoco_hopper_mass.py            # 10 episodes per phase
     python examples/python/mujoco_hopper_mass.py --quick    # 2 episodes per phase
@@ -12,6 +13,12 @@ The L-layer is a PD controller on the three joints (toward straight legs) plus s
 exploration noise; the session warms up on 1000 of its transitions at the nominal mass. Gate:
 β 0.5, τ 1.0, threshold selection (``--beta``, ``--tau``). (Hopper starts in the air: a mass
 change shows once it lands.)
+
+The control: after each phase's rsca episodes, the same PD controller alone (no daemon, no
+planner; its own noise stream from the same seed) plays the phase again on the same env, the
+same physics and the same reset seeds. Every episode ends inside its phase (it terminates or
+is truncated at 1000 steps), so each phase's mean is over all of its episodes. The returns are
+gymnasium's Hopper reward, summed, on both sides.
 
 What it shows, measured here: this controller holds the hopper upright at ×3 too, in states
 the ensemble knows, so U stays low and the gate stays in Fast Mode; ``--gravity 50`` shifts
@@ -24,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -31,7 +39,18 @@ import numpy as np
 import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
-from rsca.phases import PHASES, PhaseTally
+from rsca.phases import PHASES, PhaseTally, alone_episode
+
+
+def pd_controller(seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """The L-layer: PD toward straight legs on the three joints, plus seeded noise."""
+    rng = np.random.default_rng(seed)
+
+    def pd(obs: np.ndarray) -> np.ndarray:
+        u = -2.0 * obs[2:5] - 0.2 * obs[8:11] + rng.normal(0.0, 0.1, 3)
+        return np.clip(u, -1.0, 1.0).astype(np.float32)
+
+    return pd
 
 
 def main() -> None:
@@ -48,12 +67,7 @@ def main() -> None:
     episodes = 2 if a.quick else a.episodes
     warmup = 400 if a.quick else 1000
     env = gym.make("Hopper-v5", terminate_when_unhealthy=a.gravity is None)
-    rng = np.random.default_rng(0)
-
-    def pd(obs: np.ndarray) -> np.ndarray:
-        u = -2.0 * obs[2:5] - 0.2 * obs[8:11] + rng.normal(0.0, 0.1, 3)
-        return np.clip(u, -1.0, 1.0).astype(np.float32)
-
+    pd, pd_alone = pd_controller(0), pd_controller(0)  # rsca's L-layer; the control's
     instance = _rsca.random_instance("hop")
     with (
         rsca.Daemon(instance),
@@ -87,7 +101,8 @@ def main() -> None:
             }
         phases["back"] = phases["nominal"]
         tally = PhaseTally()
-        details: dict[str, dict[str, float]] = {"mean_u": {}, "mean_return": {}, "rtt_p50_us": {}}
+        control = PhaseTally()  # the same PD controller alone: only its returns
+        details: dict[str, dict[str, float]] = {"mean_u": {}, "rtt_p50_us": {}}
         for phase in PHASES:
             _, scale, g = phases[phase]
             shift.set_mujoco_body_mass(env, "torso", scale=scale)
@@ -97,20 +112,30 @@ def main() -> None:
                 for k in range(episodes)
             ]
             for e in eps:
-                tally.record_episode(phase, e)
+                tally.record_episode(phase, e)  # its decisions and its return
+            # The control: the policy alone on the same seeds and physics.
+            for k in range(episodes):
+                ret = alone_episode(env, pd_alone, seed=10_000 + k, max_steps=1000)
+                control.add_return(phase, ret)
             details["mean_u"][phase] = float(np.mean([x for e in eps for x in e.uncertainties]))
-            details["mean_return"][phase] = float(np.mean([e.ret for e in eps]))
             rtts = [x for e in eps for x in e.round_trip_us]
             details["rtt_p50_us"][phase] = float(np.median(rtts))
     columns: dict[str, dict[str, float | int | str]] = {
         "episodes": dict.fromkeys(PHASES, episodes),
         "mean U": details["mean_u"],
-        "return": details["mean_return"],
         "rtt p50 µs": details["rtt_p50_us"],
     }
-    print(tally.table(labels={p: v[0] for p, v in phases.items()}, extra=columns), file=out)
+    labels = {p: v[0] for p, v in phases.items()}
+    print(tally.table(labels=labels, extra=columns, control=control), file=out)
     if a.json:
-        print(tally.to_json(shift=what, episodes_per_phase=episodes, details=details))
+        print(
+            tally.to_json(
+                shift=what,
+                episodes_per_phase=episodes,
+                details=details,
+                control=control.returns(),
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -1,7 +1,9 @@
 """pybullet's cartpole.urdf through the rsca daemon, torque (force) control of the cart, with
 a gravity shift 9.8 → 25 → 9.8 m/s² (nominal, shifted, back: a step held through the middle
-phase); prints per phase the Slow-Mode share, mean α, steps, max U, episode length and the
-round trip; ``--json`` prints one JSON object (the ``phases`` of ``rsca demo --json``).
+phase); prints per phase the Slow-Mode share, mean α, steps, max U, episode length, the round
+trip and the mean return per episode beside the control's (the same L-layer alone) and their
+ratio; ``--json`` prints one JSON object (the ``phases`` of ``rsca demo --json``, each with its
+``return``, and ``control.<phase>.return``).
 
     python examples/python/pybullet_cartpole.py            # 10 episodes per phase
     python examples/python/pybullet_cartpole.py --quick    # 2 episodes per phase
@@ -14,12 +16,19 @@ compares quantiles on the daemon's path).
 
 The L-layer is a linear balancing controller with seeded noise; it holds the pole at 9.8 m/s²
 and loses it at 25, which takes the states where the session's ensemble has not been.
+
+The control: after each phase's rsca episodes, the same controller alone (no daemon, no
+planner; its own noise stream from the same seed) plays the phase again on the same env, the
+same gravity and the same reset seeds. Every episode ends inside its phase (the pole falls, the
+cart leaves the track, or 300 steps), so each phase's mean is over all of its episodes; the
+reward is 1 per step, so a return is the episode's length.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 
 import numpy as np
 
@@ -27,7 +36,18 @@ import rsca
 import rsca.gymnasium as rg
 from rsca import _rsca, shift
 from rsca.bullet import CartPoleBullet
-from rsca.phases import PHASES, PhaseTally
+from rsca.phases import PHASES, PhaseTally, alone_episode
+
+
+def balancer(seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """The L-layer: a linear balancing controller (force on the cart), plus seeded noise."""
+    k = np.array([0.5, 1.0, 15.0, 2.0])
+    rng = np.random.default_rng(seed)
+
+    def balance(obs: np.ndarray) -> np.ndarray:
+        return np.array([k @ obs + rng.normal(0.0, 0.5)], np.float32)
+
+    return balance
 
 
 def main() -> None:
@@ -42,15 +62,11 @@ def main() -> None:
     out = sys.stderr if a.json else sys.stdout
     episodes = 2 if a.quick else a.episodes
     env = CartPoleBullet()
-    k = np.array([0.5, 1.0, 15.0, 2.0])
-    rng = np.random.default_rng(0)
-
-    def balance(obs: np.ndarray) -> np.ndarray:
-        return np.array([k @ obs + rng.normal(0.0, 0.5)], np.float32)
-
+    balance, balance_alone = balancer(0), balancer(0)  # rsca's L-layer; the control's
     g0 = 9.8
     gravity = {"nominal": g0, "shifted": a.g, "back": g0}
     tally = PhaseTally()
+    control = PhaseTally()  # the same controller alone: only its returns
     extra: dict[str, dict[str, float | int | str]] = {
         "episodes": {},
         "mean len": {},
@@ -84,7 +100,11 @@ def main() -> None:
                     for j in range(episodes)
                 ]
                 for e in eps:
-                    tally.record_episode(phase, e)
+                    tally.record_episode(phase, e)  # its decisions and its return
+                # The control: the policy alone on the same seeds and gravity.
+                for j in range(episodes):
+                    ret = alone_episode(env, balance_alone, seed=10_000 + j, max_steps=300)
+                    control.add_return(phase, ret)
                 extra["episodes"][phase] = episodes
                 extra["mean len"][phase] = float(np.mean([e.steps for e in eps]))
                 extra["max U"][phase] = max(x for e in eps for x in e.uncertainties)
@@ -92,7 +112,8 @@ def main() -> None:
                 extra["rtt p50 µs"][phase] = float(np.median(rtts))
     finally:
         env.close()
-    print(tally.table(labels={p: f"g {g:g}" for p, g in gravity.items()}, extra=extra), file=out)
+    labels = {p: f"g {g:g}" for p, g in gravity.items()}
+    print(tally.table(labels=labels, extra=extra, control=control), file=out)
     if a.json:
         print(
             tally.to_json(
@@ -109,6 +130,7 @@ def main() -> None:
                     "max_u": extra["max U"],
                     "rtt_p50_us": extra["rtt p50 µs"],
                 },
+                control=control.returns(),
             )
         )
 

@@ -1,11 +1,14 @@
 """Every example of examples/python runs in its short mode and prints what it measured
 (sb3_l_layer.py needs the optional stable-baselines3 and is not run here); the shift examples
 print the gate per phase (nominal, shifted, back) as a table and, with ``--json``, as one JSON
-object of ``rsca demo --json``'s ``phases`` shape."""
+object of ``rsca demo --json``'s ``phases`` shape, and beside rsca's return per phase the
+control's (the same L-layer alone): the table's ``return``, ``alone`` and ``ratio`` columns,
+the JSON's ``phases.<phase>.return`` and ``control.<phase>.return``."""
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -40,27 +43,86 @@ def run_json(name: str, *args: str) -> tuple[dict[str, Any], str]:
     return json.loads(p.stdout), p.stderr
 
 
+PHASES = ["nominal", "shifted", "back"]
+
+
+def check_return(ph: dict[str, Any]) -> float | None:
+    """A phase's ``return`` and ``episodes``: the mean over the episodes that ended in it,
+    finite, null exactly when none ended; returns the mean."""
+    assert isinstance(ph["episodes"], int) and ph["episodes"] >= 0, ph
+    if ph["episodes"] == 0:
+        assert ph["return"] is None, ph
+    else:
+        assert isinstance(ph["return"], float) and math.isfinite(ph["return"]), ph
+    return ph["return"]
+
+
 def check_phases(phases: dict[str, Any]) -> list[int]:
     """``rsca demo --json``'s ``phases`` shape; returns the steps of each phase."""
-    assert list(phases) == ["nominal", "shifted", "back"], phases
+    assert list(phases) == PHASES, phases
     steps = []
     for name, ph in phases.items():
-        assert set(ph) == {"slow_share", "mean_alpha", "steps"}, ph
+        assert set(ph) == {"slow_share", "mean_alpha", "steps", "return", "episodes"}, ph
         assert isinstance(ph["steps"], int) and ph["steps"] >= 0, ph
         for k in ("slow_share", "mean_alpha"):
             if ph["steps"] == 0:
                 assert ph[k] is None, (name, ph)
             else:
                 assert 0.0 <= ph[k] <= 1.0, (name, ph)
+        check_return(ph)
         steps.append(ph["steps"])
     return steps
+
+
+def check_control(v: dict[str, Any]) -> list[float | None]:
+    """``control.<phase>.{return, episodes}`` (``rsca demo --json``'s ``control``); returns
+    the control's mean return per phase."""
+    control = v["control"]
+    assert [k for k in control if k in PHASES] == PHASES, control
+    for name in PHASES:
+        assert {"return", "episodes"} <= set(control[name]), control
+    return [check_return(control[name]) for name in PHASES]
 
 
 def table_steps(text: str) -> list[int]:
     """The steps column of rsca.phases' table (one row per phase, in order)."""
     rows = re.findall(r"^(nominal|shifted|back)\s+.*?\s(\d+)\s+(\d+\.\d+|-)\s+", text, re.M)
-    assert [r[0] for r in rows] == ["nominal", "shifted", "back"], text
+    assert [r[0] for r in rows] == PHASES, text
     return [int(r[1]) for r in rows]
+
+
+def table_returns(text: str) -> list[tuple[float | None, float | None, float | None]]:
+    """The last three columns of rsca.phases' table with a control: per phase rsca's return,
+    the L-layer alone's and their ratio (None where the table prints ``—``)."""
+    head = next(line for line in text.splitlines() if line.startswith("phase "))
+    assert head.split()[-3:] == ["return", "alone", "ratio"], head
+    assert "ratio: return / alone; — where no episode ended" in text, text
+    num = r"(-?\d+\.\d+|—)"
+    rows = re.findall(rf"^(nominal|shifted|back)\s.*\s{num}\s+{num}\s+{num}$", text, re.M)
+    assert [r[0] for r in rows] == PHASES, text
+    return [tuple(None if x == "—" else float(x) for x in r[1:]) for r in rows]  # type: ignore[misc]
+
+
+def printed(x: float) -> Any:
+    """``x`` as the table rounds it: 3 decimals below 10, else 1."""
+    return pytest.approx(x, abs=0.00051 if abs(x) < 10 else 0.051)
+
+
+def check_table_returns(text: str, v: dict[str, Any]) -> None:
+    """The table's return columns are the JSON's figures and the ratio is return / alone
+    (``—`` where a side ended no episode in the phase)."""
+    rows = table_returns(text)
+    for name, (ours, alone, ratio) in zip(PHASES, rows, strict=True):
+        x, y = v["phases"][name]["return"], v["control"][name]["return"]
+        assert (ours is None, alone is None) == (x is None, y is None), (name, rows, v)
+        if x is not None:
+            assert ours == printed(x), (name, rows)
+        if y is not None:
+            assert alone == printed(y), (name, rows)
+        if x is None or y is None or y <= 0:
+            assert ratio is None, (name, rows)
+        else:
+            assert ratio == printed(x / y), (name, rows)
 
 
 def test_cartpole_gravity_sweep(tmp_path: Path) -> None:
@@ -81,7 +143,13 @@ def test_mujoco_hopper_mass_prints_the_gate_per_phase() -> None:
     assert table_steps(err) == steps
     assert re.search(r"^shifted\s+×3\s", err, re.M), err
     assert v["shift"]["parameter"] == "torso mass" and v["shift"]["multiplier"] == 3.0
-    assert set(v["details"]["mean_return"]) == {"nominal", "shifted", "back"}
+    # rsca's return per phase beside the PD controller alone's: two episodes per phase on
+    # each side, each ended inside its phase; Hopper's reward is > 0 while it is healthy.
+    assert check_control(v) == [v["control"][p]["return"] for p in PHASES]
+    for p in PHASES:
+        assert v["phases"][p]["episodes"] == v["control"][p]["episodes"] == 2, v
+        assert v["phases"][p]["return"] > 0 and v["control"][p]["return"] > 0, v
+    check_table_returns(err, v)
 
 
 def test_pybullet_cartpole_inline_is_a_function_of_its_seeds_and_takes_the_quantile() -> None:
@@ -95,6 +163,7 @@ def test_pybullet_cartpole_inline_is_a_function_of_its_seeds_and_takes_the_quant
     )
     assert v1["phases"] == v2["phases"]
     assert v1["details"]["max_u"] == v2["details"]["max_u"]
+    assert v1["control"] == v2["control"]
     assert v1["phases"]["nominal"]["slow_share"] > 0.2, v1["phases"]
 
 
@@ -111,6 +180,14 @@ def test_pybullet_cartpole_prints_the_gate_per_phase() -> None:
         "shifted": 25.0,
         "unit": "m/s²",
     }
+    # rsca's return per phase beside the controller alone's, two episodes each; the reward is
+    # 1 per step, so rsca's mean return is its mean episode length, and at most 300.
+    check_control(v)
+    for p in PHASES:
+        assert v["phases"][p]["episodes"] == v["control"][p]["episodes"] == 2, v
+        assert v["phases"][p]["return"] == pytest.approx(v["details"]["mean_len"][p]), v
+        assert 1.0 <= v["control"][p]["return"] <= 300.0, v
+    check_table_returns(err, v)
 
 
 def test_control_100hz() -> None:
@@ -118,15 +195,30 @@ def test_control_100hz() -> None:
     assert "100 ticks at 100 Hz" in out and "9.8 → 98.0 → 9.8" in out
     assert re.search(r"late > 2 ms: \d+", out) and "deadline misses" in out
     assert re.search(r"\d+ not explained by a host stall, \d+ in one", out)
+    assert re.search(r"the control's step .*: p50 \d+\.\d  p99 \d+\.\d µs", out), out
     # One decision per tick, all after the warm-up, the ticks split in thirds.
     assert table_steps(out) == [34, 33, 33]
+    # The L-layer alone balances at g 9.8 for 500 ticks: no episode of its ends in the first
+    # 34, and the table says so rather than print the running episode's return.
+    rows = table_returns(out)
+    assert rows[0][1] is None and rows[0][2] is None, out
 
 
 def test_control_100hz_json() -> None:
-    v, err = run_json("control_100hz.py", "--seconds", "1")
-    assert "100 ticks at 100 Hz" in err
-    assert check_phases(v["phases"]) == [34, 33, 33]
-    assert v["ticks"] == 100 and v["shift"]["shifted"] == 98.0
+    # 5 s: the L-layer alone loses the pole at g 98 within the shifted phase's 167 ticks.
+    v, err = run_json("control_100hz.py", "--seconds", "5")
+    assert "500 ticks at 100 Hz" in err
+    assert check_phases(v["phases"]) == [167, 167, 166]
+    assert v["ticks"] == 500 and v["shift"]["shifted"] == 98.0
+    check_control(v)
+    c = v["control"]
+    # The episode it begins at tick 0 lasts up to 500 ticks: none of its ends at nominal.
+    assert c["nominal"]["episodes"] == 0 and c["nominal"]["return"] is None, c
+    assert c["shifted"]["episodes"] >= 1 and 1.0 <= c["shifted"]["return"] <= 500.0, c
+    assert c["episodes"] == sum(c[p]["episodes"] for p in PHASES), c
+    assert sum(v["phases"][p]["episodes"] for p in PHASES) == v["episodes"], v
+    assert 0.0 < c["step_us"]["p50"] < 1000.0, c
+    check_table_returns(err, v)
     assert isinstance(v["late_ticks"], int) and isinstance(v["deadline_misses"], int)
     # Each late tick and each miss is sorted once, into the host's or the rest.
     lapses = v["host_misses"] + v["rsca_misses"]

@@ -16,7 +16,8 @@ transition just observed (``gate={"signal": …}``; :func:`default_gate` gives t
 - :mod:`rsca.gymnasium` — run an episode, or the forward–backward sweep, on any gymnasium env.
 - :mod:`rsca.monitor` — the daemon's per-step telemetry.
 - :mod:`rsca.phases` — the gate's Slow-Mode share and mean α per phase (nominal, shifted,
-  back) of a shift experiment, as ``rsca demo`` prints them.
+  back) of a shift experiment, and the return per episode beside a control's (the same
+  L-layer alone), as ``rsca demo`` prints them.
 - :mod:`rsca.envs` — the daemon's built-in simulators (gymnasium-exact), e.g. for parity checks.
 - :mod:`rsca.ray` — ``rsca experiment`` / ``rsca sweep`` as Ray tasks, and one daemon per node
   with its clients beside it (the ``ray`` extra; not imported by ``import rsca``).
