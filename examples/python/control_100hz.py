@@ -28,7 +28,9 @@ nothing from the pacing, and it stays out of the act latency. An episode's retur
 the phase in which the episode ends (an episode begun before a phase boundary counts in the
 later one); an episode still running when the run ends is not counted, and a phase in which a
 side ended no episode prints ``—`` (JSON null). CartPole's episodes last up to 500 ticks
-(5 s), so in a short run the nominal phase usually ends none.
+(5 s), so in a short run the nominal phase usually ends none. Measured here (the default 60 s,
+another build sharing the 2 cores): return per episode rsca vs alone, nominal 500 vs 500,
+shifted (g 98) 194.9 vs 119.7 (1.63×), back 500 vs 417.8; the control's step p50 122 µs.
 """
 
 from __future__ import annotations

@@ -23,7 +23,11 @@ gymnasium's Hopper reward, summed, on both sides.
 What it shows, measured here: this controller holds the hopper upright at ×3 too, in states
 the ensemble knows, so U stays low and the gate stays in Fast Mode; ``--gravity 50`` shifts
 gravity instead (9.81 → 50 m/s²), under which the legs buckle, U jumps and the planner acts
-(bindings/python/tests/test_sims.py asserts that case).
+(bindings/python/tests/test_sims.py asserts that case). The control shows what the planner's
+decisions cost here: in two default runs on a loaded machine, the planner acted on 0.5 % of
+the decisions after the way back and rsca's return there was 0.91–0.92 of the controller
+alone's; in one of the two, U rose at ×3 too (mean 13.7), the planner acted on 15 % of the
+shifted decisions and the return fell to 434 against the controller alone's 996.
 """
 
 from __future__ import annotations

@@ -21,7 +21,9 @@ The control: after each phase's rsca episodes, the same controller alone (no dae
 planner; its own noise stream from the same seed) plays the phase again on the same env, the
 same gravity and the same reset seeds. Every episode ends inside its phase (the pole falls, the
 cart leaves the track, or 300 steps), so each phase's mean is over all of its episodes; the
-reward is 1 per step, so a return is the episode's length.
+reward is 1 per step, so a return is the episode's length. Measured here (10 episodes per
+phase): rsca vs alone 298.8 vs 295.1 nominal, 268.3 vs 84.2 at g 25 (3.19×), 299.3 vs 296.7
+back.
 """
 
 from __future__ import annotations
