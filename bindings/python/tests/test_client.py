@@ -502,6 +502,30 @@ def test_the_monitor_shows_surprise_gate_input_and_trigger(daemon: rsca.Daemon) 
     assert [(r.surprise, r.signal, r.trigger) for r in got[1:]] == seen
     assert got[0].trigger == "none" and got[-1].trigger == "surprise"
     assert got[-1].surprise > 0.0 and got[-1].signal == got[-1].surprise
+    assert [r.plan_iterations for r in got] == [0] * 61  # always_fast: CEM never ran
+    del mon
+
+
+def test_the_monitor_shows_each_plan_s_iterations(daemon: rsca.Daemon) -> None:
+    mon = rsca.monitor.Monitor(daemon.instance)
+    told = []
+    with cartpole_client(
+        daemon.instance, gate="always_slow", warmup_steps=20, inline_training=True
+    ) as c:
+        c.reset(np.zeros(4, np.float32))
+        for i in range(40):
+            c.step(np.array([0.01 * i, 0.0, 0.01, 0.0], np.float32), 1.0)
+            told.append(c.last.plan_iterations)
+        sid = c.session_id
+    got: list[rsca.monitor.TelemetryRecord] = []
+    t0 = time.monotonic()
+    while len(got) < 41 and time.monotonic() - t0 < 5:
+        got += [r for r in mon.poll(timeout=0.5) if r.session == sid]
+    assert len(got) == 41
+    # Record for record what the client was told: 0 while warming up, then I = 3 (no budget).
+    assert [r.plan_iterations for r in got[1:]] == told
+    assert told[0] == 0 and told[-1] == 3
+    assert all(r.plan_iterations == 3 for r in got if r.mode == "slow")
     del mon
 
 

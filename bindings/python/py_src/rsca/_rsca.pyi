@@ -124,7 +124,9 @@ class _Monitor:
     def __init__(self, instance: str) -> None: ...
     def poll(
         self, max: int = 1024, timeout: float = 0.0
-    ) -> list[tuple[str, int, float, float, bool, float, float, bool, float, float, str, bool]]: ...
+    ) -> list[
+        tuple[str, int, float, float, bool, float, float, bool, float, float, str, bool, int]
+    ]: ...
 
 class _Env:
     """A built-in simulator (rsca-envs)."""

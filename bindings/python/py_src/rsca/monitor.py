@@ -45,6 +45,9 @@ class TelemetryRecord(NamedTuple):
     warming_up: bool
     """the session was still warming up (warm-up transitions, its fit, its calibration window):
     the L-layer acted and the gate was not consulted"""
+    plan_iterations: int
+    """CEM iterations this decision's plan ran (0 when the planner did not run); with
+    ``deadline_missed``, the time budget cut the plan below the spec's ``iterations``"""
 
 
 class Monitor:
@@ -58,9 +61,9 @@ class Monitor:
         out = self._inner.poll(max, timeout)
         return [
             TelemetryRecord(
-                s, st, a, u, "slow" if slow else "fast", lat, d, miss, sp, x, trig, warm
+                s, st, a, u, "slow" if slow else "fast", lat, d, miss, sp, x, trig, warm, it
             )
-            for (s, st, a, u, slow, lat, d, miss, sp, x, trig, warm) in out
+            for (s, st, a, u, slow, lat, d, miss, sp, x, trig, warm, it) in out
         ]
 
     def __iter__(self) -> Iterator[TelemetryRecord]:
