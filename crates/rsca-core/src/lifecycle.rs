@@ -171,38 +171,31 @@ impl Lifecycle {
     /// The warm-up fit is in: on to distillation, the calibration window or the gate. Returns
     /// whether it moved (a fit outside warm-up, e.g. a host's refit, changes no phase).
     pub fn fitted(&mut self) -> bool {
-        if self.phase != Phase::Warmup {
-            return false;
-        }
-        self.phase = if self.stages.distil {
-            Phase::Distilling
-        } else if self.stages.calibrate {
-            Phase::Calibrating
-        } else {
-            Phase::Gating
-        };
-        true
+        self.leave(Phase::Warmup)
     }
 
     /// The distillation's last round is installed: on to the calibration window or the gate.
     pub fn distilled(&mut self) -> bool {
-        if self.phase != Phase::Distilling {
-            return false;
-        }
-        self.phase = if self.stages.calibrate {
-            Phase::Calibrating
-        } else {
-            Phase::Gating
-        };
-        true
+        self.leave(Phase::Distilling)
     }
 
     /// The calibration window's reference is measured: the gate decides from now on.
     pub fn calibrated(&mut self) -> bool {
-        if self.phase != Phase::Calibrating {
+        self.leave(Phase::Calibrating)
+    }
+
+    /// Ends `phase` if the life is in it: on to the first later stage that applies (the
+    /// stages run in the order of [`crate::lifecycle`]'s list). Returns whether it moved.
+    fn leave(&mut self, phase: Phase) -> bool {
+        if self.phase != phase {
             return false;
         }
-        self.phase = Phase::Gating;
+        let s = self.stages;
+        self.phase = match phase {
+            Phase::Warmup if s.distil => Phase::Distilling,
+            Phase::Warmup | Phase::Distilling if s.calibrate => Phase::Calibrating,
+            _ => Phase::Gating,
+        };
         true
     }
 }
