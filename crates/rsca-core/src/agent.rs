@@ -25,6 +25,7 @@ use thiserror::Error;
 use crate::dagger::{Dagger, DaggerConfig, DistillJob};
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
+use crate::iteration_cost::IterationCost;
 use crate::lifecycle::{Due, Lifecycle, Stages};
 use crate::planner::{CemConfig, PlanOutcome, Planner, PlannerError, RowPolicy, WarmStart};
 use crate::policy::{LPolicy, MlpPolicy, PolicyError, PolicyScratch};
@@ -466,8 +467,8 @@ pub struct RscaAgent {
     cal_v: Vec<f64>,
     /// Lag-Aware Replay: steps so far with U < τ (each decays older weights by γ).
     lar_decays: f64,
-    /// Running mean wall time of one CEM iteration, µs (for time budgets; 0 = unknown).
-    iter_us: f64,
+    /// Wall time of one CEM iteration, µs (for time budgets).
+    iter_cost: IterationCost,
     /// Training due for the host (when the agent does not train itself).
     pending: Option<TrainingKind>,
     /// The warm-up fit was handed out and its result is not in yet.
@@ -617,7 +618,7 @@ impl RscaAgent {
             cal_r: vec![0.0; obs_dim],
             cal_v: vec![0.0; obs_dim],
             lar_decays: 0.0,
-            iter_us: 0.0,
+            iter_cost: IterationCost::new(),
             pending: None,
             fit_handed_out: false,
             counters: AgentCounters::default(),
@@ -1281,18 +1282,20 @@ impl RscaAgent {
     }
 
     /// One CEM plan from `obs` into `action` (warm-started only when the last step planned
-    /// too), cut short once `over()` says one more iteration would overrun the step's budget;
-    /// returns its µs, its iterations and whether it was cut short.
+    /// too), cut short once one more iteration would overrun the step's `budget` (its start
+    /// and length); returns its µs, its iterations and whether it was cut short.
     fn plan_timed(
         &mut self,
         obs: &[f32],
         action: &mut [f32],
-        budgeted: bool,
-        over: impl Fn() -> bool,
+        budget: Option<(Instant, Duration)>,
     ) -> (f32, u32, bool) {
         if !self.planned_last_step {
             self.planner.reset();
         }
+        let budgeted = budget.is_some();
+        let cost = self.iter_cost;
+        let over = move || !fits_budget(&cost, budget);
         let t_p = Instant::now();
         // The policy prior and tail need an L-layer that acts on model states; a distilling
         // agent's teacher plans without one (its L-layer is being learned from these plans).
@@ -1324,15 +1327,9 @@ impl RscaAgent {
         );
         self.last_plan = Some(out);
         let plan_us = t_p.elapsed().as_secs_f32() * 1e6;
-        // A slow, outlier-clamped running mean: one plan stretched by preemption must not
-        // make the next steps give up planning.
         let per_iter = plan_us as f64 / out.iterations.max(1) as f64;
-        self.iter_us = if self.iter_us == 0.0 {
-            per_iter
-        } else {
-            let x = per_iter.clamp(0.5 * self.iter_us, 2.0 * self.iter_us);
-            0.95 * self.iter_us + 0.05 * x
-        };
+        let overran = budget.is_some_and(|(t0, b)| t0.elapsed() > b);
+        self.iter_cost.observe(per_iter, overran);
         (
             plan_us,
             out.iterations as u32,
@@ -1400,14 +1397,8 @@ impl RscaAgent {
         let mut action = [0.0f32; MAX_ACTION_DIM];
         let (mut plan_us, mut plan_iterations, mut deadline_missed) = (0.0, 0u32, false);
         if collecting || cem_acts {
-            let iter_us = self.iter_us;
-            let over = move || {
-                budget.is_some_and(|(t0, b)| {
-                    t0.elapsed() + Duration::from_secs_f64(iter_us * 1e-6) > b
-                })
-            };
             (plan_us, plan_iterations, deadline_missed) =
-                self.plan_timed(obs, &mut action[..ad], budget.is_some(), over);
+                self.plan_timed(obs, &mut action[..ad], budget);
             if collecting
                 && !deadline_missed
                 && let Some(dg) = self.dagger.as_mut()
@@ -1679,19 +1670,16 @@ impl RscaAgent {
         let mut plan_iterations = 0;
         let mut deadline_missed = false;
         let mut mode = g.mode;
-        // Would one more CEM iteration overrun the budget?
-        let iter_us = self.iter_us;
-        let over = move || {
-            budget.is_some_and(|(t0, b)| t0.elapsed() + Duration::from_secs_f64(iter_us * 1e-6) > b)
-        };
-        if g.mode == Mode::Slow && over() {
-            // Not even one iteration fits: the L-layer answers.
+        if g.mode == Mode::Slow && !fits_budget(&self.iter_cost, budget) {
+            // Not even one iteration fits: the L-layer answers, and the estimate decays so
+            // that a plan is tried again (crate::iteration_cost).
+            self.iter_cost.skipped();
             deadline_missed = true;
             mode = Mode::Fast;
         }
         if mode == Mode::Slow {
             (plan_us, plan_iterations, deadline_missed) =
-                self.plan_timed(obs, &mut action[..ad], budget.is_some(), over);
+                self.plan_timed(obs, &mut action[..ad], budget);
             self.counters.h_calls += 1;
             self.planned_last_step = true;
         } else {
@@ -1719,6 +1707,12 @@ impl RscaAgent {
             timings: Timings { plan_us, ..timings },
         }
     }
+}
+
+/// Whether one more CEM iteration, by `cost`'s estimate, ends within the decision's `budget`
+/// (its start and length); without a budget, always.
+fn fits_budget(cost: &IterationCost, budget: Option<(Instant, Duration)>) -> bool {
+    budget.is_none_or(|(t0, b)| cost.fits(t0.elapsed().as_secs_f64() * 1e6, b.as_secs_f64() * 1e6))
 }
 
 #[cfg(test)]

@@ -17,6 +17,7 @@ pub mod agent;
 pub mod dagger;
 pub mod ensemble;
 pub mod gate;
+pub mod iteration_cost;
 pub mod lifecycle;
 pub mod metrics;
 pub mod nn;
