@@ -67,6 +67,7 @@ fn options(seeds: Option<usize>, quick: bool, gate_json: &str) -> PyResult<Exper
         plan_model: Default::default(),
         horizon: None,
         tail: None,
+        agents: Vec::new(),
     })
 }
 

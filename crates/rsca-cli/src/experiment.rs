@@ -81,6 +81,11 @@ pub struct ExperimentArgs {
     /// The project planner's tail T: L-layer steps after the horizon (0 = none).
     #[arg(long)]
     tail: Option<usize>,
+    /// `stress` only: the agents to run, comma-separated (single_policy, oracle_paper, oracle,
+    /// full_ensemble_paper, full_ensemble, rsca_paper, rsca_default; default all). Rescue vs
+    /// the oracle needs single_policy and oracle.
+    #[arg(long, value_delimiter = ',')]
+    agents: Vec<String>,
 }
 
 /// `--plan-model`.
@@ -155,6 +160,19 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     if a.seeds == Some(0) {
         bail!("--seeds must be >= 1");
     }
+    if !a.agents.is_empty() && a.name != "stress" {
+        bail!("--agents chooses the agents of `rsca experiment stress`");
+    }
+    if let Some(bad) = a
+        .agents
+        .iter()
+        .find(|x| !experiment::STRESS_AGENTS.contains(&x.as_str()))
+    {
+        bail!(
+            "unknown stress agent {bad:?}: expected some of {}",
+            experiment::STRESS_AGENTS.join(", ")
+        );
+    }
     if let Some(address) = &a.ray {
         if protocols.is_empty() {
             bail!("--ray runs the protocols (a name or all), not `detection`");
@@ -163,9 +181,10 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
             || a.plan_model == PlanModelArg::Nominal
             || a.horizon.is_some()
             || a.tail.is_some()
+            || !a.agents.is_empty()
         {
             bail!(
-                "--lifecycle, --plan-model, --horizon and --tail run here: the Ray driver runs \
+                "--lifecycle, --plan-model, --horizon, --tail and --agents run here: the Ray driver runs \
                  the defaults"
             );
         }
@@ -192,6 +211,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         },
         horizon: a.horizon,
         tail: a.tail,
+        agents: a.agents.clone(),
     };
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
     let shared = Shared::default();

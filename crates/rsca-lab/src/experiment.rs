@@ -386,6 +386,9 @@ impl Protocol {
                             false,
                         ),
                     ] {
+                        if !opts.runs_agent(name) {
+                            continue;
+                        }
                         let mut c = stressed(gate, compare);
                         c.oracle = oracle;
                         if paper {
@@ -530,6 +533,10 @@ pub struct ExperimentOptions {
     pub horizon: Option<usize>,
     /// See [`ExperimentOptions::horizon`].
     pub tail: Option<usize>,
+    /// [project] `stress` only: the agents to run (e.g. `single_policy`, `oracle`,
+    /// `rsca_default`); empty = all of [`STRESS_AGENTS`]. A rule's candidate runs need only
+    /// the agents its candidates change.
+    pub agents: Vec<String>,
 }
 
 impl ExperimentOptions {
@@ -577,7 +584,16 @@ impl ExperimentOptions {
         if let Some(t) = self.tail {
             c.push_str(&format!(" --tail {t}"));
         }
+        if !self.agents.is_empty() {
+            c.push_str(&format!(" --agents {}", self.agents.join(",")));
+        }
         c
+    }
+
+    /// Whether the stress agent `name` runs (every one when [`ExperimentOptions::agents`] is
+    /// empty).
+    pub fn runs_agent(&self, name: &str) -> bool {
+        self.agents.is_empty() || self.agents.iter().any(|a| a == name)
     }
 
     /// Options with the project default gate.
@@ -590,6 +606,7 @@ impl ExperimentOptions {
             plan_model: PlanModel::Random,
             horizon: None,
             tail: None,
+            agents: Vec::new(),
         }
     }
 }
@@ -814,11 +831,11 @@ pub fn stress_levels(defs: &[VariantDef], sums: &[Summary]) -> Vec<StressLevel> 
     for env in crate::detection::ENVS {
         let short = env.split('-').next().unwrap_or(env).to_lowercase();
         let get = |a: &str| by_name(defs, sums, &format!("{short}-{a}"));
-        let (Some(single), Some(oracle), Some(oracle_paper)) =
-            (get("single_policy"), get("oracle"), get("oracle_paper"))
-        else {
+        // The paper's oracle may be left out of a rule's candidate run (its rescue is NaN).
+        let (Some(single), Some(oracle)) = (get("single_policy"), get("oracle")) else {
             continue;
         };
+        let oracle_paper = get("oracle_paper");
         let nominal = single
             .per_level
             .iter()
@@ -832,12 +849,12 @@ pub fn stress_levels(defs: &[VariantDef], sums: &[Summary]) -> Vec<StressLevel> 
                 fn ret(x: &Summary, level: f64) -> Option<&Stat> {
                     level_entry(x, Phase::Load, level).map(|e| &e.mean_return)
                 }
-                let (Some(r_s), Some(r_o), Some(r_op)) = (
-                    ret(single, l.level),
-                    ret(oracle, l.level),
-                    ret(oracle_paper, l.level),
-                ) else {
+                let (Some(r_s), Some(r_o)) = (ret(single, l.level), ret(oracle, l.level)) else {
                     continue;
+                };
+                let rescue_paper = match oracle_paper.and_then(|o| ret(o, l.level)) {
+                    Some(r_op) => rescue_above(&l.mean_return, r_s, r_op, min_gain),
+                    None => Stat::of(vec![f64::NAN; l.mean_return.per_seed.len()]),
                 };
                 out.push(StressLevel {
                     env: env.to_string(),
@@ -846,7 +863,7 @@ pub fn stress_levels(defs: &[VariantDef], sums: &[Summary]) -> Vec<StressLevel> 
                     mean_return: l.mean_return.clone(),
                     planner_share: l.h_rate.clone(),
                     rescue_vs_oracle: rescue_above(&l.mean_return, r_s, r_o, min_gain),
-                    rescue_vs_oracle_paper: rescue_above(&l.mean_return, r_s, r_op, min_gain),
+                    rescue_vs_oracle_paper: rescue_paper,
                 });
             }
         }
