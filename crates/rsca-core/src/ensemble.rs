@@ -200,6 +200,13 @@ impl EnsembleConfig {
     }
 }
 
+/// [project] Outputs a learned-reward ensemble adds after Δs: the reward r_t and the
+/// termination indicator 1[s_{t+1} terminal], both regressed like Δs. A learned task whose
+/// reward is +1 per living step carries all its information in the termination, so the
+/// planner ends a rollout where the head predicts > 1/2 ([`crate::planner`]); without it a
+/// fall costs the plan nothing.
+pub const LEARNED_OUTPUTS: usize = 2;
+
 /// Mean/std of inputs and targets, fixed at the end of pre-training (SPEC §3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Normaliser {
@@ -207,7 +214,7 @@ pub struct Normaliser {
     pub in_mean: Vec<f32>,
     /// input stds (floored; a constant input gets std 1)
     pub in_std: Vec<f32>,
-    /// target means (Δs, then reward if learned)
+    /// target means (Δs, then reward and termination if learned)
     pub out_mean: Vec<f32>,
     /// target stds
     pub out_std: Vec<f32>,
@@ -385,7 +392,8 @@ impl PartialEq for Ensemble {
 
 impl Ensemble {
     /// A freshly initialised ensemble (identity normaliser until [`Ensemble::fit`]).
-    /// `learned_reward` adds one output: the predicted reward (SPEC §4 `learned`).
+    /// `learned_reward` adds two outputs ([`LEARNED_OUTPUTS`]): the predicted reward (SPEC §4
+    /// `learned`) and the predicted termination.
     pub fn new(
         obs_dim: usize,
         action: ActionSpace,
@@ -398,7 +406,7 @@ impl Ensemble {
             return Err(EnsembleError::ObsDim);
         }
         let n_in = obs_dim + action.encoded_dim();
-        let n_out = obs_dim + usize::from(learned_reward);
+        let n_out = obs_dim + LEARNED_OUTPUTS * usize::from(learned_reward);
         let mut sizes = vec![n_in];
         sizes.extend(&config.hidden);
         sizes.push(n_out);
@@ -452,7 +460,7 @@ impl Ensemble {
     pub fn action_space(&self) -> &ActionSpace {
         &self.action
     }
-    /// Whether the last output is a learned reward.
+    /// Whether the outputs after Δs are a learned reward and termination.
     pub fn has_learned_reward(&self) -> bool {
         self.learned_reward
     }
@@ -497,7 +505,7 @@ impl Ensemble {
         self.obs_dim + self.action.encoded_dim()
     }
     fn n_out(&self) -> usize {
-        self.obs_dim + usize::from(self.learned_reward)
+        self.obs_dim + LEARNED_OUTPUTS * usize::from(self.learned_reward)
     }
 
     fn with_input_table(mut self) -> Self {
@@ -574,6 +582,7 @@ impl Ensemble {
             }
             if self.learned_reward {
                 y[o] = tr.reward;
+                y[o + 1] = f32::from(u8::from(tr.terminated));
             }
         }
     }
@@ -955,8 +964,10 @@ impl Ensemble {
     }
 
     /// Advances `n` states in place through member `k`: `s ← s + f_k(s, a)` in raw units
-    /// (Alg. 2's rollout step). `actions` holds `n` actions; predicted rewards (learned-reward
-    /// ensembles only) go to `rewards`.
+    /// (Alg. 2's rollout step). `actions` holds `n` actions; learned-reward ensembles write
+    /// their predicted rewards to `rewards` and their predicted termination (the regressed
+    /// indicator, ≈ its probability) to `terminal`.
+    #[allow(clippy::too_many_arguments)]
     pub fn advance(
         &self,
         k: usize,
@@ -965,6 +976,7 @@ impl Ensemble {
         n: usize,
         scratch: &mut EnsembleScratch,
         rewards: &mut [f32],
+        terminal: &mut [f32],
     ) {
         let (n_in, n_out, o) = (self.n_in(), self.n_out(), self.obs_dim);
         let ad = self.action.dim();
@@ -985,6 +997,8 @@ impl Ensemble {
             }
             if self.learned_reward {
                 rewards[i] = p[o] * norm.out_std[o] + norm.out_mean[o];
+                let t = o + 1;
+                terminal[i] = p[t] * norm.out_std[t] + norm.out_mean[t];
             }
         }
     }
@@ -1037,6 +1051,47 @@ mod tests {
             hidden: vec![32, 32],
             lr: 3e-3,
             ..EnsembleConfig::default()
+        }
+    }
+
+    /// A learned-reward ensemble also learns when a transition ends the episode: s' = s ±
+    /// 0.2 (a ∈ {0, 1}), terminal when |s'| > 1, reward 1 while alive. Its termination head
+    /// must say so on either side and not in the middle.
+    #[test]
+    fn the_termination_head_learns_where_episodes_end() {
+        let n = 3000;
+        let mut data = Replay::new(n, 1, 1).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..n {
+            let s = [rng.random_range(-1.2..1.2f32)];
+            let a = rng.random_range(0..2) as f32;
+            let next = [s[0] + 0.4 * a - 0.2];
+            let done = next[0].abs() > 1.0;
+            let r = if done { 0.0 } else { 1.0 };
+            data.push(&s, &[a], &next, r, done, 1.0).unwrap();
+        }
+        let mut e = Ensemble::new(1, ActionSpace::Discrete { n: 2 }, true, small_cfg()).unwrap();
+        e.fit(&data).unwrap();
+        let mut scratch = EnsembleScratch::new();
+        let terminal_at = |s: f32, a: f32, scratch: &mut EnsembleScratch| {
+            let (mut st, mut r, mut t) = ([s], [0.0], [0.0]);
+            let mut mean = 0.0;
+            for k in 0..e.members() {
+                st[0] = s;
+                e.advance(k, &mut st, &[a], 1, scratch, &mut r, &mut t);
+                mean += t[0] / e.members() as f32;
+            }
+            mean
+        };
+        for (s, a, ends) in [
+            (0.95, 1.0, true),
+            (-0.95, 0.0, true),
+            (0.0, 1.0, false),
+            (0.5, 0.0, false),
+            (-0.5, 1.0, false),
+        ] {
+            let p = terminal_at(s, a, &mut scratch);
+            assert_eq!(p > 0.5, ends, "s = {s}, a = {a}: predicted termination {p}");
         }
     }
 

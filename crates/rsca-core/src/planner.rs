@@ -243,7 +243,9 @@ pub trait Model {
     fn members(&self) -> usize;
     /// State dimension.
     fn obs_dim(&self) -> usize;
-    /// `s ← s + f_k(s, a)` for `n` states in place; learned rewards (if any) into `rewards`.
+    /// `s ← s + f_k(s, a)` for `n` states in place; learned rewards (if any) into `rewards`
+    /// and learned termination probabilities (if any) into `terminal`. A model without a
+    /// learned reward or termination leaves those slices as they are.
     fn advance(
         &self,
         k: usize,
@@ -252,6 +254,7 @@ pub trait Model {
         n: usize,
         scratch: &mut Self::Scratch,
         rewards: &mut [f32],
+        terminal: &mut [f32],
     );
 }
 
@@ -271,8 +274,9 @@ impl Model for Ensemble {
         n: usize,
         scratch: &mut EnsembleScratch,
         rewards: &mut [f32],
+        terminal: &mut [f32],
     ) {
-        Ensemble::advance(self, k, states, actions, n, scratch, rewards)
+        Ensemble::advance(self, k, states, actions, n, scratch, rewards, terminal)
     }
 }
 
@@ -329,6 +333,8 @@ pub struct Planner {
     states: Vec<f32>,
     step_actions: Vec<f32>,
     learned: Vec<f32>,
+    /// The model's predicted termination probability per rollout (learned tasks; 0 else).
+    learned_terminal: Vec<f32>,
     order: Vec<usize>,
     /// P × H × action dim: the prior rows' noise (Box: a standard normal draw; Discrete: a
     /// random action index, or −1 for π_L's own).
@@ -362,6 +368,7 @@ impl Planner {
             states: vec![0.0; n * obs_dim],
             step_actions: vec![0.0; n * ad],
             learned: vec![0.0; n],
+            learned_terminal: vec![0.0; n],
             order: (0..n).collect(),
             prior_noise: vec![0.0; config.policy_prior * h * ad],
             kept: vec![0.0; e * h * ad],
@@ -740,6 +747,7 @@ impl Planner {
                     n,
                     scratch,
                     &mut self.learned[r0..r1],
+                    &mut self.learned_terminal[r0..r1],
                 );
                 let mut any_alive = false;
                 for s in rows.clone() {
@@ -751,6 +759,8 @@ impl Planner {
                         &self.step_actions[s * ad..(s + 1) * ad],
                         self.learned[s],
                     );
+                    // A learned task ends where its termination head says so (p > 1/2).
+                    let term = term || self.learned_terminal[s] > 0.5;
                     // A diverged model (NaN/∞) makes that sequence the worst, never the best.
                     let r = if r.is_finite() { r } else { -1e9 };
                     self.returns[s] += r * inv_k;
@@ -910,6 +920,7 @@ mod tests {
             n: usize,
             _: &mut (),
             rewards: &mut [f32],
+            _: &mut [f32],
         ) {
             for i in 0..n {
                 states[i] += actions[i];
@@ -939,6 +950,58 @@ mod tests {
             p.plan(&model, &mut (), &[0.0], &[0.0], None, &mut rng, &mut out);
         }
         assert!((out[0] - 1.3).abs() < 0.05, "got {}", out[0]);
+    }
+
+    /// Learned task, +1 per living step: the only information is the termination head, here
+    /// "the state left [−1, 1]". The plan must keep the state inside for the whole horizon
+    /// and avoid a first action that leaves it.
+    #[test]
+    fn a_learned_termination_ends_rollouts() {
+        struct Fall;
+        impl Model for Fall {
+            type Scratch = ();
+            fn members(&self) -> usize {
+                1
+            }
+            fn obs_dim(&self) -> usize {
+                1
+            }
+            fn advance(
+                &self,
+                _: usize,
+                s: &mut [f32],
+                a: &[f32],
+                n: usize,
+                _: &mut (),
+                r: &mut [f32],
+                terminal: &mut [f32],
+            ) {
+                for i in 0..n {
+                    s[i] += a[i];
+                    r[i] = 1.0;
+                    terminal[i] = if s[i].abs() > 1.0 { 0.9 } else { 0.1 };
+                }
+            }
+        }
+        let space = ActionSpace::uniform_box(-0.5, 0.5, 1);
+        let cfg = CemConfig {
+            policy_prior: 0,
+            tail: 0,
+            horizon: 4,
+            ..CemConfig::default()
+        };
+        let mut p = Planner::new(cfg, space, Task::Learned, 1).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut out = [0.0];
+        // From 0.9 every action above +0.1 ends the episode at once: π_L's +0.5 among them.
+        let o = p.plan(&Fall, &mut (), &[0.9], &[0.5], None, &mut rng, &mut out);
+        assert!(0.9 + out[0] <= 1.0, "the plan steps out: {}", out[0]);
+        // Without the head every sequence would earn 4 and the first action would be CEM's
+        // luck; with it only those that stay inside do.
+        assert_eq!(
+            o.best_return, 4.0,
+            "a sequence that stays inside earns every step"
+        );
     }
 
     #[test]
@@ -981,6 +1044,7 @@ mod tests {
                 n: usize,
                 _: &mut (),
                 r: &mut [f32],
+                _: &mut [f32],
             ) {
                 for i in 0..n {
                     r[i] = -a[2 * i].abs();
@@ -1036,7 +1100,16 @@ mod tests {
         fn obs_dim(&self) -> usize {
             2
         }
-        fn advance(&self, _: usize, s: &mut [f32], a: &[f32], n: usize, _: &mut (), r: &mut [f32]) {
+        fn advance(
+            &self,
+            _: usize,
+            s: &mut [f32],
+            a: &[f32],
+            n: usize,
+            _: &mut (),
+            r: &mut [f32],
+            _: &mut [f32],
+        ) {
             self.rows.set(self.rows.get() + n);
             for i in 0..n {
                 let v = s[2 * i + 1] + 0.1 * a[i];
@@ -1103,7 +1176,7 @@ mod tests {
                 proptest::prop_assert_eq!(o.iterations, cfg.iterations);
                 let mut st = s;
                 let mut r = [0.0];
-                model.advance(0, &mut st, &out, 1, &mut (), &mut r);
+                model.advance(0, &mut st, &out, 1, &mut (), &mut r, &mut [0.0]);
                 s = st;
             }
         }
@@ -1224,6 +1297,7 @@ mod tests {
                 n: usize,
                 _: &mut (),
                 r: &mut [f32],
+                _: &mut [f32],
             ) {
                 r[..n].fill(1.0);
             }

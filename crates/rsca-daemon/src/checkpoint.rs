@@ -51,8 +51,9 @@ pub const MAGIC: [u8; 8] = *b"RSCACKPT";
 /// project planner (the spec's `CemConfig` gains `policy_prior`, `prior_noise`, `tail`,
 /// `keep_elites`, `act`, `max_iterations`; the planner's warm start its carried elites), the
 /// tasks `cartpole_paper` and `hopper_paper`, and the agent's learning-rate clock
-/// (`AgentState::lr_epoch`).
-pub const FORMAT_VERSION: u32 = 4;
+/// (`AgentState::lr_epoch`); 5 the learned task's termination head (a learned-reward ensemble's
+/// members have two outputs after Δs, `rsca_core::ensemble::LEARNED_OUTPUTS`).
+pub const FORMAT_VERSION: u32 = 5;
 /// Header bytes before the payload.
 pub const HEADER_LEN: usize = 32;
 /// Largest payload a reader accepts (a replay buffer of 1,000,000 transitions fits).

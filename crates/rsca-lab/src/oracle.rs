@@ -87,6 +87,7 @@ impl Model for TrueModel {
         n: usize,
         scratch: &mut TrueScratch,
         rewards: &mut [f32],
+        _terminal: &mut [f32],
     ) {
         let o = self.env.obs_dim();
         let ad = self.env.action_space().dim();
@@ -244,7 +245,7 @@ mod tests {
                 rsca_core::dagger::random_action(&space, &mut rng, &mut a);
                 let mut predicted = obs.clone();
                 let mut r = [0.0f32];
-                model.advance(0, &mut predicted, &a, 1, &mut scratch, &mut r);
+                model.advance(0, &mut predicted, &a, 1, &mut scratch, &mut r, &mut [0.0]);
                 let out = env.step(&a, &mut obs).unwrap();
                 for (p, x) in predicted.iter().zip(&obs) {
                     assert_eq!(p.to_bits(), x.to_bits(), "{id} step {t}: {p} vs {x}");
