@@ -33,10 +33,6 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 
-import rsca
-import rsca.gymnasium as rg
-from rsca import _rsca
-
 # id, gymnasium kwargs, PD gains (kp on the joint angle error, kd on the joint velocity).
 ENVS = {
     "hopper": ("Hopper-v5", {}, 2.0, 0.2),
@@ -79,6 +75,11 @@ def pd_controller(name: str) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def main() -> None:
+    # rsca only here: ENVS, pd_layer and pd_controller import without it (oracle_mujoco.py).
+    import rsca
+    import rsca.gymnasium as rg
+    from rsca import _rsca
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", nargs="+", choices=sorted(ENVS), default=["hopper", "ant"])
     ap.add_argument("--seeds", type=int, default=10)
