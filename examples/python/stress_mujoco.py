@@ -1,12 +1,15 @@
 """The Hopper row of ``rsca experiment stress`` through the Python client: gravity ×1 → ×5 → ×1
 (step 0.5, 9 levels), a range where the PD controller alone loses at least half of its return,
-forward–backward with 3 episodes per level and phase and 10 seeds, for the four agents of the
-built-in stress sweeps (the Single Policy, the Full Ensemble, RSCA with the paper's gate, RSCA
-with the project default), written in ``rsca sweep``'s layout where the report's stress
-section reads them: ``<out>/stress/hopper-<agent>/`` (summary.json, levels.csv, PNGs).
+forward–backward with 3 episodes per level and phase and 10 seeds, for the agents of the
+built-in stress sweeps (the Single Policy, the oracle with the paper's planner and with the
+project planner, the Full Ensemble, RSCA with the paper's gate, RSCA with the project default),
+written in ``rsca sweep``'s layout where the report's stress section reads them:
+``<out>/stress/hopper-<agent>/`` (summary.json, levels.csv, PNGs), ``<agent>`` one of
+:data:`AGENTS`.
 
     python examples/python/stress_mujoco.py                  # 9 levels, 3 episodes, 10 seeds
     python examples/python/stress_mujoco.py --quick          # 3 levels, 1 seed: seconds
+    python examples/python/stress_mujoco.py --agents oracle,oracle_paper --seeds 1 --episodes 1
     python examples/python/stress_mujoco.py --scan           # the PD controller alone per ×
     rsca experiment report --results results                 # then the report
 
@@ -19,13 +22,22 @@ at nominal physics, then plays its calibration window (if its gate calibrates) w
 controller, training inline, so every run is a function of its seed. The Full Ensemble
 (always-slow) runs once per seed: it is the comparison of the project default's sweep, and its
 runs are also written as ``hopper-full_ensemble``. Levels multiply the nominal gravity (9.81).
-One seed of all four agents took ~140 s of wall time on 2 busy cores; the default 10 seeds,
-two workers, take roughly 12–25 minutes.
+One seed of the four daemon agents took ~140 s of wall time on 2 busy cores; the default 10
+seeds, two workers, take roughly 12–25 minutes.
+
+The oracles (``oracle_paper``: Alg. 2's CEM and Eq. 12's reward; ``oracle``: the project
+planner and Hopper-v5's reward; both with the true simulator, shifted physics included, as their
+model: oracle_mujoco.py) run in this process with no daemon: the same levels, episodes, seeds
+and reset seeds (``seed * 100_000 + i``), no warm-up, their runs a function of their seed
+(``--workers`` seeds in processes). They plan at every step, ~0.2 s (paper) and ~0.3 s
+(project) per decision on this machine, so a full sweep (54 episodes per seed, up to 1000
+steps each) costs hours per seed; ``--quick`` leaves them out unless ``--agents`` names them.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import time
@@ -35,6 +47,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import oracle_mujoco
 import rsca
 import rsca.gymnasium as rg
 from experiments_mujoco import ENVS, num, pd_controller
@@ -46,8 +59,10 @@ KNOB = "gravity"
 TOP = 5.0
 STEP = 0.5
 LEVELS = [round(1.0 + STEP * i, 6) for i in range(round((TOP - 1.0) / STEP) + 1)]
-AGENTS = ("single_policy", "full_ensemble", "rsca_paper", "rsca_default")
-"""in the report's order (rsca-lab's ``STRESS_AGENTS``)"""
+AGENTS = ("single_policy", "oracle_paper", "oracle", "full_ensemble", "rsca_paper", "rsca_default")
+"""in the report's order (rsca-lab's ``STRESS_AGENTS``, without its ``full_ensemble_paper``)"""
+ORACLES = {"oracle_paper": "paper", "oracle": "project"}
+"""the in-process agents: oracle_mujoco.py's planner for each"""
 SCAN = {
     "gravity": [1.0, 2.0, 3.0, 3.2, 3.5, 4.0, 4.5, 5.0, 6.0],
     "torso_mass": [1.0, 2.0, 3.0, 4.0, 4.5, 5.0, 8.0],
@@ -108,10 +123,23 @@ def main() -> None:
     )
     ap.add_argument("--scan", action="store_true", help="only the PD controller per multiplier")
     ap.add_argument("--quiet", action="store_true", help="no per-level progress lines")
+    ap.add_argument(
+        "--agents",
+        default=None,
+        help=f"comma-separated, of {','.join(AGENTS)} (default: all; with --quick: no oracles)",
+    )
     a = ap.parse_args()
     if a.scan:
         scan(5)
         return
+    if a.agents is None:
+        agents = [g for g in AGENTS if not (a.quick and g in ORACLES)]
+    else:
+        agents = [g.strip() for g in a.agents.split(",")]
+        unknown = sorted(set(agents) - set(AGENTS))
+        if unknown:
+            ap.error(f"unknown agents {unknown}; known: {', '.join(AGENTS)}")
+        agents = [g for g in AGENTS if g in agents]
     if a.quick:
         levels, seeds, episodes, cap, warmup, window = [1.0, 3.0, 5.0], 1, 1, 100, 1000, 200
     else:
@@ -125,11 +153,14 @@ def main() -> None:
         "rsca_paper": paper,
         "rsca_default": default,
     }
+    # full_ensemble is rsca_default's comparison run: asking for it runs rsca_default.
+    wanted = set(agents) | ({"rsca_default"} if "full_ensemble" in agents else set())
+    gates = {g: gate for g, gate in gates.items() if g in wanted}
     instance = _rsca.random_instance("stress")
     root = Path(a.out) / "stress"
     summaries: dict[str, dict[str, Any]] = {}
     t0 = time.monotonic()
-    with rsca.Daemon(instance):
+    with rsca.Daemon(instance) if gates else contextlib.nullcontext():
         for agent, gate in gates.items():
             res = rg.sweep(
                 lambda: gym.make(env_id, **kwargs),
@@ -165,12 +196,28 @@ def main() -> None:
                 rec.update(config=config, main=rec["full"], full=None)
                 text, _ = _rsca.write_sweep(json.dumps(rec), str(root / f"{ENV}-full_ensemble"))
                 summaries["full_ensemble"] = json.loads(text)
+    for agent, planner in ORACLES.items():
+        if agent not in agents:
+            continue
+        res = oracle_mujoco.sweep(
+            planner,
+            levels,
+            seeds=list(range(seeds)),
+            episodes_per_level=episodes,
+            max_episode_steps=cap,
+            knob=KNOB,
+            out=root / f"{ENV}-{agent}",
+            label=None if a.quiet else agent,
+            workers=a.workers,
+        )
+        summaries[agent] = res["summary"]
+    agents = [g for g in agents if g in summaries]
     wall = time.monotonic() - t0
     print(f"\n{env_id}, {KNOB} ×{levels[0]:g} → ×{levels[-1]:g}, mean return while loading")
-    print(f"{'×':>5} " + " ".join(f"{g:>15}" for g in AGENTS) + "   planner share (rsca)")
+    print(f"{'×':>5} " + " ".join(f"{g:>15}" for g in agents) + "   planner share (rsca)")
     for level in levels:
         cells, shares = [], []
-        for g in AGENTS:
+        for g in agents:
             row = next(
                 x for x in summaries[g]["per_level"] if x["phase"] == "load" and x["level"] == level
             )
@@ -178,7 +225,7 @@ def main() -> None:
             if g.startswith("rsca"):
                 shares.append(num(row["h_rate"]["mean"]))
         print(f"{level:>5g} " + " ".join(cells) + "   " + " / ".join(shares))
-    print(f"wall {wall:.0f} s; files under {root}/{ENV}-{{{','.join(AGENTS)}}}/")
+    print(f"wall {wall:.0f} s; files under {root}/{ENV}-{{{','.join(agents)}}}/")
 
 
 if __name__ == "__main__":
