@@ -6,6 +6,7 @@ actions. Imports nothing from rsca (runs without the extension: ``pytest --nocon
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -77,9 +78,17 @@ def test_the_project_plan_predicts_at_least_the_pd_rollout() -> None:
 
 
 def test_a_seed_fixes_the_actions() -> None:
-    def actions(planner: str, seed: int, steps: int = 2) -> list[bytes]:
+    # Small CEMs (every code path of each planner: prior, tail, kept and carried elites) keep
+    # the test fast; the actions must repeat to the bit for a seed, warm starts included.
+    small = {
+        "paper": replace(om.CemConfig.paper(), samples=12, elites=3, horizon=5),
+        "project": replace(om.CemConfig.project(), samples=12, elites=3, horizon=5, tail=3),
+    }
+    small["project"] = replace(small["project"], policy_prior=2)
+
+    def actions(planner: str, seed: int, steps: int = 3) -> list[bytes]:
         env, obs, _ = started(2.0)
-        agent = om.OracleAgent(env, planner, seed)
+        agent = om.OracleAgent(env, planner, seed, config=small[planner])
         agent.reset()
         out = []
         for _ in range(steps):
@@ -90,4 +99,4 @@ def test_a_seed_fixes_the_actions() -> None:
 
     for planner in ("paper", "project"):
         assert actions(planner, 5) == actions(planner, 5), planner
-    assert actions("paper", 5, 1) != actions("paper", 6, 1)
+        assert actions(planner, 5) != actions(planner, 6), planner
