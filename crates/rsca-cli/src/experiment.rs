@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use rsca_lab::adaptation::AdaptationOptions;
 use rsca_lab::config::{LabLifecycle, PlanModel};
 use rsca_lab::detection::{self, DetectionOptions};
 use rsca_lab::experiment::{self, ExperimentOptions, ExperimentOutput, Protocol};
@@ -19,8 +20,8 @@ use crate::{Bar, pm};
 pub struct ExperimentArgs {
     /// A protocol (hysteresis, noise, boundary, frozen, buffer, tau, baselines, nonstationary,
     /// adaptive), `all` of them, `detection` (does the gate notice a change of the physics:
-    /// every env and knob, every signal × calibration), or `report` (docs/REPORT.md from the
-    /// results).
+    /// every env and knob, every signal × calibration), `adaptation` (does an old session
+    /// learn a change as fast as a fresh one), or `report` (docs/REPORT.md from the results).
     name: String,
     /// Seeds per variant (default 10; 2 with --quick).
     #[arg(long)]
@@ -86,6 +87,17 @@ pub struct ExperimentArgs {
     /// the oracle needs single_policy and oracle.
     #[arg(long, value_delimiter = ',')]
     agents: Vec<String>,
+    /// `adaptation` only: nominal decisions the aged session plays before the change
+    /// (default 200,000; 3,000 with --quick).
+    #[arg(long)]
+    age: Option<usize>,
+    /// `adaptation` only: decisions after the change (default 5,000; 1,000 with --quick).
+    #[arg(long)]
+    after: Option<usize>,
+    /// `adaptation` only: the environments, comma-separated (default every stress
+    /// environment).
+    #[arg(long, value_delimiter = ',')]
+    envs: Vec<String>,
 }
 
 /// `--plan-model`.
@@ -142,6 +154,16 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     if a.results.is_some() || !a.column.is_empty() || a.deviations.is_some() || a.assets.is_some() {
         bail!("--results, --column, --deviations and --assets belong to `rsca experiment report`");
     }
+    if a.name != "adaptation" && (a.age.is_some() || a.after.is_some() || !a.envs.is_empty()) {
+        bail!("--age, --after and --envs belong to `rsca experiment adaptation`");
+    }
+    if a.name == "adaptation" {
+        if a.ray.is_some() {
+            bail!("`adaptation` runs here, not on Ray");
+        }
+        crate::configure_threads(a.threads)?;
+        return adaptation(a);
+    }
     let protocols: Vec<Protocol> = if a.name == "all" {
         Protocol::ALL.to_vec()
     } else if a.name == "detection" {
@@ -150,7 +172,7 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
         match Protocol::from_name(&a.name) {
             Some(p) => vec![p],
             None => bail!(
-                "unknown experiment {:?}: expected one of {}, {}, all, detection, report",
+                "unknown experiment {:?}: expected one of {}, {}, all, detection, adaptation, report",
                 a.name,
                 Protocol::ALL.map(|p| p.name()).join(", "),
                 Protocol::EXTRA.map(|p| p.name()).join(", ")
@@ -382,6 +404,68 @@ fn detection(a: &ExperimentArgs) -> Result<()> {
         "  wall {:.1} s; written: {}",
         t0.elapsed().as_secs_f64(),
         out.join("detection").display()
+    );
+    Ok(())
+}
+
+/// `rsca experiment adaptation`: a fresh and an aged session learn one change of the physics.
+fn adaptation(a: &ExperimentArgs) -> Result<()> {
+    let mut opts = AdaptationOptions::new(a.quick);
+    if let Some(s) = a.seeds {
+        if s == 0 {
+            bail!("--seeds must be >= 1");
+        }
+        opts.seeds = s;
+    }
+    if let Some(n) = a.age {
+        if n == 0 {
+            bail!("--age must be >= 1: age 0 is the fresh session it is compared with");
+        }
+        opts.age = n;
+    }
+    if let Some(n) = a.after {
+        opts.after = n;
+    }
+    if !a.envs.is_empty() {
+        for e in &a.envs {
+            if rsca_lab::adaptation::change(e).is_none() {
+                bail!(
+                    "{e:?} has no stress range (CartPole-v1, Acrobot-v1, MountainCar-v0, MountainCarContinuous-v0, Pendulum-v1)"
+                );
+            }
+        }
+        opts.envs = a.envs.clone();
+    }
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
+    let shared = Shared::default();
+    let t0 = Instant::now();
+    let bar = Bar(Mutex::new(None));
+    let o = rsca_lab::adaptation::run(&opts, &out, &shared, &bar)?;
+    if let Ok(g) = bar.0.lock()
+        && let Some(pb) = g.as_ref()
+    {
+        pb.finish_and_clear();
+    }
+    let s = &o.summary;
+    println!("adaptation — {}", s.command);
+    println!(
+        "  {:<26} {:<14} {:>16} {:>16} {:>14}",
+        "env", "change", "error fresh", "error aged", "aged / fresh"
+    );
+    for r in &s.rows {
+        println!(
+            "  {:<26} {:<14} {:>16} {:>16} {:>14}",
+            r.env,
+            r.shift,
+            pm(&r.fresh, 4),
+            pm(&r.aged, 4),
+            pm(&r.aged_over_fresh, 3)
+        );
+    }
+    println!(
+        "  wall {:.1} s; written: {}",
+        t0.elapsed().as_secs_f64(),
+        out.join("adaptation").display()
     );
     Ok(())
 }

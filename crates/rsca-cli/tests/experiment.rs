@@ -449,6 +449,8 @@ fn detection_quick_writes_every_row_and_the_rules_choice() {
         let what = format!("{} {}", x["env"], x["shift"]);
         assert!(finite(&x["oracle_shift"], &what) > 0.0, "{what}");
         assert!(finite(&x["nominal_error"], &what) > 0.0, "{what}");
+        // The oracle planned every step of the shifted physics: a return, always.
+        finite(&x["oracle_return"], &what);
         assert_eq!(
             x["hurts"].as_bool().unwrap(),
             finite(&x["single_policy_loss"], &what) >= 0.5

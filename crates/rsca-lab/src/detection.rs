@@ -38,6 +38,7 @@ use rayon::prelude::*;
 use rsca_core::Mode;
 use rsca_core::agent::StepInput;
 use rsca_core::gate::{GateConfig, GateKind, Selection};
+use rsca_core::planner::CemConfig;
 use rsca_core::uncertainty::{Calibration, Scales, Signal, Trigger};
 use serde::{Deserialize, Serialize};
 
@@ -468,6 +469,65 @@ pub fn run_one(
     Ok((played.metrics(), trace))
 }
 
+/// [project] The oracle at `shift`: the project planner ([`CemConfig::default`]) on the true
+/// simulator, planning every step at the shifted physics with pre-training's L-layer as its
+/// prior and tail, for whole episodes until at least `segment_steps` decisions; returns the
+/// mean return per episode. The yardstick beside a variant's shifted return.
+pub fn oracle_shifted_return(
+    config: &SweepConfig,
+    pre: &Pretrained,
+    shift: &Shift,
+    seed: u64,
+    segment_steps: usize,
+) -> Result<f64, LabError> {
+    use crate::protocol::Controller;
+    let mut env = pretrain::make_env(config)?;
+    let cap = config
+        .max_episode_steps
+        .unwrap_or(usize::MAX)
+        .min(env.max_episode_steps());
+    env.set_knob(&shift.knob, shift.multiplier)?;
+    let mut oracle = crate::oracle::OracleAgent::new(
+        CemConfig::default(),
+        config.agent.task,
+        env.as_ref(),
+        pretrain::as_l_policy(&pre.policy),
+        seed,
+    )?;
+    let mut obs = vec![0.0f32; env.obs_dim()];
+    let (mut steps, mut returns) = (0usize, Vec::new());
+    let episode_seed = seed.wrapping_mul(100_003).wrapping_add(31);
+    while steps < segment_steps {
+        env.reset(
+            Some(episode_seed.wrapping_add(returns.len() as u64)),
+            &mut obs,
+        );
+        oracle.begin_episode(env.as_ref())?;
+        let mut d = oracle.reset(&obs)?;
+        let (mut ret, mut t) = (0.0, 0usize);
+        loop {
+            let out = env.step(d.action(), &mut obs)?;
+            ret += out.reward;
+            t += 1;
+            steps += 1;
+            let truncated = out.truncated || t >= cap;
+            d = oracle.step(&StepInput {
+                obs: &obs,
+                reward: out.reward as f32,
+                terminated: out.terminated,
+                truncated,
+                difficulty: shift.multiplier,
+                client_action: None,
+            })?;
+            if d.done {
+                break;
+            }
+        }
+        returns.push(ret);
+    }
+    Ok(returns.iter().sum::<f64>() / returns.len().max(1) as f64)
+}
+
 /// What one run recorded, whoever played it (the built-in simulators here, or a Python
 /// client through the binding): enough to compute its [`RunMetrics`] by one definition.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -614,6 +674,17 @@ pub struct ShiftRow {
     pub nominal_error: f64,
     /// the change exceeds the model's error (visible to a one-step signal at all)
     pub visible: bool,
+    /// [project] The oracle (the project planner on the true simulator at the shifted
+    /// physics, every step; [`crate::oracle`]): mean return per episode over the shifted
+    /// segment's length, mean over seeds. What planning can do at this shift, beside which a
+    /// row's shifted return reads; NaN (written `null`) where it was not measured (the Python
+    /// runs).
+    #[serde(default = "nan", deserialize_with = "null_as_nan")]
+    pub oracle_return: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// The experiment's `summary.json`.
@@ -861,6 +932,17 @@ pub fn run(
             r
         })
         .collect::<Result<_, _>>()?;
+    // The oracle once per (shift, seed): what planning with a perfect model does there.
+    let oracle_jobs: Vec<(usize, &Shift, u64)> = all_shifts
+        .iter()
+        .flat_map(|(ci, shift)| seeds.iter().map(move |&s| (*ci, shift, s)))
+        .collect();
+    let oracle: Vec<f64> = oracle_jobs
+        .par_iter()
+        .map(|&(ci, shift, s)| {
+            oracle_shifted_return(&configs[ci], &pre_of(ci, s), shift, s, opts.segment_steps)
+        })
+        .collect::<Result<_, _>>()?;
     let runs: Vec<RunResult> = jobs
         .iter()
         .zip(&results)
@@ -872,7 +954,16 @@ pub fn run(
         })
         .collect();
     let shift_list: Vec<Shift> = all_shifts.iter().map(|(_, s)| s.clone()).collect();
-    let (shift_rows, rows) = summarise(&shift_list, &variants, &runs);
+    let (mut shift_rows, rows) = summarise(&shift_list, &variants, &runs);
+    for (row, shift) in shift_rows.iter_mut().zip(&shift_list) {
+        let of: Vec<f64> = oracle_jobs
+            .iter()
+            .zip(&oracle)
+            .filter(|((_, s, _), _)| *s == shift)
+            .map(|(_, r)| *r)
+            .collect();
+        row.oracle_return = of.iter().sum::<f64>() / of.len().max(1) as f64;
+    }
     let choice = choose_default(&rows, &shift_rows, opts.segment_steps);
     let mut command = format!("rsca experiment detection --seeds {}", opts.seeds);
     if opts.quick {
@@ -949,6 +1040,7 @@ pub fn summarise(
             oracle_shift: oracle,
             nominal_error: err,
             visible: oracle > err,
+            oracle_return: f64::NAN,
         });
         for v in variants {
             let rs = find(shift, &v.name);
@@ -1017,15 +1109,17 @@ pub fn csv(s: &DetectionSummary) -> Result<String, LabError> {
         recovery_steps_seed0: Option<usize>,
         oracle_shift: f64,
         nominal_error: f64,
+        oracle_return: f64,
         fired_disagreement: usize,
         fired_surprise: usize,
     }
     let mut w = ::csv::Writer::from_writer(Vec::new());
     for r in &s.rows {
-        let hurts = s
+        let shift = s
             .shifts
             .iter()
-            .any(|x| x.env == r.env && x.shift == r.shift && x.hurts);
+            .find(|x| x.env == r.env && x.shift == r.shift);
+        let hurts = shift.is_some_and(|x| x.hurts);
         w.serialize(Row {
             env: &r.env,
             shift: &r.shift,
@@ -1042,6 +1136,7 @@ pub fn csv(s: &DetectionSummary) -> Result<String, LabError> {
             recovery_steps_seed0: r.recovery_steps.first().copied().flatten(),
             oracle_shift: r.oracle_shift.mean,
             nominal_error: r.nominal_error.mean,
+            oracle_return: shift.map_or(f64::NAN, |x| x.oracle_return),
             fired_disagreement: r.shifted_fired[0],
             fired_surprise: r.shifted_fired[1],
         })
@@ -1260,6 +1355,7 @@ mod tests {
             oracle_shift: 0.1,
             nominal_error: 0.01,
             visible: true,
+            oracle_return: f64::NAN,
         }
     }
 

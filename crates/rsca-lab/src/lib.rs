@@ -10,6 +10,7 @@
 //! other processes or on other machines and come back to be written here.
 #![deny(missing_docs)]
 
+pub mod adaptation;
 pub mod config;
 pub mod detection;
 pub mod experiment;

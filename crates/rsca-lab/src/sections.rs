@@ -102,6 +102,16 @@ fn known(x: f64, digits: usize) -> String {
     }
 }
 
+/// (R − R_single) / (R_oracle − R_single) from the means, "—" where the oracle is unknown or
+/// gains nothing over the L-layer.
+fn rescue_of_means(r: f64, single: f64, oracle: f64) -> String {
+    let gain = oracle - single;
+    if !gain.is_finite() || gain.abs() < 1e-9 {
+        return "—".into();
+    }
+    format!("{:.2}", (r - single) / gain)
+}
+
 fn detection_rows(
     md: &mut String,
     s: &DetectionSummary,
@@ -138,7 +148,7 @@ fn detection_rows(
         }
         let _ = writeln!(
             md,
-            "| {} | {} | {:.2} | {} | {} | {} | {} | {} / {} / {} | {} / {} / {} / {} | {} |",
+            "| {} | {} | {:.2} | {} | {} | {} | {} | {} / {} / {} | {} / {} / {} / {} | {} | {} | {} |",
             x.env,
             x.shift,
             x.single_policy_loss,
@@ -158,6 +168,12 @@ fn detection_rows(
             pm(&c.shifted_return, 1),
             recovery(c),
             pm(&l.shifted_return, 1),
+            known(x.oracle_return, 1),
+            rescue_of_means(
+                c.shifted_return.mean,
+                l.shifted_return.mean,
+                x.oracle_return
+            ),
         );
     }
 }
@@ -244,7 +260,10 @@ fn detection_section(ctx: &mut SectionContext) -> Result<Option<String>, LabErro
          visited states (the built-in simulator stepped at both physics from the same internal \
          state), standardised, median; beside it the ensemble's nominal one-step error in the \
          same units. A shift **hurts** when the L-layer alone loses at least half of the way \
-         from its nominal return to the environment's floor.\n",
+         from its nominal return to the environment's floor. *Oracle return*: the project \
+         planner on the true simulator at the shifted physics, every step (what planning can \
+         do there; — for the Python runs); *rescue* = (R − R_L)/(R_oracle − R_L) of the \
+         default's shifted return.\n",
         s.command, s.segment_steps, s.seeds, s.window
     );
     if s.quick {
@@ -258,9 +277,9 @@ fn detection_section(ctx: &mut SectionContext) -> Result<Option<String>, LabErro
     let chosen = detection::variant_name(&GateConfig::default());
     let _ = writeln!(
         md,
-        "| env | shift | L-layer loss | hurts | oracle Δs | model error | visible | paper `{paper}`: false alarms / delay / return | default `{chosen}`: false alarms / delay / return / recovery | L-layer return |"
+        "| env | shift | L-layer loss | hurts | oracle Δs | model error | visible | paper `{paper}`: false alarms / delay / return | default `{chosen}`: false alarms / delay / return / recovery | L-layer return | oracle return | default's rescue vs oracle |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut undetected = Vec::new();
     let hopper = first::<DetectionSummary>(ctx, "detection_mujoco/summary.json")?;
     for part in std::iter::once(&s).chain(hopper.as_ref().map(|(_, h)| h)) {
