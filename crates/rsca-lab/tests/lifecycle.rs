@@ -76,3 +76,26 @@ fn the_daemon_lifecycle_is_deterministic_and_the_plan_counts_only_its_own_decisi
     }
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// `rsca experiment adaptation`'s session: the aged one plays exactly `age` more nominal
+/// decisions before the change, and both measure a finite error in every window after it.
+#[test]
+fn an_adaptation_curve_has_every_window_and_ages_by_its_decisions() {
+    let c = daemon_tiny().resolved().unwrap();
+    let shared = rsca_lab::sweep::Shared::default();
+    let fresh = rsca_lab::adaptation::run_one(&c, &shared, 0, 0, 200, 50).unwrap();
+    let aged = rsca_lab::adaptation::run_one(&c, &shared, 0, 300, 200, 50).unwrap();
+    assert_eq!(
+        aged.decisions_at_change - fresh.decisions_at_change,
+        300,
+        "the age is in decisions"
+    );
+    for x in [&fresh, &aged] {
+        assert_eq!(x.errors.len(), 4);
+        assert!(x.errors.iter().all(|e| e.is_finite() && *e >= 0.0), "{x:?}");
+        assert!(x.nominal_error.is_finite());
+    }
+    // The same seed and age: the same curve.
+    let again = rsca_lab::adaptation::run_one(&c, &shared, 0, 0, 200, 50).unwrap();
+    assert_eq!(again, fresh);
+}
