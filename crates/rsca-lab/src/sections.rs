@@ -454,9 +454,17 @@ fn stress_section(ctx: &mut SectionContext) -> Result<Option<String>, LabError> 
                     .map(|(x, y)| if *y > 0.0 { x / y } else { f64::NAN })
                     .collect(),
             );
+            // Against what planning with a perfect model does there (the project planner's
+            // oracle), where the stress run has it.
+            let vs_oracle = get("oracle").and_then(|o| at(o, top)).map_or(String::new(), |o| {
+                format!(
+                    ", rescue vs the oracle {}",
+                    pm(&rescue(&r_top.mean_return, &s_top.mean_return, &o.mean_return), 2)
+                )
+            });
             let _ = writeln!(
                 md,
-                "- {a}: return at the top {}, rescue there {}, compute {} of the Full Ensemble's.",
+                "- {a}: return at the top {}, rescue there {}{vs_oracle}, compute {} of the Full Ensemble's.",
                 pm(&r_top.mean_return, 1),
                 pm(
                     &rescue(&r_top.mean_return, &s_top.mean_return, &f_top.mean_return),
