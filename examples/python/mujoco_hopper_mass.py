@@ -1,6 +1,7 @@
 """MuJoCo Hopper-v5 through the rsca daemon: torso mass ×1 → ×3 → ×1 (nominal, shifted, back:
-a step held through the middle phase) with continuous actions and the planner's hopper task
-reward (Eq. 12: forward velocity, control cost, height penalty); prints, per phase, the
+a step held through the middle phase) with continuous actions and the planner's ``hopper`` task
+(Hopper-v5's own reward: forward velocity, healthy bonus, control cost; terminal when unhealthy;
+Eq. 12 is ``hopper_paper``); prints, per phase, the
 Slow-Mode share, mean α, steps, mean U and the mean return per episode beside the control's
 (the same L-layer alone) and their ratio; ``--json`` prints one JSON object (the ``phases`` of
 ``rsca demo --json``, each with its ``return``, and ``control.<phase>.return``).
