@@ -28,6 +28,12 @@ tail (T = 10 L-layer steps past the horizon in every rollout), kept elites (acro
 and, shifted one step, re-evaluated in the next plan) and the best sequence's first action. The
 L-layer is experiments_mujoco.py's PD controller. :class:`OracleAgent` plans every step.
 
+Measured (seed 0, 3 episodes per level): at gravity ×1–×3 the PD controller alone keeps ~999–984
+of its return over 1000 steps, while both oracles fall after 50–140 steps (returns ~170–370): H +
+T = 20 steps (0.16 s) is myopic with Hopper-v5's reward: the plan speeds forward (v_x up to ~3.8)
+and sees the fall only once it cannot be avoided (with T = 50 the project oracle lasts 539 steps
+at ×1, return 835). At ×4–×5, where the PD controller falls (84, 64), the oracles get ~160–170.
+
 Deviations from planner.rs: float64 throughout (the Rust planner is f32); numpy's PCG64
 (``default_rng(seed ^ 0x0AC1E)``) instead of ChaCha8, so the noise streams differ; no anytime
 mode (``max_iterations``) and no Discrete actions; the elite mean and variance use numpy's

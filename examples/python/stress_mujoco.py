@@ -29,9 +29,10 @@ The oracles (``oracle_paper``: Alg. 2's CEM and Eq. 12's reward; ``oracle``: the
 planner and Hopper-v5's reward; both with the true simulator, shifted physics included, as their
 model: oracle_mujoco.py) run in this process with no daemon: the same levels, episodes, seeds
 and reset seeds (``seed * 100_000 + i``), no warm-up, their runs a function of their seed
-(``--workers`` seeds in processes). They plan at every step, ~0.2 s (paper) and ~0.3 s
-(project) per decision on this machine, so a full sweep (54 episodes per seed, up to 1000
-steps each) costs hours per seed; ``--quick`` leaves them out unless ``--agents`` names them.
+(``--workers`` seeds in processes). They plan at every step: median ~0.19 s (paper) and
+~0.29 s (project) per decision on 2 busy cores. Their episodes end early (they fall after
+40–140 steps), so one seed's 54 episodes are ~3,400 decisions each: ~11 and ~17 minutes, 10
+seeds about 5 hours on one worker; ``--quick`` leaves them out unless ``--agents`` names them.
 """
 
 from __future__ import annotations
