@@ -456,12 +456,17 @@ fn stress_section(ctx: &mut SectionContext) -> Result<Option<String>, LabError> 
             );
             // Against what planning with a perfect model does there (the project planner's
             // oracle), where the stress run has it.
-            let vs_oracle = get("oracle").and_then(|o| at(o, top)).map_or(String::new(), |o| {
-                format!(
-                    ", rescue vs the oracle {}",
-                    pm(&rescue(&r_top.mean_return, &s_top.mean_return, &o.mean_return), 2)
-                )
-            });
+            let vs_oracle = get("oracle")
+                .and_then(|o| at(o, top))
+                .map_or(String::new(), |o| {
+                    format!(
+                        ", rescue vs the oracle {}",
+                        pm(
+                            &rescue(&r_top.mean_return, &s_top.mean_return, &o.mean_return),
+                            2
+                        )
+                    )
+                });
             let _ = writeln!(
                 md,
                 "- {a}: return at the top {}, rescue there {}{vs_oracle}, compute {} of the Full Ensemble's.",
