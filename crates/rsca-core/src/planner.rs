@@ -246,6 +246,7 @@ pub trait Model {
     /// `s ← s + f_k(s, a)` for `n` states in place; learned rewards (if any) into `rewards`
     /// and learned termination probabilities (if any) into `terminal`. A model without a
     /// learned reward or termination leaves those slices as they are.
+    #[allow(clippy::too_many_arguments)]
     fn advance(
         &self,
         k: usize,
@@ -266,6 +267,7 @@ impl Model for Ensemble {
     fn obs_dim(&self) -> usize {
         Ensemble::obs_dim(self)
     }
+    #[allow(clippy::too_many_arguments)]
     fn advance(
         &self,
         k: usize,
