@@ -235,6 +235,7 @@ fn play(
 }
 
 /// One session: the daemon's lifecycle, `age` nominal decisions, the change, `after` more.
+/// `config` must be resolved ([`SweepConfig::resolved`]: the environment's task).
 pub fn run_one(
     config: &SweepConfig,
     shared: &Shared,
@@ -333,9 +334,11 @@ pub fn run(
                 c = c.quick();
             }
             c.lifecycle = LabLifecycle::Daemon;
-            c
+            // The environment's task, levels and episode cap (SweepConfig::default is
+            // CartPole's).
+            c.resolved().map_err(LabError::from)
         })
-        .collect();
+        .collect::<Result<_, _>>()?;
     let mut jobs = Vec::new();
     for (ci, _) in configs.iter().enumerate() {
         for s in 0..opts.seeds as u64 {
