@@ -13,10 +13,22 @@ if ! command -v cargo >/dev/null 2>&1; then
 fi
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
+# Wall time of each stage, printed as a table before the closing lines.
+stage_names=()
+stage_secs=()
+stage_start=$SECONDS
+stage_done() {
+    stage_names+=("$1")
+    stage_secs+=($((SECONDS - stage_start)))
+    stage_start=$SECONDS
+}
+
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
+stage_done "cargo fmt"
 echo "== cargo clippy (all targets, warnings are errors)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
+stage_done "cargo clippy"
 echo "== cargo test"
 log=$(mktemp)
 pylog=$(mktemp)
@@ -24,9 +36,13 @@ clog=$(mktemp)
 wheels=$(mktemp -d)
 trap 'rm -rf "$log" "$pylog" "$clog" "$wheels"' EXIT
 set +e
-cargo test --workspace --locked --no-fail-fast 2>&1 | tee "$log"
+# Built first, apart, so that the table tells the build from the tests (same profile, no cost).
+cargo test --workspace --locked --no-run 2>&1 | tee "$log"
+stage_done "cargo test: build"
+cargo test --workspace --locked --no-fail-fast 2>&1 | tee -a "$log"
 rust_status=${PIPESTATUS[0]}
 set -e
+stage_done "cargo test: run"
 
 # The Python package (bindings/python). pybullet has a binary wheel for CPython 3.11 only.
 python_status=0
@@ -46,6 +62,7 @@ py=.venv/bin/python
     --interpreter "$py"
 "$py" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps \
     "$wheels"/rsca-*.whl
+stage_done "python: venv, pip, maturin"
 echo "== ruff"
 if ! .venv/bin/ruff check bindings/python examples/python; then
     python_status=1
@@ -53,6 +70,7 @@ fi
 if ! .venv/bin/ruff format --check bindings/python examples/python; then
     python_status=1
 fi
+stage_done "python: ruff"
 echo "== pytest"
 # The `rsca` binary `cargo test` built: test_ray.py compares rsca.ray's results with its own.
 target_dir=$(cargo metadata --format-version 1 --no-deps --locked \
@@ -67,6 +85,7 @@ set -e
 if [ "$pytest_status" -ne 0 ]; then
     python_status=1
 fi
+stage_done "python: pytest"
 
 # The C API (crates/rsca-c, bindings/c, examples/c): librsca as `cargo test` built it, the
 # C test program compiled with cc against a real `rsca serve`, the MuJoCo examples
@@ -81,6 +100,15 @@ set +e
 ./scripts/test_c.sh 2>&1 | tee "$clog"
 c_status=${PIPESTATUS[0]}
 set -e
+stage_done "c: scripts/test_c.sh"
+
+echo "== stage times"
+total=0
+for i in "${!stage_names[@]}"; do
+    printf '%-30s %5d s\n' "${stage_names[$i]}" "${stage_secs[$i]}"
+    total=$((total + stage_secs[i]))
+done
+printf '%-30s %5d s\n' "total" "$total"
 
 # One closing line per language (cargo prints one per test binary, the last of which is often
 # an empty doc-test run; pytest's own summary line counts errors apart from failures).

@@ -667,6 +667,9 @@ fn serve_flags_override_the_file_and_print_config_shows_the_result() {
     assert_eq!((c.checkpoint_every, c.trainer_threads), (5, 2));
     let d = rsca_daemon::config::DaemonConfig::default();
     assert_eq!(c.counters_interval_ms, d.counters_interval_ms);
+    // Defaults computed at start are printed as the values in force, not left out.
+    assert_eq!(c.memory_budget_mb, d.effective().memory_budget_mb);
+    assert!(c.memory_budget_mb.is_some_and(|mb| mb >= 1));
 }
 
 /// An expected error is one line on stderr and exit status 1, with no backtrace even when

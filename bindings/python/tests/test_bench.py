@@ -33,7 +33,7 @@ def test_the_canary_shares_pythons_clock_and_wakes_every_millisecond() -> None:
 
 def test_bench_json_sorts_slow_round_trips() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "rsca.bench", "-n", "2000", "--waits", "spin,hybrid", "--json"],
+        [sys.executable, "-m", "rsca.bench", "-n", "2000", "--waits", "spin,hybrid", "--runs", "3", "--json"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -45,7 +45,14 @@ def test_bench_json_sorts_slow_round_trips() -> None:
         r = v[wait]
         assert r["n"] == 2000
         assert r["host_misses"] >= 0 and r["rsca_misses"] >= 0
-        # A lapse is a round trip over 1 ms: never more of them than round trips that long.
-        assert r["host_misses"] + r["rsca_misses"] <= r["n"]
+        # A lapse is counted once over all runs' round trips.
+        assert r["host_misses"] + r["rsca_misses"] <= 3 * r["n"]
         if r["max_us"] <= 1000:
             assert r["host_misses"] + r["rsca_misses"] == 0, r
+        # Each ratio is taken within its run; the figure is their median.
+        ratios = sorted(run["p50_us"] / run["raw_python_p50_us"] for run in r["runs"])
+        assert len(ratios) == 3
+        assert r["ratio_to_raw_python"] == pytest.approx(ratios[1])
+        assert (r["ratio_to_raw_python_min"], r["ratio_to_raw_python_max"]) == pytest.approx(
+            (ratios[0], ratios[2])
+        )

@@ -39,6 +39,22 @@ pub struct IpcArgs {
     /// Measure only these wait strategies (spin, block, hybrid), e.g. to profile one of them.
     #[arg(long, value_delimiter = ',', value_parser = ["spin", "block", "hybrid"])]
     only: Vec<String>,
+    /// Pairs of raw and rsca measurements per strategy, interleaved (raw, rsca, raw, rsca …),
+    /// so that a shared host's drift moves both sides of each ratio alike; the figure is the
+    /// median ratio, with its spread.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=100))]
+    runs: u32,
+}
+
+/// The median of `v` (the mean of the middle two for an even count); NaN when empty.
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    match s.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => s[n / 2],
+        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
+    }
 }
 
 #[derive(Args)]
@@ -162,31 +178,60 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
         if !a.only.is_empty() && !a.only.iter().any(|o| o == name) {
             continue;
         }
-        let raw =
-            raw_ping_pong(&fresh_instance("br")?, a.n, wait).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let sized = raw_ping_pong_sized(&fresh_instance("bs")?, a.n, wait, RawSizes::Protocol)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let echo = quantiles(&round_trips(a.n, wait, Backend::Echo)?);
-        let h = round_trips(a.n, wait, Backend::Daemon(sw))?;
-        let (p50, p99, p999) = quantiles(&h);
+        // Each run measures the raw floor and then rsca, back to back; the ratio is taken
+        // within a run, never across runs.
+        let mut all = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+        let mut runs = Vec::new();
+        let (mut raw_p50, mut raw_p99, mut sized_p50, mut echo_p50, mut echo_p99) =
+            (vec![], vec![], vec![], vec![], vec![]);
+        let (mut ratios, mut sized_ratios) = (vec![], vec![]);
+        for _ in 0..a.runs {
+            let raw = raw_ping_pong(&fresh_instance("br")?, a.n, wait)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let sized = raw_ping_pong_sized(&fresh_instance("bs")?, a.n, wait, RawSizes::Protocol)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let echo = quantiles(&round_trips(a.n, wait, Backend::Echo)?);
+            let h = round_trips(a.n, wait, Backend::Daemon(sw))?;
+            all.add(&h)?;
+            let p50 = quantiles(&h).0;
+            runs.push(json!({
+                "p50_us": p50, "raw_p50_us": raw.p50_us,
+                "raw_protocol_sizes_p50_us": sized.p50_us, "echo_p50_us": echo.0,
+                "ratio_to_raw": p50 / raw.p50_us,
+                "ratio_to_raw_protocol_sizes": p50 / sized.p50_us,
+            }));
+            raw_p50.push(raw.p50_us);
+            raw_p99.push(raw.p99_us);
+            sized_p50.push(sized.p50_us);
+            echo_p50.push(echo.0);
+            echo_p99.push(echo.1);
+            ratios.push(p50 / raw.p50_us);
+            sized_ratios.push(p50 / sized.p50_us);
+        }
+        let (p50, p99, p999) = quantiles(&all);
+        let ratio = median(&ratios);
+        let (lo, hi) = ratios
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &r| (l.min(r), h.max(r)));
         out.insert(
             name.into(),
             json!({
                 "p50_us": p50, "p99_us": p99, "p999_us": p999,
-                "raw_p50_us": raw.p50_us, "raw_p99_us": raw.p99_us,
-                "ratio_to_raw": p50 / raw.p50_us, "n": h.len(),
-                "raw_protocol_sizes_p50_us": sized.p50_us,
-                "ratio_to_raw_protocol_sizes": p50 / sized.p50_us,
-                "echo_p50_us": echo.0, "echo_p99_us": echo.1,
+                "raw_p50_us": median(&raw_p50), "raw_p99_us": median(&raw_p99),
+                "ratio_to_raw": ratio, "ratio_to_raw_min": lo, "ratio_to_raw_max": hi,
+                "n": a.n, "runs": runs,
+                "raw_protocol_sizes_p50_us": median(&sized_p50),
+                "ratio_to_raw_protocol_sizes": median(&sized_ratios),
+                "echo_p50_us": median(&echo_p50), "echo_p99_us": median(&echo_p99),
             }),
         );
         if !a.json {
             println!(
-                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  raw at protocol sizes {:>8.2}  echo p50 {:>8.2}  ratio {:>5.2}",
-                raw.p50_us,
-                sized.p50_us,
-                echo.0,
-                p50 / raw.p50_us
+                "{name:<7} p50 {p50:>8.2} µs  p99 {p99:>8.2}  p99.9 {p999:>8.2}   raw p50 {:>8.2}  raw at protocol sizes {:>8.2}  echo p50 {:>8.2}  ratio {ratio:>5.2} (median of {}, {lo:.2}–{hi:.2})",
+                median(&raw_p50),
+                median(&sized_p50),
+                median(&echo_p50),
+                a.runs,
             );
         }
     }

@@ -124,7 +124,15 @@ fn daemon_config(a: &ServeArgs) -> Result<DaemonConfig> {
 pub fn serve(a: &ServeArgs) -> Result<()> {
     let c = daemon_config(a)?;
     if a.print_config {
-        print!("{}", toml::to_string_pretty(&c)?);
+        let e = c.effective();
+        print!("{}", toml::to_string_pretty(&e)?);
+        // TOML has no null: the fields the daemon runs without are named, commented out.
+        if e.state_dir.is_none() {
+            println!("# state_dir: unset (named sessions are not saved)");
+        }
+        if e.default_deadline_us.is_none() {
+            println!("# default_deadline_us: unset (sessions that set no deadline are unbounded)");
+        }
         return Ok(());
     }
     eprintln!(

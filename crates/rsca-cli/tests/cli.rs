@@ -728,6 +728,8 @@ fn bench_ipc_measures_only_the_strategies_asked_for_beside_its_raw_floor() {
         "300",
         "--only",
         "spin,hybrid",
+        "--runs",
+        "3",
     ]);
     let o = v.as_object().expect("an object");
     let mut keys: Vec<&str> = o.keys().map(String::as_str).collect();
@@ -748,10 +750,28 @@ fn bench_ipc_measures_only_the_strategies_asked_for_beside_its_raw_floor() {
             f("p50_us") <= f("p99_us") && f("p99_us") <= f("p999_us"),
             "{r}"
         );
-        assert!((f("ratio_to_raw") - f("p50_us") / f("raw_p50_us")).abs() < 1e-9);
-        assert!(
-            (f("ratio_to_raw_protocol_sizes") - f("p50_us") / f("raw_protocol_sizes_p50_us")).abs()
-                < 1e-9
+        // Each run's ratio is taken within the run; the figure is their median.
+        let runs = r["runs"].as_array().expect("runs");
+        assert_eq!(runs.len(), 3, "{name}");
+        let mut ratios: Vec<f64> = runs
+            .iter()
+            .map(|run| {
+                let g = |k: &str| run[k].as_f64().unwrap();
+                assert!((g("ratio_to_raw") - g("p50_us") / g("raw_p50_us")).abs() < 1e-9);
+                assert!(
+                    (g("ratio_to_raw_protocol_sizes")
+                        - g("p50_us") / g("raw_protocol_sizes_p50_us"))
+                    .abs()
+                        < 1e-9
+                );
+                g("ratio_to_raw")
+            })
+            .collect();
+        ratios.sort_by(f64::total_cmp);
+        assert_eq!(f("ratio_to_raw"), ratios[1], "{name}: the median run's ratio");
+        assert_eq!(
+            (f("ratio_to_raw_min"), f("ratio_to_raw_max")),
+            (ratios[0], ratios[2])
         );
     }
     let bad = rsca()

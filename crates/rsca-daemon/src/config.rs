@@ -127,6 +127,17 @@ impl DaemonConfig {
         Ok(())
     }
 
+    /// The configuration as the daemon runs it: every default that is computed at start
+    /// filled in (today `memory_budget_mb`, from the machine's memory), so that
+    /// `rsca serve --print-config` shows each value in force. `None` fields that stay `None`
+    /// mean "unset" in the daemon too (no state dir, no default deadline).
+    pub fn effective(&self) -> DaemonConfig {
+        const MIB: u64 = 1 << 20;
+        let mut c = self.clone();
+        c.memory_budget_mb = Some(self.memory_budget_bytes() / MIB);
+        c
+    }
+
     /// The memory budget in bytes: `memory_budget_mb`, or half of `MemTotal` in
     /// `/proc/meminfo` (4 GiB where that cannot be read).
     pub fn memory_budget_bytes(&self) -> u64 {
@@ -144,4 +155,26 @@ fn machine_memory_bytes() -> Option<u64> {
     let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb.saturating_mul(1024))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_effective_config_fills_the_memory_budget_and_keeps_a_set_one() {
+        let d = DaemonConfig::default();
+        let e = d.effective();
+        assert_eq!(
+            e.memory_budget_mb.map(|mb| mb << 20),
+            Some(d.memory_budget_bytes() >> 20 << 20)
+        );
+        let set = DaemonConfig {
+            memory_budget_mb: Some(64),
+            ..DaemonConfig::default()
+        };
+        assert_eq!(set.effective().memory_budget_mb, Some(64));
+        // Filling is idempotent: the effective config runs the same budget.
+        assert_eq!(e.effective(), e);
+    }
 }

@@ -30,6 +30,30 @@ pub const WIDTH: u32 = 900;
 pub const HEIGHT: u32 = 600;
 
 const FONT: &str = "sans-serif";
+
+/// The legend panel's widest extent: two fifths of the figure (labels wrap to fit it).
+const LEGEND_MAX: u32 = WIDTH * 2 / 5;
+/// The panel's width besides the text: swatch 40 px, gap 8, right margin 24 (the text
+/// estimate runs a little short).
+const LEGEND_CHROME: u32 = 72;
+
+/// Polylines with more points than this are stroked 1 px wide: plotters strokes wider lines
+/// as polygons with unbounded miter joins, which on a dense zig-zag (a per-decision trace)
+/// throw spikes far outside the chart.
+const DENSE_POINTS: usize = 600;
+
+/// Width of the legend panel for its wrapped `lines`.
+fn legend_width(area: &DrawingArea<BitMapBackend<'_>, Shift>, lines: &[Vec<String>]) -> u32 {
+    let style = (FONT, 16).into_font().into_text_style(area);
+    let widest = lines
+        .iter()
+        .flatten()
+        .filter_map(|l| area.estimate_text_size(l, &style).ok())
+        .map(|(w, _)| w)
+        .max()
+        .unwrap_or(0);
+    (widest + LEGEND_CHROME).clamp(130, LEGEND_MAX)
+}
 /// Most labelled ticks per axis.
 const TICKS: usize = 10;
 const FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -282,7 +306,8 @@ impl Frame<'_> {
             .titled(self.title, (FONT, 24).into_font().color(&BLACK))
             .map_err(draw_err)?;
 
-        let legend_width = self.legend_width(&body_area);
+        let legend = self.legend_lines(&body_area);
+        let legend_width = legend_width(&body_area, &legend);
         let (plot_area, legend_area) = body_area.split_horizontally(WIDTH - legend_width);
 
         let x_decimals = tick_decimals(self.x_range);
@@ -317,30 +342,45 @@ impl Frame<'_> {
             .map_err(draw_err)?;
 
         body(&mut chart)?;
-        self.draw_legend(&legend_area)?;
+        self.draw_legend(&legend_area, &legend)?;
         root.present().map_err(draw_err)
     }
 
-    fn legend_width(&self, area: &DrawingArea<BitMapBackend<'_>, Shift>) -> u32 {
+    /// Each legend label as the lines it is drawn in: wrapped at spaces so that no line is
+    /// wider than the panel's text column (a long variant name would otherwise run off the
+    /// figure's right edge).
+    fn legend_lines(&self, area: &DrawingArea<BitMapBackend<'_>, Shift>) -> Vec<Vec<String>> {
         let style = (FONT, 16).into_font().into_text_style(area);
-        let widest = self
-            .legend
+        let width = |t: &str| area.estimate_text_size(t, &style).map_or(0, |(w, _)| w);
+        let column = LEGEND_MAX - LEGEND_CHROME;
+        self.legend
             .iter()
-            .filter_map(|e| area.estimate_text_size(&e.label, &style).ok())
-            .map(|(w, _)| w)
-            .max()
-            .unwrap_or(0);
-        // swatch 40 px, gap 8, right margin 24 (the estimate runs a little short);
-        // never more than a third of the figure.
-        (widest + 72).clamp(130, WIDTH / 3)
+            .map(|e| {
+                let mut lines: Vec<String> = Vec::new();
+                for word in e.label.split(' ') {
+                    match lines.last_mut() {
+                        Some(line) if width(&format!("{line} {word}")) <= column => {
+                            line.push(' ');
+                            line.push_str(word);
+                        }
+                        _ => lines.push(word.to_string()),
+                    }
+                }
+                lines
+            })
+            .collect()
     }
 
-    fn draw_legend(&self, area: &DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PlotError> {
+    fn draw_legend(
+        &self,
+        area: &DrawingArea<BitMapBackend<'_>, Shift>,
+        lines: &[Vec<String>],
+    ) -> Result<(), PlotError> {
         let text = (FONT, 16).into_font().color(&BLACK);
         let row = 28;
-        let top = 22;
-        for (i, entry) in self.legend.iter().enumerate() {
-            let y = top + row * i as i32;
+        let continued = 19;
+        let mut y = 22;
+        for (entry, label) in self.legend.iter().zip(lines) {
             match entry.swatch {
                 Swatch::Line { colour, dashed } => {
                     let style = colour.stroke_width(3);
@@ -359,12 +399,15 @@ impl Frame<'_> {
                         .map_err(draw_err)?;
                 }
             }
-            area.draw(&Text::new(
-                entry.label.clone(),
-                (48, y),
-                text.pos(Pos::new(HPos::Left, VPos::Center)),
-            ))
-            .map_err(draw_err)?;
+            for (k, line) in label.iter().enumerate() {
+                area.draw(&Text::new(
+                    line.clone(),
+                    (48, y + continued * k as i32),
+                    text.pos(Pos::new(HPos::Left, VPos::Center)),
+                ))
+                .map_err(draw_err)?;
+            }
+            y += row + continued * (label.len().max(1) as i32 - 1);
         }
         Ok(())
     }
@@ -634,11 +677,12 @@ pub fn trace_png_with_markers(
             },
         })
         .collect();
-    let hline_colour = RGBColor(60, 60, 60);
-    legend.extend(hlines.iter().map(|(label, _)| LegendEntry {
+    // Reference lines in distinct greys, so that two of them can be told apart.
+    let hline_colour = |k: usize| [RGBColor(40, 40, 40), RGBColor(150, 150, 150)][k % 2];
+    legend.extend(hlines.iter().enumerate().map(|(k, (label, _))| LegendEntry {
         label: label.clone(),
         swatch: Swatch::Line {
-            colour: hline_colour,
+            colour: hline_colour(k),
             dashed: true,
         },
     }));
@@ -662,21 +706,22 @@ pub fn trace_png_with_markers(
                 ))
                 .map_err(draw_err)?;
         }
-        for (_, y) in &hlines {
+        for (k, (_, y)) in hlines.iter().enumerate() {
             chart
                 .draw_series(DashedLineSeries::new(
                     [(x_range.0, *y), (x_range.1, *y)],
                     10,
                     6,
-                    hline_colour.stroke_width(2),
+                    hline_colour(k).stroke_width(2),
                 ))
                 .map_err(draw_err)?;
         }
         for (i, r) in runs.iter().enumerate() {
             for run in r {
                 let pts = run.iter().map(|&(x, y, _)| (x, y));
+                let width = if run.len() > DENSE_POINTS { 1 } else { 2 };
                 chart
-                    .draw_series(LineSeries::new(pts, colour(i).stroke_width(2)))
+                    .draw_series(LineSeries::new(pts, colour(i).stroke_width(width)))
                     .map_err(draw_err)?;
             }
         }
@@ -837,6 +882,36 @@ mod tests {
         )
         .unwrap();
         assert_png(&p);
+    }
+
+    #[test]
+    fn long_legend_labels_wrap_inside_the_panel() {
+        ensure_font().unwrap();
+        let mut pixels = vec![0u8; (WIDTH * HEIGHT * 3) as usize];
+        let area = BitMapBackend::with_buffer(&mut pixels, (WIDTH, HEIGHT)).into_drawing_area();
+        let long = "α, default (surprise-nominal-q0.999-threshold) beside the paper's gate, seed 0";
+        let entry = |label: &str| LegendEntry {
+            label: label.into(),
+            swatch: Swatch::Patch(BLACK.to_rgba()),
+        };
+        let frame = Frame {
+            title: "",
+            x_label: "",
+            y_label: "",
+            x_range: (0.0, 1.0),
+            y_range: (0.0, 1.0),
+            legend: vec![entry(long), entry("α = 0.5")],
+        };
+        let lines = frame.legend_lines(&area);
+        assert!(lines[0].len() >= 2, "{lines:?}");
+        assert_eq!(lines[0].join(" "), long, "wrapping keeps every word");
+        assert_eq!(lines[1], vec!["α = 0.5".to_string()]);
+        let style = (FONT, 16).into_font().into_text_style(&area);
+        for line in &lines[0] {
+            let (w, _) = area.estimate_text_size(line, &style).unwrap();
+            assert!(w <= LEGEND_MAX - LEGEND_CHROME, "{line:?} is {w} px");
+        }
+        assert!(legend_width(&area, &lines) <= LEGEND_MAX);
     }
 
     #[test]

@@ -8,6 +8,11 @@ beside it, the same sizes over bare iceoryx2 publish-subscribe + events: Python 
 Rust call per round trip from this Python loop, a pong thread in Rust) and Rust ↔ Rust (both
 loops in Rust). ``--json`` prints one object.
 
+``--runs N`` (default 5) interleaves the raw Python→Rust floor and the client, raw then client,
+N times per strategy; each ratio is taken within its run and the figure is their median, with
+the spread (``ratio_to_raw_python_min``/``_max``) and every run (``runs``), so that a shared
+host's drift moves both sides of a ratio alike.
+
 A stall canary (a Rust thread waking every millisecond, ``_rsca._StallCanary``) runs
 throughout. Each client round trip slower than 1 ms is a lapse; it is the host's when the canary
 overslept by 5 ms or more within 5 ms of it, else rsca's (``host_misses``, ``rsca_misses``).
@@ -104,21 +109,50 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-n", type=int, default=20_000, help="round trips per measurement")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--waits", default="spin,block,hybrid", help="comma-separated strategies")
+    ap.add_argument("--runs", type=int, default=5, help="interleaved raw/client pairs per wait")
     a = ap.parse_args(argv)
+    if not 1 <= a.runs <= 100:
+        ap.error(f"--runs must be in 1..=100, got {a.runs}")
     result: dict[str, Any] = {}
     lapses: dict[str, list[tuple[int, int]]] = {}
     canary = _rsca._StallCanary()
     for wait in a.waits.split(","):
-        client, lapses[wait] = client_round_trips(a.n, wait)
-        raw_py = raw_python(a.n, wait)
+        runs = []
+        all_ns: list[tuple[dict[str, float], list[tuple[int, int]]]] = []
+        lapses[wait] = []
+        for _ in range(a.runs):
+            raw_py = raw_python(a.n, wait)
+            client, slow = client_round_trips(a.n, wait)
+            lapses[wait] += slow
+            all_ns.append((client, slow))
+            runs.append(
+                {
+                    "p50_us": client["p50_us"],
+                    "raw_python_p50_us": raw_py["p50_us"],
+                    "raw_python_p99_us": raw_py["p99_us"],
+                    "ratio_to_raw_python": client["p50_us"] / raw_py["p50_us"],
+                }
+            )
         raw_rs = raw_rust(a.n, wait)
+        ratios = [r["ratio_to_raw_python"] for r in runs]
+
+        def med(k: str, runs: list[dict[str, float]] = runs) -> float:
+            return float(np.median([r[k] for r in runs]))
+
         result[wait] = {
-            **client,
-            "raw_python_p50_us": raw_py["p50_us"],
-            "raw_python_p99_us": raw_py["p99_us"],
+            "n": a.n,
+            "p50_us": med("p50_us"),
+            "p99_us": float(np.median([c["p99_us"] for c, _ in all_ns])),
+            "p999_us": float(np.median([c["p999_us"] for c, _ in all_ns])),
+            "max_us": max(c["max_us"] for c, _ in all_ns),
+            "raw_python_p50_us": med("raw_python_p50_us"),
+            "raw_python_p99_us": med("raw_python_p99_us"),
             "raw_rust_p50_us": raw_rs["p50_us"],
             "raw_rust_p99_us": raw_rs["p99_us"],
-            "ratio_to_raw_python": client["p50_us"] / raw_py["p50_us"],
+            "ratio_to_raw_python": float(np.median(ratios)),
+            "ratio_to_raw_python_min": min(ratios),
+            "ratio_to_raw_python_max": max(ratios),
+            "runs": runs,
         }
     seen = canary.stop()
     for wait, slow in lapses.items():
@@ -129,13 +163,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(
         f"{'wait':7} {'p50 µs':>8} {'p99 µs':>8} {'p99.9 µs':>9} {'raw py p50':>11} "
-        f"{'raw py p99':>11} {'raw rs p50':>11} {'ratio':>6}"
+        f"{'raw py p99':>11} {'raw rs p50':>11} {'ratio':>6} {'spread':>11}"
     )
     for wait, r in result.items():
         print(
             f"{wait:7} {r['p50_us']:8.2f} {r['p99_us']:8.2f} {r['p999_us']:9.2f} "
             f"{r['raw_python_p50_us']:11.2f} {r['raw_python_p99_us']:11.2f} "
-            f"{r['raw_rust_p50_us']:11.2f} {r['ratio_to_raw_python']:6.2f}"
+            f"{r['raw_rust_p50_us']:11.2f} {r['ratio_to_raw_python']:6.2f} "
+            f"{r['ratio_to_raw_python_min']:5.2f}–{r['ratio_to_raw_python_max']:.2f}"
         )
     for wait, r in result.items():
         print(
@@ -148,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         "(Client.step through a hosted daemon, always-fast gate; raw: bare iceoryx2, same "
-        "sizes, 17 floats up, 6 down; ratio: client p50 / raw Python→Rust p50)"
+        "sizes, 17 floats up, 6 down; ratio: client p50 / raw Python→Rust p50, the median of "
+        f"{a.runs} interleaved runs, with its spread)"
     )
     return 0
 
