@@ -212,7 +212,9 @@ pub fn ipc(a: &IpcArgs) -> Result<()> {
         let ratio = median(&ratios);
         let (lo, hi) = ratios
             .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &r| (l.min(r), h.max(r)));
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &r| {
+                (l.min(r), h.max(r))
+            });
         out.insert(
             name.into(),
             json!({

@@ -768,7 +768,11 @@ fn bench_ipc_measures_only_the_strategies_asked_for_beside_its_raw_floor() {
             })
             .collect();
         ratios.sort_by(f64::total_cmp);
-        assert_eq!(f("ratio_to_raw"), ratios[1], "{name}: the median run's ratio");
+        assert_eq!(
+            f("ratio_to_raw"),
+            ratios[1],
+            "{name}: the median run's ratio"
+        );
         assert_eq!(
             (f("ratio_to_raw_min"), f("ratio_to_raw_max")),
             (ratios[0], ratios[2])

@@ -679,13 +679,18 @@ pub fn trace_png_with_markers(
         .collect();
     // Reference lines in distinct greys, so that two of them can be told apart.
     let hline_colour = |k: usize| [RGBColor(40, 40, 40), RGBColor(150, 150, 150)][k % 2];
-    legend.extend(hlines.iter().enumerate().map(|(k, (label, _))| LegendEntry {
-        label: label.clone(),
-        swatch: Swatch::Line {
-            colour: hline_colour(k),
-            dashed: true,
-        },
-    }));
+    legend.extend(
+        hlines
+            .iter()
+            .enumerate()
+            .map(|(k, (label, _))| LegendEntry {
+                label: label.clone(),
+                swatch: Swatch::Line {
+                    colour: hline_colour(k),
+                    dashed: true,
+                },
+            }),
+    );
     let frame = Frame {
         title,
         x_label,
