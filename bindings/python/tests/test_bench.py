@@ -33,7 +33,18 @@ def test_the_canary_shares_pythons_clock_and_wakes_every_millisecond() -> None:
 
 def test_bench_json_sorts_slow_round_trips() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "rsca.bench", "-n", "2000", "--waits", "spin,hybrid", "--runs", "3", "--json"],
+        [
+            sys.executable,
+            "-m",
+            "rsca.bench",
+            "-n",
+            "2000",
+            "--waits",
+            "spin,hybrid",
+            "--runs",
+            "3",
+            "--json",
+        ],
         capture_output=True,
         text=True,
         timeout=120,
