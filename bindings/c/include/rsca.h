@@ -38,7 +38,7 @@
 // The protocol version this library speaks (`rsca_protocol_version()` returns the same at
 // run time; a daemon of another version refuses the hello with
 // `RSCA_ERR_PROTOCOL_MISMATCH`).
-#define RSCA_PROTOCOL_VERSION 7
+#define RSCA_PROTOCOL_VERSION 8
 
 // `rsca_step` flag: the observation is terminal (the episode ended in a terminal state).
 #define RSCA_TERMINATED 1
@@ -87,6 +87,9 @@
 
 // `rsca_info.trigger`: the L-layer's entropy set it (reserved: a spec cannot ask for it).
 #define RSCA_TRIGGER_ENTROPY 3
+
+// `rsca_info.trigger`: the CUSUM on the one-step surprise set it (`signal = "cusum"`).
+#define RSCA_TRIGGER_CUSUM 4
 
 // What every `rsca_*` call returns. `RSCA_OK` (0) and `RSCA_DONE` (1) are successes; every
 // other value is an error whose message `rsca_last_error` copies out and whose protocol error

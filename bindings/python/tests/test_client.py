@@ -365,7 +365,7 @@ def test_resume_auto_starts_a_new_name_fresh_and_then_continues_it(instance: str
 
 
 def test_the_gate_vocabulary_and_defaults_come_from_the_core() -> None:
-    assert _rsca.GATE_SIGNALS == ["disagreement", "surprise", "combined"]
+    assert _rsca.GATE_SIGNALS == ["disagreement", "surprise", "combined", "cusum"]
     assert _rsca.GATE_CALIBRATIONS == ["none", "nominal"]
     g = rsca.default_gate()
     assert g["signal"] in _rsca.GATE_SIGNALS and g["calibration"] in _rsca.GATE_CALIBRATIONS
@@ -441,6 +441,27 @@ def test_the_gate_input_reaches_the_daemon_and_comes_back_in_last(daemon: rsca.D
             if gate == gates[2]:
                 assert last.signal == last.uncertainty  # the paper's input: x = U
             assert f"trigger='{last.trigger}'" in repr(last)
+
+
+def test_the_cusum_gate_reads_its_statistic_over_its_threshold(daemon: rsca.Daemon) -> None:
+    # 700 warm-up transitions: a validation split of 70, enough for the test's reference
+    # (64); calibration "none" so that the split is the reference (no window to wait for).
+    gate = {"kind": "always_fast", "signal": "cusum", "calibration": "none"}
+    c = cartpole_client(daemon.instance, gate=gate, warmup_steps=700, inline_training=True)
+    with c:
+        assert json.loads(c.spec_json)["gate"]["signal"] == "cusum"
+        c.reset(np.zeros(4, np.float32))
+        signals = []
+        for i in range(760):
+            obs = np.array([0.01 * (i % 50), 0.0, 0.02 * np.sin(i / 5), 0.0], np.float32)
+            c.step(obs, 1.0)
+            if c.last.phase == "gating":
+                assert c.last.trigger == "cusum"
+                signals.append(c.last.signal)
+        # τ·G/h: never negative, capped at twice τ (G ≤ 2h).
+        tau = rsca.default_gate()["tau"]
+        assert signals and all(0.0 <= x <= 2.0 * tau + 1e-12 for x in signals)
+        assert c.last.surprise > 0.0
 
 
 def test_a_daemon_refuses_bad_gate_specs_from_a_raw_client_and_serves_on(

@@ -39,7 +39,7 @@ use error::{FfiError, rsca_status::*, set_thread_error, thread_error};
 /// The protocol version this library speaks (`rsca_protocol_version()` returns the same at
 /// run time; a daemon of another version refuses the hello with
 /// `RSCA_ERR_PROTOCOL_MISMATCH`).
-pub const RSCA_PROTOCOL_VERSION: u32 = 7;
+pub const RSCA_PROTOCOL_VERSION: u32 = 8;
 const _: () = assert!(RSCA_PROTOCOL_VERSION == PROTOCOL_VERSION);
 
 /// `rsca_step` flag: the observation is terminal (the episode ended in a terminal state).
@@ -78,6 +78,8 @@ pub const RSCA_TRIGGER_DISAGREEMENT: u32 = 1;
 pub const RSCA_TRIGGER_SURPRISE: u32 = 2;
 /// `rsca_info.trigger`: the L-layer's entropy set it (reserved: a spec cannot ask for it).
 pub const RSCA_TRIGGER_ENTROPY: u32 = 3;
+/// `rsca_info.trigger`: the CUSUM on the one-step surprise set it (`signal = "cusum"`).
+pub const RSCA_TRIGGER_CUSUM: u32 = 4;
 
 /// How a client waits and how long; pass NULL to `rsca_client_connect` for the defaults.
 /// Every field's 0 is its default, so `rsca_options o = {0};` is valid.
@@ -664,6 +666,7 @@ fn info_of(r: &Reply<'_>) -> rsca_info {
             Trigger::Disagreement => RSCA_TRIGGER_DISAGREEMENT,
             Trigger::Surprise => RSCA_TRIGGER_SURPRISE,
             Trigger::Entropy => RSCA_TRIGGER_ENTROPY,
+            Trigger::Cusum => RSCA_TRIGGER_CUSUM,
         },
         warming_up: r.warming_up,
         deadline_missed: r.deadline_missed,

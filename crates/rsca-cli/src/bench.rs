@@ -7,7 +7,10 @@
 //! gate's input costs per step; `signals_nominal_m2` / `_m8` the same once online learning
 //! has moved the ensemble away from the nominal model that S is measured against (the row
 //! runs through that second ensemble, then S's window median); `surprise_extra_us` gives each
-//! one's median minus the disagreement alone's. `onnx_policy` is one evaluation of a
+//! one's median minus the disagreement alone's. `cusum` is one step of the sequential test on
+//! the one-step surprise (`signal = "cusum"`: its score and G's update); `cusum_reference` what
+//! the end of a 5,000-decision calibration window adds for it (the test's reference, and the
+//! window's drift test between its halves, which measures two more). `onnx_policy` is one evaluation of a
 //! CartPole-sized ONNX L-layer (4 → 64 → 64 → 2, ReLU, argmax) through tract, as a session
 //! with `l_layer = { onnx = … }` runs it every step; the file is rsca-onnx's hand-encoded
 //! fixture, written to a temp dir and loaded as the daemon loads one. `floor` is each plan's
@@ -22,6 +25,7 @@ use hdrhistogram::Histogram;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rsca_core::ActionSpace;
+use rsca_core::detector::{Cusum, CusumConfig, CusumReference};
 use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch};
 use rsca_core::planner::{CemConfig, Planner, RowPolicy};
 use rsca_core::policy::{LPolicy, LinearPolicy, PolicyScratch};
@@ -226,6 +230,44 @@ fn signals_nominal_entry(n: usize, obs_dim: usize, space: ActionSpace, m: usize)
     Ok(e)
 }
 
+/// One step of the sequential test (`signal = "cusum"`): the score of a one-step surprise and
+/// G's update, against a reference measured on 5,000 log-normal nominal surprises.
+fn cusum_entry(n: usize) -> Result<Entry> {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let nominal: Vec<f64> = (0..5000)
+        .map(|_| (rng.random_range(-1.0f64..1.0)).exp())
+        .collect();
+    let r = CusumReference::measure(&nominal, &CusumConfig::default(), 0)?;
+    let mut c = Cusum::default();
+    let mut i = 0usize;
+    let mut sink = 0.0;
+    let e = measure(n * 10, 200, || {
+        i = (i + 1) % nominal.len();
+        sink += c.push(&r, std::hint::black_box(nominal[i]));
+    })?;
+    std::hint::black_box(sink);
+    Ok(e)
+}
+
+/// What the end of a 5,000-decision calibration window adds for the sequential test: its
+/// reference (bootstrap path and tail) and the window's drift test between its halves.
+fn cusum_reference_entry(n: usize) -> Result<Entry> {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let window: Vec<f64> = (0..5000)
+        .map(|_| (rng.random_range(-1.0f64..1.0)).exp())
+        .collect();
+    let cfg = CusumConfig::default();
+    let mut sink = 0.0;
+    let e = measure((n / 100).max(10), 2, || {
+        if let Ok(r) = CusumReference::measure(&window, &cfg, 0) {
+            sink += r.h;
+        }
+        sink += rsca_core::detector::window_drift(&window, &cfg, 0).map_or(0.0, |d| d.share);
+    })?;
+    std::hint::black_box(sink);
+    Ok(e)
+}
+
 /// One step's ONNX L-layer evaluation: the bench's file written, loaded (checked, optimised)
 /// once, then π_L(s) timed.
 fn onnx_policy_entry(n: usize) -> Result<Entry> {
@@ -349,6 +391,8 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         ("uncertainty_m8", uncertainty_entry(n, 11, hop.clone(), 8)?),
         ("signals_m8", signals_entry(n, 11, hop.clone(), 8)?),
         ("signals_nominal_m8", signals_nominal_entry(n, 11, hop, 8)?),
+        ("cusum", cusum_entry(n)?),
+        ("cusum_reference", cusum_reference_entry(n)?),
         ("onnx_policy", onnx_policy_entry(n)?),
     ];
     let median = |k: &str, v: &[(&str, Entry)]| {

@@ -15,6 +15,8 @@ pub enum SignalArg {
     Surprise,
     /// both, each calibrated; either one fires the gate
     Combined,
+    /// a CUSUM on the log of the one-step surprise, its threshold set by a false-alarm budget
+    Cusum,
 }
 
 /// `--calibration`.
@@ -77,6 +79,7 @@ impl GateInputArgs {
                 SignalArg::Disagreement => Signal::Disagreement,
                 SignalArg::Surprise => Signal::Surprise,
                 SignalArg::Combined => Signal::Combined,
+                SignalArg::Cusum => Signal::Cusum,
             };
         }
         if let Some(c) = self.calibration {

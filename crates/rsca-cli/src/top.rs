@@ -32,8 +32,8 @@ use clap::Args;
 use hdrhistogram::Histogram;
 use rsca_core::agent::Phase;
 use rsca_ipc::protocol::{
-    MODE_SLOW, PRIOR_NO, PRIOR_OFF, PRIOR_YES, TRIGGER_DISAGREEMENT, TRIGGER_ENTROPY, TRIGGER_NONE,
-    TRIGGER_SURPRISE, act_phase,
+    MODE_SLOW, PRIOR_NO, PRIOR_OFF, PRIOR_YES, TRIGGER_CUSUM, TRIGGER_DISAGREEMENT,
+    TRIGGER_ENTROPY, TRIGGER_NONE, TRIGGER_SURPRISE, act_phase,
 };
 use rsca_ipc::{
     CountersSubscriber, SessionCounters, SessionId, TelemetryRecord, TelemetrySubscriber,
@@ -56,7 +56,7 @@ struct Row {
     steps: u64,
     slow: u64,
     /// Slow-Mode decisions per trigger code (an unknown code counts as none).
-    slow_by_trigger: [u64; 4],
+    slow_by_trigger: [u64; 5],
     alpha: f64,
     u: f64,
     surprise: f64,
@@ -78,7 +78,7 @@ impl Row {
         Row {
             steps: 0,
             slow: 0,
-            slow_by_trigger: [0; 4],
+            slow_by_trigger: [0; 5],
             alpha: 0.0,
             u: 0.0,
             surprise: 0.0,
@@ -99,7 +99,7 @@ impl Row {
         self.steps += 1;
         if r.mode == MODE_SLOW {
             self.slow += 1;
-            let code = if r.trigger <= TRIGGER_ENTROPY {
+            let code = if r.trigger <= TRIGGER_CUSUM {
                 r.trigger
             } else {
                 TRIGGER_NONE
@@ -166,7 +166,7 @@ fn phase(p: Phase) -> &'static str {
 
 /// The `fired` cell from Slow-Mode decisions per trigger code: the most frequent trigger and
 /// its share (ties go to the lower code), or `-` when there were none.
-fn fired(slow_by_trigger: [u64; 4]) -> String {
+fn fired(slow_by_trigger: [u64; 5]) -> String {
     let total: u64 = slow_by_trigger.iter().sum();
     if total == 0 {
         return "-".into();
@@ -181,6 +181,7 @@ fn fired(slow_by_trigger: [u64; 4]) -> String {
         TRIGGER_DISAGREEMENT => "D",
         TRIGGER_SURPRISE => "S",
         TRIGGER_ENTROPY => "H",
+        TRIGGER_CUSUM => "C",
         _ => "?",
     };
     format!("{letter} {:.0}%", 100.0 * n as f64 / total as f64)
@@ -188,8 +189,8 @@ fn fired(slow_by_trigger: [u64; 4]) -> String {
 
 /// A session's totals as trigger counts (the Slow-Mode decisions neither signal set are
 /// counted as none).
-fn total_triggers(c: &SessionCounters) -> [u64; 4] {
-    let mut t = [0u64; 4];
+fn total_triggers(c: &SessionCounters) -> [u64; 5] {
+    let mut t = [0u64; 5];
     t[TRIGGER_DISAGREEMENT as usize] = c.slow_disagreement;
     t[TRIGGER_SURPRISE as usize] = c.slow_surprise;
     t[TRIGGER_NONE as usize] = c
@@ -461,8 +462,10 @@ mod tests {
             slow_surprise: 6,
             ..SessionCounters::default()
         };
-        assert_eq!(total_triggers(&c), [1, 3, 6, 0]);
+        assert_eq!(total_triggers(&c), [1, 3, 6, 0, 0]);
         assert_eq!(fired(total_triggers(&c)), "S 60%");
+        // A CUSUM session's telemetry names its trigger.
+        assert_eq!(fired([1, 0, 0, 0, 3]), "C 75%");
     }
 
     #[test]

@@ -129,6 +129,7 @@ fn bench_json_has_the_documented_shape() {
         "uncertainty_m2",
         "uncertainty_m8",
         "online_update",
+        "cusum",
         "onnx_policy",
     ] {
         let e = &v[k];

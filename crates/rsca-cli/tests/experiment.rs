@@ -423,11 +423,18 @@ fn detection_quick_writes_every_row_and_the_rules_choice() {
     assert_eq!(shifts.len(), 5, "the top of each stress range");
     let rows = s["rows"].as_array().unwrap();
     // Single Policy + 3 signals × (none, nominal at q = 0.99 and at the default's q) ×
-    // (sample, threshold).
+    // (sample, threshold) + the CUSUM × (sample, threshold).
     let default_q = rsca_lab::config::SweepConfig::default().agent.gate.quantile;
     let nominal = if default_q == 0.99 { 1 } else { 2 };
-    let variants = 1 + 3 * 2 * (1 + nominal);
+    let variants = 1 + 3 * 2 * (1 + nominal) + 2;
     assert_eq!(rows.len(), 5 * variants);
+    for sel in ["sample", "threshold"] {
+        let name = format!("cusum-{sel}");
+        assert!(
+            rows.iter().any(|r| r["variant"] == name.as_str()),
+            "{name} is measured"
+        );
+    }
     let default_name = format!("surprise-nominal-q{default_q}-threshold");
     assert!(
         rows.iter().any(|r| r["variant"] == default_name.as_str()),

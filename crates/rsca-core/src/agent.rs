@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::dagger::{Dagger, DaggerConfig, DistillJob};
+use crate::detector::{Cusum, CusumConfig, CusumReference, Half, WindowDrift, window_drift};
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
 use crate::iteration_cost::IterationCost;
@@ -346,6 +347,9 @@ pub struct AgentCounters {
     pub episodes: u64,
     /// decisions whose time budget cut or skipped the plan
     pub deadline_misses: u64,
+    /// [project] calibration windows in which the world moved (their reference was measured
+    /// on the half before or after the move: [`window_drift`])
+    pub calibration_drifts: u64,
 }
 
 /// Everything an agent has learned and will act on, for checkpoints (issue: resume exactly
@@ -389,6 +393,8 @@ pub struct AgentState {
     pub last_surprise: f64,
     /// The one-step surprises S is the median of.
     pub surprise_window: SurpriseWindow,
+    /// The CUSUM on the one-step surprise (`signal = "cusum"`; it runs for every signal).
+    pub cusum: Cusum,
     /// A transition was stored since the last decision (its surprise can be measured).
     pub transition_ready: bool,
     /// s_{t−1} as the ensemble saw it (with the observation noise).
@@ -452,6 +458,12 @@ pub struct RscaAgent {
     last_surprise: f64,
     /// The last one-step surprises; S is their median (it spans episodes).
     surprise_window: SurpriseWindow,
+    /// G_t of the sequential test on the one-step surprise, against `cusum_reference`.
+    cusum: Cusum,
+    /// The test's reference: the reference in force's, if it has one.
+    cusum_reference: Option<CusumReference>,
+    /// The drift the last calibration window found, until the host takes it.
+    last_drift: Option<WindowDrift>,
     /// A transition was stored since the last decision.
     transition_ready: bool,
     /// c_D, c_S: derived from the gate config and the reference in force.
@@ -575,6 +587,7 @@ impl RscaAgent {
             .then(|| Arc::clone(&ensemble));
         let m = config.candidates().count(&action);
         let scales = Scales::new(&config.gate, ensemble.reference());
+        let cusum_reference = ensemble.reference().and_then(|r| r.cusum);
         let cal_n = if config.warmup_steps > 0 && config.gate.calibration == Calibration::Nominal {
             config.calibration_steps
         } else {
@@ -610,6 +623,9 @@ impl RscaAgent {
             last_signal: 0.0,
             last_surprise: 0.0,
             surprise_window: SurpriseWindow::default(),
+            cusum: Cusum::default(),
+            cusum_reference,
+            last_drift: None,
             transition_ready: false,
             scales,
             reference: None,
@@ -765,6 +781,7 @@ impl RscaAgent {
             last_signal: self.last_signal,
             last_surprise: self.last_surprise,
             surprise_window: self.surprise_window,
+            cusum: self.cusum,
             transition_ready: self.transition_ready,
             prev_signal_obs: self.prev_signal_obs.clone(),
             reference: self.reference.clone(),
@@ -800,6 +817,7 @@ impl RscaAgent {
             last_signal,
             last_surprise,
             surprise_window,
+            cusum,
             transition_ready,
             prev_signal_obs,
             reference,
@@ -868,7 +886,11 @@ impl RscaAgent {
             .extend_from_slice(&calibration_disagreement);
         a.cal_residuals.extend_from_slice(&calibration_residuals);
         a.reference = reference;
-        a.scales = Scales::new(&a.config.gate, a.reference_in_force());
+        a.rescale();
+        if !cusum.is_valid() {
+            return Err(AgentError::Config("CUSUM state is malformed".into()));
+        }
+        a.cusum = cusum;
         a.lar_decays = lar_decays;
         a.pending = pending;
         if lr_epoch > counters.steps {
@@ -938,7 +960,7 @@ impl RscaAgent {
             self.life.fitted();
         }
         self.ensemble = ensemble;
-        self.scales = Scales::new(&self.config.gate, self.reference_in_force());
+        self.rescale();
         Ok(())
     }
 
@@ -977,6 +999,25 @@ impl RscaAgent {
     /// calibration window, else its ensemble's.
     pub fn reference_in_force(&self) -> Option<&Reference> {
         self.reference.as_ref().or(self.ensemble.reference())
+    }
+
+    /// Derives c_D and c_S from the reference in force; the CUSUM starts again from 0 when
+    /// that reference's test is not the one it ran against (an online update's swap keeps it).
+    fn rescale(&mut self) {
+        self.scales = Scales::new(&self.config.gate, self.reference_in_force());
+        let test = self.reference_in_force().and_then(|r| r.cusum);
+        if test != self.cusum_reference {
+            self.cusum.reset();
+            self.cusum_reference = test;
+        }
+    }
+
+    /// The sequential test's statistic G_t and its threshold h (`None` before a reference
+    /// with a CUSUM is in force).
+    pub fn cusum(&self) -> Option<(f64, f64)> {
+        self.cusum_reference
+            .as_ref()
+            .map(|r| (self.cusum.statistic(), r.h))
     }
 
     /// What measures this agent's nominal reference: its L-layer and candidates.
@@ -1210,7 +1251,7 @@ impl RscaAgent {
                 e.set_reference(calibrator.reference(e, &self.replay)?)?;
                 self.nominal = Some(Arc::clone(&self.ensemble));
                 self.restart_lr_clock(LrClock::Fit);
-                self.scales = Scales::new(&self.config.gate, self.reference_in_force());
+                self.rescale();
                 self.life.fitted();
                 Ok(true)
             }
@@ -1457,8 +1498,9 @@ impl RscaAgent {
         self.cal_residuals.extend_from_slice(&self.cal_v);
         if self.cal_disagreement.len() >= self.config.calibration_steps {
             let rows = std::mem::take(&mut self.cal_residuals);
+            let disagreement = std::mem::take(&mut self.cal_disagreement);
             let o = self.obs_dim;
-            let r = Reference::measure(o, std::mem::take(&mut self.cal_disagreement), &rows);
+            let r = self.window_reference(o, disagreement, &rows);
             // The window was filled on the old scale (e_d): refill it with the last W
             // transitions on the new one, so S continues as the reference measured it.
             self.surprise_window.clear();
@@ -1472,9 +1514,39 @@ impl RscaAgent {
                         .push(surprise(&c[..o], &c[o..], &r.residual_var));
             }
             self.reference = Some(r);
-            self.scales = Scales::new(&self.config.gate, self.reference_in_force());
+            self.rescale();
             self.life.calibrated();
         }
+    }
+
+    /// The calibration window's reference, from the half the world stayed nominal in when it
+    /// moved inside the window ([`window_drift`] on its one-step surprises, measured with the
+    /// whole window's e_d): a shift that began (or ended) during the window must not become
+    /// part of what nominal looks like, or the gate could never fire on it.
+    fn window_reference(&mut self, o: usize, disagreement: Vec<f32>, rows: &[f64]) -> Reference {
+        let n = disagreement.len();
+        let whole = Reference::measure(o, disagreement.clone(), rows);
+        let one_step: Vec<f64> = rows
+            .chunks_exact(2 * o)
+            .map(|c| surprise(&c[..o], &c[o..], &whole.residual_var))
+            .collect();
+        let Some(drift) = window_drift(&one_step, &CusumConfig::default(), n as u64) else {
+            return whole;
+        };
+        self.counters.calibration_drifts += 1;
+        self.last_drift = Some(drift);
+        let half = n / 2;
+        let (d, r) = match drift.shifted {
+            Half::Later => (&disagreement[..half], &rows[..half * 2 * o]),
+            Half::Earlier => (&disagreement[half..], &rows[half * 2 * o..]),
+        };
+        Reference::measure(o, d.to_vec(), r)
+    }
+
+    /// Once, after a calibration window whose world moved: which half was left out and how
+    /// strongly the test fired (for the host's log).
+    pub fn take_calibration_drift(&mut self) -> Option<WindowDrift> {
+        self.last_drift.take()
     }
 
     /// Alg. 1 on a validated observation, in the phase the lifecycle is in: warm-up and the
@@ -1619,6 +1691,9 @@ impl RscaAgent {
         self.residual_in_nominal = frozen.is_some();
         if let Some(sv) = one_step {
             self.last_surprise = self.surprise_window.push(sv);
+            if let Some(r) = &self.cusum_reference {
+                self.cusum.push(r, sv);
+            }
         }
         self.prev_signal_obs.copy_from_slice(u_obs);
         self.transition_ready = false;
@@ -1629,9 +1704,13 @@ impl RscaAgent {
     /// Replay's decay count; returns what the gate reads (x_t, or the L-layer's entropy for
     /// the entropy gate) with its trigger.
     fn gate_input(&mut self, obs: &[f32], u: f64) -> (f64, Trigger) {
+        let c = self
+            .cusum_reference
+            .as_ref()
+            .map_or(0.0, |r| self.cusum.input(r, self.config.gate.tau));
         let (x_u, u_trigger) =
             self.scales
-                .gate_input(self.config.gate.signal, u, self.last_surprise);
+                .gate_input(self.config.gate.signal, u, self.last_surprise, c);
         self.last_signal = x_u;
         if x_u < self.config.gate.tau {
             self.lar_decays += 1.0;

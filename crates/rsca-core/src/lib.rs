@@ -15,6 +15,7 @@
 
 pub mod agent;
 pub mod dagger;
+pub mod detector;
 pub mod ensemble;
 pub mod gate;
 pub mod iteration_cost;

@@ -80,6 +80,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use crate::detector::{CusumConfig, CusumReference};
 use crate::ensemble::{Ensemble, EnsembleError, EnsembleScratch};
 use crate::gate::GateConfig;
 use crate::policy::{LPolicy, PolicyScratch};
@@ -97,12 +98,21 @@ pub enum Signal {
     Surprise,
     /// [project] both, each calibrated; the gate input is the larger, so either one fires it.
     Combined,
+    /// [project] a one-sided CUSUM on the log of the one-step surprise
+    /// ([`detector`](crate::detector)): the gate input is τ·G_t/h, τ at the threshold its
+    /// false-alarm budget sets.
+    Cusum,
 }
 
 impl Signal {
     /// Every signal, in declaration order (which is also the variant index a binary encoding
     /// such as the session spec's postcard carries).
-    pub const ALL: [Signal; 3] = [Signal::Disagreement, Signal::Surprise, Signal::Combined];
+    pub const ALL: [Signal; 4] = [
+        Signal::Disagreement,
+        Signal::Surprise,
+        Signal::Combined,
+        Signal::Cusum,
+    ];
 
     /// The name in configs and on the command line.
     pub fn name(self) -> &'static str {
@@ -110,6 +120,7 @@ impl Signal {
             Signal::Disagreement => "disagreement",
             Signal::Surprise => "surprise",
             Signal::Combined => "combined",
+            Signal::Cusum => "cusum",
         }
     }
 
@@ -160,16 +171,20 @@ pub enum Trigger {
     Surprise,
     /// The L-layer's entropy (the entropy-gating baseline).
     Entropy,
+    /// The CUSUM on the one-step surprise (`signal = "cusum"`).
+    Cusum,
 }
 
 impl Trigger {
-    /// A small code for telemetry records: 0 none, 1 disagreement, 2 surprise, 3 entropy.
+    /// A small code for telemetry records: 0 none, 1 disagreement, 2 surprise, 3 entropy,
+    /// 4 cusum.
     pub fn code(self) -> u8 {
         match self {
             Trigger::None => 0,
             Trigger::Disagreement => 1,
             Trigger::Surprise => 2,
             Trigger::Entropy => 3,
+            Trigger::Cusum => 4,
         }
     }
 
@@ -179,6 +194,7 @@ impl Trigger {
             1 => Trigger::Disagreement,
             2 => Trigger::Surprise,
             3 => Trigger::Entropy,
+            4 => Trigger::Cusum,
             _ => Trigger::None,
         }
     }
@@ -190,6 +206,7 @@ impl Trigger {
             Trigger::Disagreement => "disagreement",
             Trigger::Surprise => "surprise",
             Trigger::Entropy => "entropy",
+            Trigger::Cusum => "cusum",
         }
     }
 }
@@ -380,6 +397,11 @@ pub struct Reference {
     /// S (the window's median, [`SurpriseWindow`]) at each held-out transition with a full
     /// window behind it (every transition if there are fewer than W), ascending.
     pub surprise: Vec<f32>,
+    /// The CUSUM's reference on the held-out one-step surprises, in their order
+    /// ([`CusumReference::measure`] with the default [`CusumConfig`], seeded by the count);
+    /// `None` with fewer than [`MIN_TRANSITIONS`](crate::detector::MIN_TRANSITIONS).
+    #[serde(default)]
+    pub cusum: Option<CusumReference>,
 }
 
 impl Reference {
@@ -387,7 +409,8 @@ impl Reference {
     /// `residuals` the residual `r` then the members' variance `v` of each (`2·o` values, see
     /// [`residual`]), in the order they happened. First `e_d` = `median(r_d²) / CHI2_1_MEDIAN`
     /// (floored), then each one's one-step surprise with it, and S through a
-    /// [`SurpriseWindow`] rolled over them in order.
+    /// [`SurpriseWindow`] rolled over them in order, and the CUSUM's reference on the same
+    /// one-step surprises.
     pub fn measure(o: usize, mut disagreement: Vec<f32>, residuals: &[f64]) -> Reference {
         let n = residuals.len() / (2 * o).max(1);
         let mut sq = Vec::with_capacity(n);
@@ -404,9 +427,11 @@ impl Reference {
                 ((median / CHI2_1_MEDIAN) as f32).max(RESIDUAL_VAR_FLOOR)
             })
             .collect();
-        let one_step = residuals
+        let one_step: Vec<f64> = residuals
             .chunks_exact(2 * o)
-            .map(|c| surprise(&c[..o], &c[o..], &residual_var));
+            .map(|c| surprise(&c[..o], &c[o..], &residual_var))
+            .collect();
+        let cusum = CusumReference::measure(&one_step, &CusumConfig::default(), n as u64).ok();
         let mut window = SurpriseWindow::default();
         let first = if n >= SURPRISE_WINDOW {
             SURPRISE_WINDOW - 1
@@ -414,6 +439,7 @@ impl Reference {
             0
         };
         let mut surprise: Vec<f32> = one_step
+            .into_iter()
             .enumerate()
             .map(|(i, s)| (i, window.push(s) as f32))
             .filter(|&(i, _)| i >= first)
@@ -426,6 +452,7 @@ impl Reference {
             residual_var,
             disagreement,
             surprise,
+            cusum,
         }
     }
 
@@ -475,13 +502,15 @@ impl Scales {
         }
     }
 
-    /// The gate input x_t for `signal` from D_t and S_t, and which of them set it (ties go to
-    /// disagreement). A NaN signal is treated by the gate as maximal (Slow Mode is the safe side).
-    pub fn gate_input(&self, signal: Signal, d: f64, s: f64) -> (f64, Trigger) {
+    /// The gate input x_t for `signal` from D_t, S_t and the CUSUM's input `c` (τ·G_t/h,
+    /// already on the gate's scale), and which of them set it (ties go to disagreement). A NaN
+    /// signal is treated by the gate as maximal (Slow Mode is the safe side).
+    pub fn gate_input(&self, signal: Signal, d: f64, s: f64, c: f64) -> (f64, Trigger) {
         let (xd, xs) = (self.disagreement * d, self.surprise * s);
         match signal {
             Signal::Disagreement => (xd, Trigger::Disagreement),
             Signal::Surprise => (xs, Trigger::Surprise),
+            Signal::Cusum => (c, Trigger::Cusum),
             Signal::Combined if xs > xd || xs.is_nan() => (xs, Trigger::Surprise),
             Signal::Combined => (xd, Trigger::Disagreement),
         }
@@ -763,6 +792,7 @@ mod tests {
             residual_var: vec![1.0],
             disagreement: vec![0.001, 0.002, 0.003, 0.004, 0.005],
             surprise: vec![0.5, 1.0, 1.5, 2.0, 2.5],
+            cusum: None,
         };
         let mut g = GateConfig {
             calibration: Calibration::Nominal,
@@ -776,10 +806,10 @@ mod tests {
         assert!((s.surprise * 1.5 - 0.5).abs() < 1e-12);
         // combined: the larger calibrated signal sets the input.
         assert_eq!(
-            s.gate_input(Signal::Combined, 0.006, 1.5).1,
+            s.gate_input(Signal::Combined, 0.006, 1.5, 0.0).1,
             Trigger::Disagreement
         );
-        let (x, t) = s.gate_input(Signal::Combined, 0.001f32 as f64, 3.0);
+        let (x, t) = s.gate_input(Signal::Combined, 0.001f32 as f64, 3.0, 0.0);
         assert_eq!(t, Trigger::Surprise);
         assert!((x - 1.0).abs() < 1e-12);
         // none, or no reference: unscaled.
@@ -797,7 +827,7 @@ mod tests {
 
     #[test]
     fn names_round_trip() {
-        for s in [Signal::Disagreement, Signal::Surprise, Signal::Combined] {
+        for s in Signal::ALL {
             assert_eq!(Signal::from_name(s.name()), Some(s));
         }
         for c in [Calibration::None, Calibration::Nominal] {
@@ -808,6 +838,7 @@ mod tests {
             Trigger::Disagreement,
             Trigger::Surprise,
             Trigger::Entropy,
+            Trigger::Cusum,
         ] {
             assert_eq!(Trigger::from_code(t.code()), t);
         }

@@ -7,6 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, AgentState, RscaAgent, StepInput};
+use rsca_core::detector::Half;
 use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch, UncertaintySpace};
 use rsca_core::gate::{GateConfig, GateKind};
 use rsca_core::policy::LPolicy;
@@ -113,7 +114,7 @@ proptest! {
                     let t = d.get(i).unwrap();
                     let sig = e.signals(t.obs, &[0.0, 1.0], 2, Some((t.obs, t.action, t.next_obs)), &mut scratch);
                     let s = window.push(sig.surprise.unwrap());
-                    let (x, _) = scales.gate_input(signal, sig.disagreement, s);
+                    let (x, _) = scales.gate_input(signal, sig.disagreement, s, 0.0);
                     (signal == Signal::Disagreement || j + 1 >= SURPRISE_WINDOW).then_some(x)
                 })
                 .collect();
@@ -141,8 +142,8 @@ proptest! {
             let sig = e.signals(&s, &[0.0, 1.0], 2, Some((&s, &[1.0], &step(s, 1.2, 1.0, unit))), &mut EnsembleScratch::new());
             let sc = Scales::new(&gate, e.reference());
             (
-                sc.gate_input(Signal::Disagreement, sig.disagreement, 0.0).0,
-                sc.gate_input(Signal::Surprise, 0.0, sig.surprise.unwrap()).0,
+                sc.gate_input(Signal::Disagreement, sig.disagreement, 0.0, 0.0).0,
+                sc.gate_input(Signal::Surprise, 0.0, sig.surprise.unwrap(), 0.0).0,
                 sig.disagreement,
             )
         };
@@ -290,6 +291,69 @@ fn the_warm_up_fit_calibrates_and_the_gate_reads_the_calibrated_surprise() {
     );
 }
 
+#[test]
+fn the_cusum_gate_reads_tau_times_g_over_h_and_fires_on_the_shift_only() {
+    let cfg = AgentConfig {
+        warmup_steps: 2000,
+        ..agent_config(nominal_gate(Signal::Cusum, 0.99))
+    };
+    let space = ActionSpace::Discrete { n: 2 };
+    let mut a = RscaAgent::new(cfg, 2, space, learned_ensemble(), LPolicy::Client).unwrap();
+    assert_eq!(
+        a.cusum(),
+        None,
+        "no test before the warm-up fit's reference"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut s = [0.5f32, 0.0];
+    let mut d = a.reset(&s, Some(&[1.0])).unwrap();
+    let mut trace = vec![];
+    for t in 0..3000 {
+        let gain = if t >= 2600 { 2.0 } else { 1.0 };
+        s = step(s, d.action()[0], gain, 1.0);
+        d = a
+            .step(&StepInput {
+                obs: &s,
+                reward: 0.0,
+                terminated: s[0].abs() > 1.0,
+                truncated: false,
+                difficulty: gain as f64,
+                client_action: Some(&[rng.random_range(0..2) as f32]),
+            })
+            .unwrap();
+        if d.done {
+            s = [rng.random_range(-0.5..0.5), 0.0];
+            d = a.reset(&s, Some(&[1.0])).unwrap();
+        }
+        if !d.warming_up {
+            let (g, h) = a.cusum().expect("the reference carries the test");
+            assert_eq!(d.trigger, Trigger::Cusum);
+            assert!(
+                (d.signal - 0.5 * g / h).abs() <= 1e-12,
+                "{} vs τ·{g}/{h}",
+                d.signal
+            );
+            trace.push(d.signal);
+        }
+    }
+    let r = a.ensemble().reference().unwrap().cusum.unwrap();
+    assert_eq!(r.transitions, 200);
+    // At nominal the budget (1 decision in 10,000) leaves the input below τ; after the push
+    // doubles, the test accumulates evidence and stays over τ.
+    let (nominal, shifted) = trace.split_at(600);
+    let above = |v: &[f64]| v.iter().filter(|&&x| x >= 0.5).count() as f64 / v.len() as f64;
+    assert!(
+        above(nominal) < 0.02,
+        "nominal at or over τ: {}",
+        above(nominal)
+    );
+    assert!(
+        above(&shifted[20..]) > 0.8,
+        "shifted: {}",
+        above(&shifted[20..])
+    );
+}
+
 /// `(warming_up, surprise, gate input)` of every decision.
 fn play_flags(a: &mut RscaAgent, steps: usize, seed: u64) -> Vec<(bool, f64, f64)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -368,6 +432,44 @@ fn the_calibration_window_measures_the_reference_on_the_decisions_after_the_fit(
     assert_eq!(mid.calibration_disagreement.len(), 101);
     let mut c2 = RscaAgent::restore(mid).unwrap();
     assert_eq!(play_flags(&mut b, 700, 5), play_flags(&mut c2, 700, 5));
+}
+
+#[test]
+fn a_shift_inside_the_calibration_window_stays_out_of_the_reference() {
+    let new = || {
+        let cfg = AgentConfig {
+            calibration_steps: 2000,
+            ..agent_config(nominal_gate(Signal::Surprise, 0.99))
+        };
+        RscaAgent::new(
+            cfg,
+            2,
+            ActionSpace::Discrete { n: 2 },
+            learned_ensemble(),
+            LPolicy::Client,
+        )
+        .unwrap()
+    };
+    // Nominal throughout: the window is whole.
+    let mut calm = new();
+    play(&mut calm, 2600, usize::MAX, 6);
+    assert_eq!(calm.counters().calibration_drifts, 0);
+    assert_eq!(calm.take_calibration_drift(), None);
+    assert_eq!(calm.reference_in_force().unwrap().transitions, 2000);
+    // The push doubles three quarters into the window (warm-up 400, window 400..2400) and
+    // stays doubled: the reference is the first half's, and the gate fires on the shift.
+    let mut moved = new();
+    let trace = play(&mut moved, 3000, 1900, 6);
+    assert_eq!(moved.counters().calibration_drifts, 1);
+    let d = moved
+        .take_calibration_drift()
+        .expect("the drift is reported once");
+    assert_eq!(d.shifted, Half::Later);
+    assert!(d.share > 0.1, "{d:?}");
+    assert_eq!(moved.take_calibration_drift(), None);
+    assert_eq!(moved.reference_in_force().unwrap().transitions, 1000);
+    let above = trace.iter().filter(|(_, x, _)| *x > 0.5).count() as f64 / trace.len() as f64;
+    assert!(above > 0.5, "after the window, shifted, above τ: {above}");
 }
 
 #[test]

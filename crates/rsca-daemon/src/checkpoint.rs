@@ -52,8 +52,10 @@ pub const MAGIC: [u8; 8] = *b"RSCACKPT";
 /// `keep_elites`, `act`, `max_iterations`; the planner's warm start its carried elites), the
 /// tasks `cartpole_paper` and `hopper_paper`, and the agent's learning-rate clock
 /// (`AgentState::lr_epoch`); 5 the learned task's termination head (a learned-reward ensemble's
-/// members have two outputs after Δs, `rsca_core::ensemble::LEARNED_OUTPUTS`).
-pub const FORMAT_VERSION: u32 = 5;
+/// members have two outputs after Δs, `rsca_core::ensemble::LEARNED_OUTPUTS`); 6 the sequential
+/// test (the reference's `cusum`, the agent's `AgentState::cusum`, the gate's `signal =
+/// "cusum"`).
+pub const FORMAT_VERSION: u32 = 6;
 /// Header bytes before the payload.
 pub const HEADER_LEN: usize = 32;
 /// Largest payload a reader accepts (a replay buffer of 1,000,000 transitions fits).

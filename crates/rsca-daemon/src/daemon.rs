@@ -622,6 +622,9 @@ fn serve_session(
                             if let Some(why) = session.take_no_prior_note() {
                                 info!(session = %id, "the planner runs without a policy prior or tail: {why}");
                             }
+                            if let Some(d) = session.take_calibration_drift() {
+                                warn!(session = %id, shifted = ?d.shifted, share = d.share, "the world moved inside the calibration window: its reference was measured on the other half");
+                            }
                             if let Some(sv) = saving.as_mut() {
                                 sv.save(&session, &shared, false);
                             }

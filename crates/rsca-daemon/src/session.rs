@@ -293,6 +293,12 @@ impl Session {
         self.no_prior_note.take()
     }
 
+    /// Once, after a calibration window in which the world moved: which half the reference
+    /// left out (rsca-core's `window_drift`), for the session's log.
+    pub fn take_calibration_drift(&mut self) -> Option<rsca_core::detector::WindowDrift> {
+        self.agent.take_calibration_drift()
+    }
+
     /// Ends the session: later requests get [`SessionError::Closed`].
     pub fn close(&mut self) {
         if !self.closed {
@@ -374,7 +380,8 @@ impl Session {
                     self.stats.slow += 1;
                     match d.trigger {
                         Trigger::Disagreement => self.stats.slow_disagreement += 1,
-                        Trigger::Surprise => self.stats.slow_surprise += 1,
+                        // The CUSUM is the surprise's sequential test: counted with it.
+                        Trigger::Surprise | Trigger::Cusum => self.stats.slow_surprise += 1,
                         Trigger::None | Trigger::Entropy => {}
                     }
                 }

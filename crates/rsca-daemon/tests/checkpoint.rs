@@ -122,16 +122,16 @@ fn a_round_trip_keeps_the_ensembles_nominal_reference_and_the_calibrated_scales(
 
 #[test]
 fn a_file_of_the_previous_format_is_refused_naming_both_versions() {
-    assert_eq!(FORMAT_VERSION, 5);
+    assert_eq!(FORMAT_VERSION, 6);
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(dir.path()).unwrap();
     let path = store.path("old");
-    // A well-formed version-4 file: right magic, length and checksum; only the version (and
-    // so the payload schema, whose learned-reward members had no termination output) is old.
-    let payload = b"a version-4 payload: a learned-reward ensemble without its termination head";
+    // A well-formed version-5 file: right magic, length and checksum; only the version (and
+    // so the payload schema, whose references had no CUSUM and agents no CUSUM state) is old.
+    let payload = b"a version-5 payload: a reference without its sequential test";
     let mut file = Vec::new();
     file.extend_from_slice(b"RSCACKPT");
-    file.extend_from_slice(&4u32.to_le_bytes());
+    file.extend_from_slice(&5u32.to_le_bytes());
     file.extend_from_slice(&0u32.to_le_bytes());
     file.extend_from_slice(&(payload.len() as u64).to_le_bytes());
     file.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
@@ -141,18 +141,18 @@ fn a_file_of_the_previous_format_is_refused_naming_both_versions() {
     std::fs::write(&path, &file).unwrap();
     let err = decode(&file, &path).unwrap_err();
     assert!(
-        matches!(err, CheckpointError::Version { found: 4, .. }),
+        matches!(err, CheckpointError::Version { found: 5, .. }),
         "{err:?}"
     );
     let msg = err.to_string();
     assert!(
-        msg.contains("format 4") && msg.contains(&format!("reads {FORMAT_VERSION}")),
+        msg.contains("format 5") && msg.contains(&format!("reads {FORMAT_VERSION}")),
         "{msg}"
     );
     // Through the store, with no previous file to fall back to: the same typed error, not
     // "not found" (the file is there; this build cannot read it).
     match store.load("old") {
-        Err(CheckpointError::Version { found: 4, .. }) => {}
+        Err(CheckpointError::Version { found: 5, .. }) => {}
         other => panic!("{:?}", other.map(|(_, s)| s)),
     }
 }

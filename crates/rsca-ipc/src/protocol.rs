@@ -28,8 +28,10 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// ONNX L-layer (`LLayerSpec::Onnx`, variant 3) with error code 19 (`OnnxInvalid`); 7 the
 /// project planner's fields in `CemConfig`, the tasks `cartpole_paper` and `hopper_paper`,
 /// [`TelemetryRecord`] v3 (the plan's iterations) and [`SessionCounters`] v5 (plans,
-/// iterations, cut plans, the iteration cap, the time budget, the policy prior).
-pub const PROTOCOL_VERSION: u32 = 7;
+/// iterations, cut plans, the iteration cap, the time budget, the policy prior); 8 the gate's
+/// `signal = "cusum"` (`Signal` variant 3, the spec's sequential test) and trigger code 4
+/// ([`TRIGGER_CUSUM`]).
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
@@ -392,6 +394,9 @@ pub const TRIGGER_SURPRISE: u32 = 2;
 /// [`ActHeader::trigger`] / [`TelemetryRecord::trigger`]: the L-layer's entropy (entropy
 /// gating; a session spec cannot ask for it, but the code is reserved with rsca-core's).
 pub const TRIGGER_ENTROPY: u32 = 3;
+/// [`ActHeader::trigger`] / [`TelemetryRecord::trigger`]: the CUSUM on the one-step surprise
+/// set the gate input (`signal = "cusum"`).
+pub const TRIGGER_CUSUM: u32 = 4;
 
 /// Encodes a trigger as it travels (rsca-core's [`Trigger::code`], widened).
 pub fn trigger_to_u32(t: Trigger) -> u32 {
@@ -548,7 +553,8 @@ pub struct ActHeader {
     /// Whole step inside the daemon, µs.
     pub total_us: f32,
     /// Which signal set the gate input: [`TRIGGER_NONE`], [`TRIGGER_DISAGREEMENT`],
-    /// [`TRIGGER_SURPRISE`] or [`TRIGGER_ENTROPY`] (DECISION/DONE; 0 otherwise).
+    /// [`TRIGGER_SURPRISE`], [`TRIGGER_ENTROPY`] or [`TRIGGER_CUSUM`] (DECISION/DONE; 0
+    /// otherwise).
     pub trigger: u32,
     /// REJECTED/ERROR: UTF-8 explanation, NUL-padded (may be empty).
     pub message: [u8; MESSAGE_LEN],
@@ -655,7 +661,7 @@ pub struct TelemetryRecord {
     pub surprise: f64,
     /// x_t, the gate's input (the session's signal after calibration).
     pub signal: f64,
-    /// Which signal set x_t ([`TRIGGER_NONE`] … [`TRIGGER_ENTROPY`]).
+    /// Which signal set x_t ([`TRIGGER_NONE`] … [`TRIGGER_CUSUM`]).
     pub trigger: u32,
     /// The reply's [`ActHeader::flags`]: [`ACT_FLAG_TRAINED`], [`ACT_FLAG_WARMING_UP`], the
     /// phase ([`act_phase`]).
@@ -721,7 +727,8 @@ pub struct SessionCounters {
     pub checkpoint_failures: u32,
     /// Slow-Mode decisions whose gate input the disagreement D set.
     pub slow_disagreement: u64,
-    /// Slow-Mode decisions whose gate input the surprise S set.
+    /// Slow-Mode decisions whose gate input the surprise S set (or its CUSUM, `signal =
+    /// "cusum"`).
     pub slow_surprise: u64,
     /// 1 while the session's last checkpoint write failed (the newest file on disk is older
     /// than the session); a write that succeeds clears it.

@@ -1040,7 +1040,7 @@ mod golden {
     fn an_unknown_signal_or_calibration_index_is_undecodable() {
         // A name that is not a signal cannot be written in postcard: only an index can, and
         // an index past the last variant must be a typed error, not a panic or a default.
-        for (at, index) in [(SIGNAL_AT, 3u8), (SIGNAL_AT, 0x7f), (CALIBRATION_AT, 2)] {
+        for (at, index) in [(SIGNAL_AT, 4u8), (SIGNAL_AT, 0x7f), (CALIBRATION_AT, 2)] {
             let mut b = documented_bytes();
             b[at] = index;
             assert!(

@@ -200,6 +200,10 @@ pub fn variant_name(g: &GateConfig) -> String {
         Selection::Sample => "sample",
         Selection::Threshold => "threshold",
     };
+    if g.signal == Signal::Cusum {
+        // Calibrated by its own false-alarm budget: calibration and q do not apply.
+        return format!("cusum-{sel}");
+    }
     match g.calibration {
         Calibration::None => format!("{}-none-{sel}", g.signal.name()),
         Calibration::Nominal => {
@@ -213,7 +217,8 @@ pub const QUANTILES: [f64; 4] = [0.9, 0.95, 0.99, 0.999];
 
 /// The Single Policy, then every signal × calibration (none; nominal at each of
 /// [`QUANTILES`]) × selection (sample, threshold) on SPEC's β, τ, k; `quick`: q = 0.99 and the
-/// default's q only (so that a quick run measures the default too).
+/// default's q only (so that a quick run measures the default too). The CUSUM sets its own
+/// threshold (its false-alarm budget), so it comes once per selection.
 pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
     let mut v = vec![GateVariant {
         name: SINGLE_POLICY.into(),
@@ -246,6 +251,20 @@ pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
                 });
             }
         }
+    }
+    for selection in [Selection::Sample, Selection::Threshold] {
+        let gate = GateConfig {
+            kind: GateKind::Rsca,
+            signal: Signal::Cusum,
+            calibration: Calibration::Nominal,
+            quantile: default_q,
+            selection,
+            ..GateConfig::paper()
+        };
+        v.push(GateVariant {
+            name: variant_name(&gate),
+            gate,
+        });
     }
     v
 }
@@ -416,14 +435,15 @@ pub fn run_one(
                 if seg == 1 && is_slow {
                     match d.trigger {
                         Trigger::Disagreement => fired[0] += 1,
-                        Trigger::Surprise => fired[1] += 1,
+                        Trigger::Surprise | Trigger::Cusum => fired[1] += 1,
                         _ => {}
                     }
                 }
                 if let Some(tr) = trace.as_mut() {
                     tr.alpha.push(d.alpha as f32);
-                    let (xd, _) = plot_scales.gate_input(Signal::Disagreement, d.uncertainty, 0.0);
-                    let (xs, _) = plot_scales.gate_input(Signal::Surprise, 0.0, d.surprise);
+                    let (xd, _) =
+                        plot_scales.gate_input(Signal::Disagreement, d.uncertainty, 0.0, 0.0);
+                    let (xs, _) = plot_scales.gate_input(Signal::Surprise, 0.0, d.surprise, 0.0);
                     tr.disagreement.push((xd / tau) as f32);
                     tr.surprise.push((xs / tau) as f32);
                 }

@@ -183,7 +183,10 @@ class Client(_rsca._Client):
             ``"random"``, ``"frozen"``) or a dict of gate fields (``kind``, ``beta``, ``tau``,
             ``k``, ``selection``, …) including the gate's input: ``signal``
             (``"disagreement"``: Eq. 6, ``"surprise"``: the residuals of the observed
-            transitions, median of the last 15, ``"combined"``: the larger of both),
+            transitions, median of the last 15, ``"combined"``: the larger of both,
+            ``"cusum"``: a CUSUM on the log one-step surprise whose threshold a false-alarm
+            budget of 1 nominal decision in 10,000 sets; ``client.last.signal`` is then
+            τ·G/h),
             ``calibration`` (``"none"``: the signal against τ as it is, ``"nominal"``:
             scaled so that τ sits at the ``quantile`` of the signal on held-out nominal
             transitions) and ``quantile``

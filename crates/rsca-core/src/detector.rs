@@ -1,0 +1,671 @@
+//! A sequential change test on the one-step surprise: a one-sided CUSUM (Page, 1954).
+//!
+//! ```text
+//! score      z_t = clamp((ln s_t − m) / σ, −clip, clip)        s_t: the one-step surprise (uncertainty.rs)
+//!            m = median(ln s) at nominal,  σ = 1.4826 · median|ln s − m|  (floored at SCALE_FLOOR)
+//! statistic  G_t = min(cap·h, max(0, G_{t−1} + z_t − k)),   G_0 = 0,   k = δ/2
+//! alarm      G_t ≥ h;   gate input x_t = τ · G_t / h
+//! threshold  P̂(h) = share of a bootstrap path of G (no cap) at or over h: a circular block
+//!            bootstrap of the nominal scores, `path` decisions long
+//!            h₁ = P̂⁻¹(p₁), h₂ = P̂⁻¹(p₂),  p₁ = 5 %, p₂ = 0.5 %
+//!            θ = min( ln(p₁/p₂) / (h₂ − h₁),  θ₁·(1 − ρ)/(1 + ρ) ),  θ₁: mean_i e^{θ₁(z_i − k)} = 1,
+//!            ρ the scores' lag-1 autocorrelation
+//!            h = h₂ + ln(p₂ · 4 · budget) / θ   (4: [`TAIL_SAFETY`])               [project]
+//! ```
+//!
+//! **Why a sequential test.** The surprise gate compares a 15-step median with a high quantile of
+//! its nominal distribution. That quantile sits on the heavy tail that walls, contacts and falls
+//! give a model's nominal residuals, and a *persistent* rise of the typical residual can stay
+//! below it: measured on MuJoCo with a client-side controller, the median of S rose 4.6× under a
+//! gravity change while its p99 stayed below the nominal p90. A CUSUM accumulates evidence of a
+//! shift of the typical score instead: each step adds `z_t − k`, so a shift of δ nominal standard
+//! deviations reaches h after about `h / (δ_true − k)` steps, whatever the tail.
+//!
+//! **Why the log, the robust scale and the clip.** The surprise is a positive ratio (a residual
+//! over its expected size), so a change of the physics multiplies it; its log turns that into a
+//! shift of the mean and tames the right tail. `m` and `σ` are a median and a MAD because the
+//! nominal sample holds those rare, badly predicted transitions. The clip bounds what one of them
+//! adds to G (`clip − k`), so an alarm needs several high scores close together, which one wall
+//! hit is not and a change of gravity is.
+//!
+//! **Why this threshold.** The false-alarm budget is what a user can reason about: "at most one
+//! nominal decision in 10,000 in Slow Mode because of this test". The share of decisions with
+//! `G_t ≥ h` falls as h rises (G's path does not depend on h without its cap, and the cap only
+//! lowers G), so h is a quantile of G over nominal data. The calibration window is too short to
+//! hold 1/budget of its own decisions in the tail, so G is run over a circular block bootstrap of
+//! its scores (blocks keep the autocorrelation of consecutive transitions), seeded, so the same
+//! window gives the same h. Even that path cannot place a 1-in-10,000 quantile directly: G
+//! crosses high levels in clusters, so the top 1/budget of any affordable path is a handful of
+//! excursions (measured: h read there gave 3.3× the budget on fresh streams). A reflected random
+//! walk's stationary tail is exponential, `P(G ≥ h) ≈ C·e^{−θh}` (Cramér–Lundberg), so the slope
+//! θ is measured where the path is dense (between the 5 % and 0.5 % levels, hundreds of
+//! excursions) and the tail extrapolated from there to 1/budget.
+//!
+//! **Why a cap.** The world comes back (a payload is put down, a gust ends). Uncapped, G would
+//! have grown for as long as the shift lasted and Fast Mode would return only after `G / k` nominal
+//! steps; capped at `cap · h`, it returns after about `(cap − 1) · h / k`.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// 1 / Φ⁻¹(3/4): a MAD times this estimates a Gaussian's standard deviation.
+pub const MAD_SCALE: f64 = 1.482_602_218_505_602;
+
+/// Floor of σ (log units), so that a nominal sample of identical surprises gives a finite score.
+pub const SCALE_FLOOR: f64 = 1e-3;
+
+/// Floor of a one-step surprise before its log (a transition predicted exactly).
+pub const SURPRISE_FLOOR: f64 = 1e-12;
+
+/// The bootstrap path's levels the tail's slope is measured between (shares of the path at or
+/// over them).
+const P1: f64 = 0.05;
+const P2: f64 = 0.005;
+
+/// The window's tail is read for a budget this many times stricter than the one asked for: a
+/// window's own median centres its own scores exactly, while a fresh nominal stream sits off it
+/// by the median's sampling error, and the rate of its rare events (walls, falls) is known to
+/// ±10 % from 5,000 decisions; both raise a fresh stream's G tail over the window's (measured:
+/// up to 3.3× the budget without this factor). It costs about ln 4 / θ in h, 1–4 of G's units.
+pub const TAIL_SAFETY: f64 = 4.0;
+
+/// The tail's asymptotic slope: the adjustment coefficient θ > 0 of the reflected walk's
+/// increments X = z − k (Cramér–Lundberg: `E[e^{θX}] = 1`, over the scores as if independent),
+/// times (1 − ρ)/(1 + ρ) for their lag-1 autocorrelation ρ (clamped to [0, 0.95]): correlated
+/// increments make longer excursions, and for a Gaussian AR(1) walk θ = 2|μ|/σ² scales by
+/// exactly that ratio of variances (measured on AR(1) streams with ρ = 0.7: 0.946 as if
+/// independent, 0.167 corrected, 0.15–0.17 on a fresh stream's tail). The rare large scores of
+/// a heavy tail lower θ below the slope where the path is dense, which is why the smaller of
+/// the two sets h. Infinite when no score exceeds k.
+fn adjustment(scores: &[f64], k: f64) -> f64 {
+    let top = scores.iter().fold(f64::NEG_INFINITY, |m, &z| m.max(z - k));
+    if top <= 0.0 {
+        return f64::INFINITY;
+    }
+    let n = scores.len() as f64;
+    // ln mean e^{θX}, by log-sum-exp: negative just above 0 (E[X] < 0), positive for large θ.
+    let f = |theta: f64| {
+        let m = theta * top;
+        let mean = scores
+            .iter()
+            .map(|&z| (theta * (z - k) - m).exp())
+            .sum::<f64>()
+            / n;
+        m + mean.ln()
+    };
+    let (mut lo, mut hi) = (1e-3f64, 50.0f64);
+    let theta = if f(lo) >= 0.0 {
+        lo
+    } else if f(hi) < 0.0 {
+        hi
+    } else {
+        for _ in 0..30 {
+            let mid = 0.5 * (lo + hi);
+            if f(mid) < 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    };
+    let rho = lag1(scores);
+    theta * (1.0 - rho) / (1.0 + rho)
+}
+
+/// The lag-1 autocorrelation of `v`, clamped to [0, 0.95] (0 for a constant series).
+fn lag1(v: &[f64]) -> f64 {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var: f64 = v.iter().map(|x| (x - mean).powi(2)).sum();
+    let cov: f64 = v.windows(2).map(|w| (w[0] - mean) * (w[1] - mean)).sum();
+    if var > 0.0 {
+        (cov / var).clamp(0.0, 0.95)
+    } else {
+        0.0
+    }
+}
+
+/// √(π/2): the median's standard error over the mean's, for Gaussian data.
+const MEDIAN_SE: f64 = 1.253_314_137_315_500_3;
+
+/// The fewest nominal one-step surprises a threshold is measured from.
+pub const MIN_TRANSITIONS: usize = 64;
+
+/// The test's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CusumConfig {
+    /// δ: the smallest shift of the score's mean (nominal standard deviations) the test is
+    /// tuned for; the reference value is k = δ/2. 1.
+    pub delta: f64,
+    /// Nominal decisions per decision at or over h: the false-alarm budget. 10,000.
+    pub budget: f64,
+    /// Scores are clipped to ±clip. 3.
+    pub clip: f64,
+    /// G is capped at cap · h (> 1). 2.
+    pub cap: f64,
+    /// The bootstrap's block length (decisions). 32.
+    pub block: usize,
+    /// The bootstrap path's length (decisions). 100,000.
+    pub path: usize,
+}
+
+impl Default for CusumConfig {
+    fn default() -> Self {
+        CusumConfig {
+            delta: 1.0,
+            budget: 10_000.0,
+            clip: 3.0,
+            cap: 2.0,
+            block: 32,
+            path: 100_000,
+        }
+    }
+}
+
+/// Why a threshold could not be measured.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum DetectorError {
+    /// Fewer nominal transitions than [`MIN_TRANSITIONS`].
+    #[error("a CUSUM threshold needs at least {need} nominal transitions, got {got}")]
+    TooFewTransitions {
+        /// How many there were.
+        got: usize,
+        /// [`MIN_TRANSITIONS`].
+        need: usize,
+    },
+    /// A setting outside its range.
+    #[error("CUSUM setting {name} = {value} is out of range ({range})")]
+    BadSetting {
+        /// The field.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must be.
+        range: &'static str,
+    },
+}
+
+impl CusumConfig {
+    /// Every field in its range.
+    pub fn validate(&self) -> Result<(), DetectorError> {
+        let bad = |name, value: f64, range| Err(DetectorError::BadSetting { name, value, range });
+        if !(self.delta.is_finite() && self.delta > 0.0) {
+            return bad("delta", self.delta, "> 0");
+        }
+        if !(self.budget.is_finite() && self.budget >= 10.0 && self.budget <= 1e7) {
+            return bad("budget", self.budget, "10 ..= 1e7");
+        }
+        if !(self.clip.is_finite() && self.clip > self.delta / 2.0) {
+            return bad("clip", self.clip, "> delta / 2");
+        }
+        if !(self.cap.is_finite() && self.cap > 1.0) {
+            return bad("cap", self.cap, "> 1");
+        }
+        if self.block == 0 {
+            return bad("block", 0.0, ">= 1");
+        }
+        if !(10_000..=10_000_000).contains(&self.path) {
+            return bad("path", self.path as f64, "10,000 ..= 10,000,000");
+        }
+        Ok(())
+    }
+}
+
+/// The test's nominal reference: where the scores are centred and scaled, and the threshold.
+/// Measured once, on the calibration window, then fixed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CusumReference {
+    /// m: the median of ln s at nominal.
+    pub median: f64,
+    /// σ: 1.4826 · MAD of ln s at nominal (floored at [`SCALE_FLOOR`]).
+    pub scale: f64,
+    /// k = δ/2.
+    pub k: f64,
+    /// The score clip.
+    pub clip: f64,
+    /// h: the alarm threshold.
+    pub h: f64,
+    /// G's cap, as a multiple of h.
+    pub cap: f64,
+    /// Nominal transitions it was measured on.
+    pub transitions: usize,
+}
+
+impl CusumReference {
+    /// The reference of `one_step` (nominal one-step surprises, in the order they happened):
+    /// m and σ of their logs, then h by the block bootstrap of the module docs (seeded by
+    /// `seed`). Allocates (once per calibration, not per step).
+    pub fn measure(
+        one_step: &[f64],
+        cfg: &CusumConfig,
+        seed: u64,
+    ) -> Result<CusumReference, DetectorError> {
+        cfg.validate()?;
+        if one_step.len() < MIN_TRANSITIONS {
+            return Err(DetectorError::TooFewTransitions {
+                got: one_step.len(),
+                need: MIN_TRANSITIONS,
+            });
+        }
+        let logs: Vec<f64> = one_step.iter().map(|&s| log_surprise(s)).collect();
+        let median = median(&mut logs.clone());
+        let mut dev: Vec<f64> = logs.iter().map(|l| (l - median).abs()).collect();
+        let scale = (MAD_SCALE * self::median(&mut dev)).max(SCALE_FLOOR);
+        let mut r = CusumReference {
+            median,
+            scale,
+            k: cfg.delta / 2.0,
+            clip: cfg.clip,
+            h: f64::INFINITY,
+            cap: cfg.cap,
+            transitions: one_step.len(),
+        };
+        let scores: Vec<f64> = one_step.iter().map(|&s| r.score(s)).collect();
+        let n = scores.len();
+        let block = cfg.block.min(n);
+        let len = cfg.path;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut g = 0.0f64;
+        let mut path = Vec::with_capacity(len);
+        while path.len() < len {
+            let start = rng.random_range(0..n);
+            for i in 0..block.min(len - path.len()) {
+                g = (g + scores[(start + i) % n] - r.k).max(0.0);
+                path.push(g);
+            }
+        }
+        // The level with a share `p` of the path at or over it.
+        let mut level = |p: f64| {
+            let over = ((p * len as f64).floor() as usize).clamp(1, len - 1);
+            let (_, &mut q, _) = path.select_nth_unstable_by(len - over, f64::total_cmp);
+            q
+        };
+        let (h1, h2) = (level(P1), level(P2));
+        let budget = TAIL_SAFETY * cfg.budget;
+        let secant = if h2 > h1 {
+            (P1 / P2).ln() / (h2 - h1)
+        } else {
+            f64::INFINITY
+        };
+        let theta = secant.min(adjustment(&scores, r.k));
+        let h = if P2 * budget <= 1.0 || !theta.is_finite() {
+            // G never rose past one level at nominal (every score below k): any h above one
+            // clipped step's worth is out of reach.
+            h2
+        } else {
+            h2 + (P2 * budget).ln() / theta
+        };
+        // At least one step's worth above k, so that a single clipped score never alarms.
+        r.h = (h + f64::EPSILON).max(cfg.clip - r.k + f64::EPSILON);
+        Ok(r)
+    }
+
+    /// z_t: the clipped standardised log of a one-step surprise; a NaN surprise scores the clip
+    /// (the safe side: evidence of a change).
+    pub fn score(&self, s: f64) -> f64 {
+        let z = (log_surprise(s) - self.median) / self.scale;
+        if z.is_nan() {
+            self.clip
+        } else {
+            z.clamp(-self.clip, self.clip)
+        }
+    }
+}
+
+/// ln of a one-step surprise floored at [`SURPRISE_FLOOR`]; NaN stays NaN.
+fn log_surprise(s: f64) -> f64 {
+    if s.is_nan() {
+        f64::NAN
+    } else {
+        s.max(SURPRISE_FLOOR).ln()
+    }
+}
+
+/// The median of `v` (the mean of the middle two for an even count); reorders `v`.
+fn median(v: &mut [f64]) -> f64 {
+    let n = v.len();
+    let (_, &mut hi, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
+    if n % 2 == 1 {
+        hi
+    } else {
+        let lo = v[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lo + hi)
+    }
+}
+
+/// Which half of a calibration window the world moved in ([`window_drift`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Half {
+    /// The first half (the world came back during the window).
+    Earlier,
+    /// The second half (the world moved during the window).
+    Later,
+}
+
+/// A drift found inside a calibration window.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowDrift {
+    /// The half whose surprises the other half's test fired on: the one left out of the
+    /// reference.
+    pub shifted: Half,
+    /// The share of that half's decisions at or over the other half's h.
+    pub share: f64,
+}
+
+/// Share of a half's decisions at or over the other half's threshold above which the world
+/// moved inside the window: 1 %, a hundred times the test's budget, so that the tail a half's
+/// reference cannot pin down (2,500 decisions against a 1-in-10,000 budget) does not restart
+/// windows, while a shift in the last 1 % of the window is still caught.
+pub const DRIFT_SHARE: f64 = 0.01;
+
+/// The shortest half a window is tested in: 500 decisions, so that the share at or over h
+/// counts at least 5 of them before it reads as a drift.
+pub const MIN_DRIFT_HALF: usize = 500;
+
+/// Standard errors of the difference of the halves' median log-surprises beyond which they
+/// differ (a two-sample median test): 4.
+pub const DRIFT_SE: f64 = 4.0;
+
+/// [project] A two-sample test between the halves of a calibration window's one-step surprises
+/// (in the order they happened). The world moved when both
+/// - the halves' medians of ln s differ by more than [`DRIFT_SE`] standard errors of that
+///   difference (`1.2533·σ·sqrt(2/n_eff)`, σ the lower half's robust scale, n_eff a half's
+///   length times (1 − ρ)/(1 + ρ) for the lower half's lag-1 autocorrelation ρ), and
+/// - the CUSUM referenced on the lower half ([`CusumReference::measure`]) sits at or over h on
+///   more than [`DRIFT_SHARE`] of the higher half's decisions.
+///
+/// The higher half is the shifted one (the surprise is measured against the nominal model, so
+/// a change of the physics raises it). The median test alone would call a tiny but persistent
+/// difference a drift; the CUSUM alone reads a 2,500-decision half's tail too roughly (measured:
+/// 2.2 % of a nominal half over the other half's h). `None`: no drift, or halves shorter than
+/// [`MIN_DRIFT_HALF`].
+pub fn window_drift(one_step: &[f64], cfg: &CusumConfig, seed: u64) -> Option<WindowDrift> {
+    let half = one_step.len() / 2;
+    if half < MIN_DRIFT_HALF {
+        return None;
+    }
+    let logs = |v: &[f64]| median(&mut v.iter().map(|&s| log_surprise(s)).collect::<Vec<_>>());
+    let (a, b) = one_step.split_at(half);
+    let (ma, mb) = (logs(a), logs(b));
+    let (lower, higher, shifted) = if mb > ma {
+        (a, b, Half::Later)
+    } else {
+        (b, a, Half::Earlier)
+    };
+    // Scale and autocorrelation of the lower half alone: a level shift inside the window
+    // would itself read as autocorrelation (measured: ρ 0.94 over a window shifted in its last
+    // quarter, 0.64 over its nominal half).
+    let r = CusumReference::measure(lower, cfg, seed).ok()?;
+    let scores: Vec<f64> = lower.iter().map(|&s| r.score(s)).collect();
+    let rho = lag1(&scores);
+    let n_eff = half as f64 * (1.0 - rho) / (1.0 + rho);
+    let se = MEDIAN_SE * r.scale * (2.0 / n_eff).sqrt();
+    // NaN (a constant lower half) is no evidence of a drift.
+    if (mb - ma).abs().partial_cmp(&(DRIFT_SE * se)) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    let mut c = Cusum::default();
+    let over = higher
+        .iter()
+        .filter(|&&s| {
+            c.push(&r, s);
+            c.alarm(&r)
+        })
+        .count();
+    let share = over as f64 / higher.len() as f64;
+    (share > DRIFT_SHARE).then_some(WindowDrift { shifted, share })
+}
+
+/// The running statistic G_t. One f64: pushing allocates nothing.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Cusum {
+    g: f64,
+}
+
+impl Cusum {
+    /// Adds one one-step surprise and returns G_t (module docs).
+    pub fn push(&mut self, reference: &CusumReference, s: f64) -> f64 {
+        let z = reference.score(s);
+        self.g = (self.g + z - reference.k).clamp(0.0, reference.cap * reference.h);
+        self.g
+    }
+
+    /// G_t.
+    pub fn statistic(&self) -> f64 {
+        self.g
+    }
+
+    /// The gate input τ · G_t / h: τ exactly at the threshold.
+    pub fn input(&self, reference: &CusumReference, tau: f64) -> f64 {
+        tau * self.g / reference.h
+    }
+
+    /// G_t ≥ h.
+    pub fn alarm(&self, reference: &CusumReference) -> bool {
+        self.g >= reference.h
+    }
+
+    /// Back to G = 0 (a new reference, a restored session).
+    pub fn reset(&mut self) {
+        self.g = 0.0;
+    }
+
+    /// G is finite and non-negative (a deserialised state may not be).
+    pub fn is_valid(&self) -> bool {
+        self.g.is_finite() && self.g >= 0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use rand::Rng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    fn unit(h: f64) -> CusumReference {
+        CusumReference {
+            median: 0.0,
+            scale: 1.0,
+            k: 0.5,
+            clip: 3.0,
+            h,
+            cap: 2.0,
+            transitions: 0,
+        }
+    }
+
+    #[test]
+    fn the_statistic_matches_hand_computed_values() {
+        let r = unit(2.0);
+        let mut c = Cusum::default();
+        let e = std::f64::consts::E;
+        // z = 1, 1, 1: G = 0.5, 1.0, 1.5; then z = −3: max(0, 1.5 − 3 − 0.5) = 0.
+        let got: Vec<f64> = [e, e, e, e.powi(-3)]
+            .iter()
+            .map(|&s| c.push(&r, s))
+            .collect();
+        for (g, want) in got.iter().zip([0.5, 1.0, 1.5, 0.0]) {
+            assert!((g - want).abs() < 1e-12, "{got:?}");
+        }
+        // z clipped at 3: G = 2.5, alarm (h = 2); then 5.0 capped at cap·h = 4.
+        assert!((c.push(&r, e.powi(10)) - 2.5).abs() < 1e-12);
+        assert!(c.alarm(&r));
+        assert!((c.input(&r, 0.5) - 0.625).abs() < 1e-12);
+        assert_eq!(c.push(&r, e.powi(10)), 4.0);
+        // A NaN surprise scores the clip; 0 scores −clip, never −∞.
+        assert_eq!(r.score(f64::NAN), 3.0);
+        assert_eq!(r.score(0.0), -3.0);
+        // Back at nominal (z = 0) G falls by k a step: 4 → below h = 2 after 5 steps.
+        let falls: Vec<bool> = (0..5).map(|_| c.push(&r, 1.0) >= 2.0).collect();
+        assert_eq!(falls, [true, true, true, true, false]);
+        c.reset();
+        assert_eq!(c.statistic(), 0.0);
+    }
+
+    #[test]
+    fn the_reference_centres_and_scales_the_logs() {
+        // ln s cycles through 0.3, −0.2, 1.3, 0.3, 0.8, −0.7: median 0.3, MAD 0.5.
+        let logs: Vec<f64> = (0..101)
+            .map(|i| 0.3 + if i % 2 == 0 { 0.5 } else { -0.5 } * (i % 3) as f64)
+            .collect();
+        let s: Vec<f64> = logs.iter().map(|l| l.exp()).collect();
+        let r = CusumReference::measure(&s, &CusumConfig::default(), 0).unwrap();
+        let mut sorted = logs.clone();
+        let m = median(&mut sorted);
+        let mut dev: Vec<f64> = logs.iter().map(|l| (l - m).abs()).collect();
+        let mad = median(&mut dev);
+        assert!((r.median - m).abs() < 1e-12);
+        assert!((r.scale - MAD_SCALE * mad).abs() < 1e-12);
+        assert!(
+            (r.median - 0.3).abs() < 1e-12 && (mad - 0.5).abs() < 1e-12,
+            "{m} {mad}"
+        );
+        assert_eq!(r.k, 0.5);
+        assert_eq!(r.transitions, 101);
+    }
+
+    #[test]
+    fn the_threshold_is_deterministic_for_a_seed_and_settings_are_checked() {
+        let s: Vec<f64> = (0..500)
+            .map(|i| 1.0 + ((i * 7919) % 101) as f64 / 50.0)
+            .collect();
+        let cfg = CusumConfig::default();
+        let a = CusumReference::measure(&s, &cfg, 3).unwrap();
+        assert_eq!(a, CusumReference::measure(&s, &cfg, 3).unwrap());
+        assert!(a.h.is_finite() && a.h >= cfg.clip - a.k);
+        assert_eq!(
+            CusumReference::measure(&s[..10], &cfg, 0),
+            Err(DetectorError::TooFewTransitions { got: 10, need: 64 })
+        );
+        for bad in [
+            CusumConfig { delta: 0.0, ..cfg },
+            CusumConfig { budget: 1.0, ..cfg },
+            CusumConfig { clip: 0.4, ..cfg },
+            CusumConfig { cap: 1.0, ..cfg },
+            CusumConfig { block: 0, ..cfg },
+            CusumConfig { path: 10, ..cfg },
+        ] {
+            assert!(matches!(
+                CusumReference::measure(&s, &bad, 0),
+                Err(DetectorError::BadSetting { .. })
+            ));
+        }
+    }
+
+    /// A nominal stream like a model's one-step surprise: log-normal around `level`, AR(1)
+    /// correlated, with rare large spikes (walls, contacts, falls).
+    fn nominal(rng: &mut ChaCha8Rng, n: usize, sigma: f64, rho: f64, spikes: f64) -> Vec<f64> {
+        let mut x = 0.0f64;
+        (0..n)
+            .map(|_| {
+                let e: f64 = StandardNormal.sample(rng);
+                x = rho * x + (1.0 - rho * rho).sqrt() * e;
+                let spike = if rng.random::<f64>() < spikes {
+                    50.0
+                } else {
+                    1.0
+                };
+                (sigma * x).exp() * spike
+            })
+            .collect()
+    }
+
+    proptest! {
+        // Statistical properties: a fixed stream of cases, so that CI is deterministic.
+        #![proptest_config(ProptestConfig {
+            cases: 8,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_cafe),
+            ..ProptestConfig::default()
+        })]
+
+        /// A window of nominal surprises shows no drift; the same window with its last quarter
+        /// (or its first quarter) raised by 2 nominal standard deviations of the log shows
+        /// one, in that half.
+        #[test]
+        fn a_drift_inside_the_window_is_found_in_its_half(
+            seed in 0u64..1_000_000,
+            sigma in 0.2f64..1.5,
+            rho in 0.0f64..0.5,
+            spikes in 0.0f64..0.01,
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let cfg = CusumConfig::default();
+            let window = nominal(&mut rng, 5_000, sigma, rho, spikes);
+            prop_assert_eq!(window_drift(&window, &cfg, seed), None);
+            let rise = (2.0 * sigma).exp();
+            let mut later = window.clone();
+            later[3_750..].iter_mut().for_each(|s| *s *= rise);
+            let d = window_drift(&later, &cfg, seed);
+            prop_assert_eq!(d.map(|d| d.shifted), Some(Half::Later), "{:?}", d);
+            let mut earlier = window;
+            earlier[..1_250].iter_mut().for_each(|s| *s *= rise);
+            let d = window_drift(&earlier, &cfg, seed);
+            prop_assert_eq!(d.map(|d| d.shifted), Some(Half::Earlier), "{:?}", d);
+        }
+
+        /// Calibrated on a 5,000-decision window of a nominal stream, the share of a fresh
+        /// stream's decisions at or over h stays within the budget, for lag-1
+        /// autocorrelations up to 0.5 (48 cases passed once with another seed). At ρ ≈ 0.7
+        /// fresh 4-million-decision streams measured 1.1–1.2× the budget: h extrapolates
+        /// exponentially in θ, and θ's correction for ρ is what a 5,000-decision window
+        /// measures least well.
+        #[test]
+        fn false_alarms_stay_within_the_budget(
+            seed in 0u64..1_000_000,
+            sigma in 0.2f64..1.5,
+            rho in 0.0f64..0.5,
+            spikes in 0.0f64..0.02,
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let cfg = CusumConfig { budget: 1_000.0, ..CusumConfig::default() };
+            let window = nominal(&mut rng, 5_000, sigma, rho, spikes);
+            let r = CusumReference::measure(&window, &cfg, seed).unwrap();
+            // 2 million decisions: G's excursions over h come in clusters tens of decisions
+            // long, so a shorter stream measures its rate by a handful of them.
+            let fresh = nominal(&mut rng, 2_000_000, sigma, rho, spikes);
+            let mut c = Cusum::default();
+            let alarms = fresh.iter().filter(|&&s| { c.push(&r, s); c.alarm(&r) }).count();
+            prop_assert!(alarms as f64 <= fresh.len() as f64 / cfg.budget,
+                "{alarms} alarms in {} (h = {})", fresh.len(), r.h);
+        }
+
+        /// A persistent rise of the typical surprise by 2 nominal standard deviations of its
+        /// log, with the heavy tail unchanged, is detected within h/(2 − k) decisions plus 5
+        /// spreads of that first passage (and within the issue's 50), and once the
+        /// world is back the alarm ends: G's drift of −k takes T = (cap − 1)·h/k decisions
+        /// from its cap down to h on average, and the first passage of a random walk with
+        /// that drift and increments of variance v spreads by sqrt((cap − 1)·h·v/k³) (v ≤ 3
+        /// for ρ ≤ 0.5); the alarm ends within T plus 5 such spreads.
+        #[test]
+        fn a_shift_of_the_typical_surprise_is_detected_and_released(
+            seed in 0u64..1_000_000,
+            sigma in 0.2f64..1.5,
+            rho in 0.0f64..0.5,
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let cfg = CusumConfig::default();
+            let window = nominal(&mut rng, 5_000, sigma, rho, 0.01);
+            let r = CusumReference::measure(&window, &cfg, seed).unwrap();
+            let mut c = Cusum::default();
+            for s in nominal(&mut rng, 200, sigma, rho, 0.01) { c.push(&r, s); }
+            let shifted = nominal(&mut rng, 200, sigma, rho, 0.01);
+            let rise = (2.0 * r.scale).exp();
+            let delay = shifted.iter().position(|&s| { c.push(&r, s * rise); c.alarm(&r) });
+            // Increments of 2 − k on average: h/(2 − k) decisions, spread as the release's.
+            let mean = r.h / (2.0 - r.k);
+            let within = (mean + 5.0 * (r.h * 3.0 / (2.0 - r.k).powi(3)).sqrt()).ceil() as usize;
+            prop_assert!(delay.is_some_and(|d| d <= within.min(50)), "delay {delay:?} > {within}, h = {}", r.h);
+            for s in shifted { c.push(&r, s * rise); }
+            let back = nominal(&mut rng, 400, sigma, rho, 0.0);
+            let release = back.iter().position(|&s| { c.push(&r, s); !c.alarm(&r) });
+            let over = (r.cap - 1.0) * r.h;
+            let bound = (over / r.k + 5.0 * (over * 3.0 / r.k.powi(3)).sqrt()).ceil() as usize;
+            prop_assert!(release.is_some_and(|d| d <= bound), "release {release:?} > {bound}");
+        }
+    }
+}
