@@ -334,13 +334,14 @@ mod tests {
 
     #[test]
     fn fired_names_the_most_frequent_trigger_and_its_share() {
-        assert_eq!(fired([0, 0, 0, 0]), "-");
-        assert_eq!(fired([0, 8, 92, 0]), "S 92%");
-        assert_eq!(fired([0, 92, 8, 0]), "D 92%");
-        assert_eq!(fired([0, 0, 5, 0]), "S 100%");
-        assert_eq!(fired([0, 0, 0, 3]), "H 100%");
+        assert_eq!(fired([0, 0, 0, 0, 0]), "-");
+        assert_eq!(fired([0, 8, 92, 0, 0]), "S 92%");
+        assert_eq!(fired([0, 92, 8, 0, 0]), "D 92%");
+        assert_eq!(fired([0, 0, 5, 0, 0]), "S 100%");
+        assert_eq!(fired([0, 0, 0, 3, 0]), "H 100%");
+        assert_eq!(fired([0, 0, 0, 0, 2]), "C 100%");
         // A tie goes to disagreement (the lower code).
-        assert_eq!(fired([0, 5, 5, 0]), "D 50%");
+        assert_eq!(fired([0, 5, 5, 0, 0]), "D 50%");
     }
 
     #[test]
