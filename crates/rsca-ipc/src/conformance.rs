@@ -231,7 +231,7 @@ pub fn bad_hellos(instance: &str, timeout: Duration) -> Result<ConformanceReport
     // A signal or calibration the daemon does not know can only be an index past the last
     // variant (postcard carries no names): undecodable, not a default.
     for (what, at, index) in [
-        ("gate signal index 3", SUITE_SIGNAL_AT, 3u8),
+        ("gate signal index 4", SUITE_SIGNAL_AT, 4u8),
         ("gate calibration index 2", SUITE_SIGNAL_AT + 1, 2u8),
     ] {
         let mut b = bytes.clone();

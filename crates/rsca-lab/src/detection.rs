@@ -1323,10 +1323,12 @@ mod tests {
         );
         let v = gate_variants(false);
         let mut names: Vec<&str> = v.iter().map(|x| x.name.as_str()).collect();
-        assert_eq!(names.len(), 1 + 3 * 2 * 5);
+        // The Single Policy, 3 signals × 2 selections × (none + 4 quantiles), the CUSUM × 2.
+        assert_eq!(names.len(), 1 + 3 * 2 * 5 + 2);
         names.sort();
         names.dedup();
-        assert_eq!(names.len(), 31);
+        assert_eq!(names.len(), 33);
+        assert!(names.contains(&"cusum-threshold") && names.contains(&"cusum-sample"));
         assert!(names.contains(&variant_name(&GateConfig::paper()).as_str()));
     }
 
