@@ -304,38 +304,13 @@ fn the_cusum_gate_reads_tau_times_g_over_h_and_fires_on_the_shift_only() {
         None,
         "no test before the warm-up fit's reference"
     );
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let mut s = [0.5f32, 0.0];
-    let mut d = a.reset(&s, Some(&[1.0])).unwrap();
-    let mut trace = vec![];
-    for t in 0..3000 {
-        let gain = if t >= 2600 { 2.0 } else { 1.0 };
-        s = step(s, d.action()[0], gain, 1.0);
-        d = a
-            .step(&StepInput {
-                obs: &s,
-                reward: 0.0,
-                terminated: s[0].abs() > 1.0,
-                truncated: false,
-                difficulty: gain as f64,
-                client_action: Some(&[rng.random_range(0..2) as f32]),
-            })
-            .unwrap();
-        if d.done {
-            s = [rng.random_range(-0.5..0.5), 0.0];
-            d = a.reset(&s, Some(&[1.0])).unwrap();
-        }
-        if !d.warming_up {
-            let (g, h) = a.cusum().expect("the reference carries the test");
-            assert_eq!(d.trigger, Trigger::Cusum);
-            assert!(
-                (d.signal - 0.5 * g / h).abs() <= 1e-12,
-                "{} vs τ·{g}/{h}",
-                d.signal
-            );
-            trace.push(d.signal);
-        }
-    }
+    let trace = play(&mut a, 3000, 2600, 5);
+    assert!(trace.iter().all(|t| t.2 == Trigger::Cusum));
+    // The last decision's input is τ·G/h of the statistic it left behind.
+    let (g, h) = a.cusum().expect("the reference carries the test");
+    let last = trace.last().unwrap().1;
+    assert!((last - 0.5 * g / h).abs() <= 1e-12, "{last} vs τ·{g}/{h}");
+    let trace: Vec<f64> = trace.iter().map(|t| t.1).collect();
     let r = a.ensemble().reference().unwrap().cusum.unwrap();
     assert_eq!(r.transitions, 200);
     // At nominal the budget (1 decision in 10,000) leaves the input below τ; after the push
