@@ -50,6 +50,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::uncertainty::median_in_place as median;
+
 /// 1 / Φ⁻¹(3/4): a MAD times this estimates a Gaussian's standard deviation.
 pub const MAD_SCALE: f64 = 1.482_602_218_505_602;
 
@@ -250,12 +252,12 @@ impl CusumReference {
                 need: MIN_TRANSITIONS,
             });
         }
-        let logs: Vec<f64> = one_step.iter().map(|&s| log_surprise(s)).collect();
-        let median = median(&mut logs.clone());
-        let mut dev: Vec<f64> = logs.iter().map(|l| (l - median).abs()).collect();
-        let scale = (MAD_SCALE * self::median(&mut dev)).max(SCALE_FLOOR);
+        let mut logs: Vec<f64> = one_step.iter().map(|&s| log_surprise(s)).collect();
+        let m = median(&mut logs);
+        let mut dev: Vec<f64> = logs.iter().map(|l| (l - m).abs()).collect();
+        let scale = (MAD_SCALE * median(&mut dev)).max(SCALE_FLOOR);
         let mut r = CusumReference {
-            median,
+            median: m,
             scale,
             k: cfg.delta / 2.0,
             clip: cfg.clip,
@@ -321,18 +323,6 @@ fn log_surprise(s: f64) -> f64 {
         f64::NAN
     } else {
         s.max(SURPRISE_FLOOR).ln()
-    }
-}
-
-/// The median of `v` (the mean of the middle two for an even count); reorders `v`.
-fn median(v: &mut [f64]) -> f64 {
-    let n = v.len();
-    let (_, &mut hi, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
-    if n % 2 == 1 {
-        hi
-    } else {
-        let lo = v[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        0.5 * (lo + hi)
     }
 }
 

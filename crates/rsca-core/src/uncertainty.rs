@@ -333,14 +333,7 @@ impl SurpriseWindow {
         }
         let mut v = [0.0f64; SURPRISE_WINDOW];
         v[..n].copy_from_slice(&self.values[..n]);
-        let v = &mut v[..n];
-        let (_, &mut hi, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
-        if n % 2 == 1 {
-            hi
-        } else {
-            let lo = v[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            0.5 * (lo + hi)
-        }
+        median_in_place(&mut v[..n])
     }
 
     /// How many values it holds (at most [`SURPRISE_WINDOW`]).
@@ -363,6 +356,19 @@ impl SurpriseWindow {
     /// Forgets every value.
     pub fn clear(&mut self) {
         *self = SurpriseWindow::default();
+    }
+}
+
+/// The median of non-empty `v` (the mean of the middle two for an even count), by selection:
+/// reorders `v`, allocates nothing.
+pub fn median_in_place(v: &mut [f64]) -> f64 {
+    let n = v.len();
+    let (_, &mut hi, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
+    if n % 2 == 1 {
+        hi
+    } else {
+        let lo = v[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lo + hi)
     }
 }
 
