@@ -690,3 +690,23 @@ fn a_checkpoint_with_a_malformed_surprise_window_is_refused() {
         "{err:?}"
     );
 }
+
+#[test]
+fn a_checkpoint_with_a_malformed_cusum_is_refused() {
+    let learning = fitted_learned(1.0);
+    let a = lab_agent(&learning);
+    // postcard: G is one f64, here negative, then NaN; G ≥ 0 and finite is all that is valid.
+    for g in [-1.0f64, f64::NAN] {
+        let cusum: rsca_core::detector::Cusum = postcard::from_bytes(&g.to_le_bytes()).unwrap();
+        assert!(!cusum.is_valid());
+        let mut state = a.snapshot();
+        state.cusum = cusum;
+        let Err(err) = RscaAgent::restore(state) else {
+            panic!("restored with G = {g}")
+        };
+        assert!(
+            matches!(&err, rsca_core::agent::AgentError::Config(m) if m.contains("CUSUM")),
+            "{err:?}"
+        );
+    }
+}
