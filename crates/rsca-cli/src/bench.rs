@@ -250,11 +250,18 @@ fn cusum_entry(n: usize) -> Result<Entry> {
 }
 
 /// What the end of a 5,000-decision calibration window adds for the sequential test: its
-/// reference (bootstrap path and tail) and the window's drift test between its halves.
+/// reference (bootstrap path and tail) and the window's drift test (`window_drift`).
 fn cusum_reference_entry(n: usize) -> Result<Entry> {
     let mut rng = ChaCha8Rng::seed_from_u64(12);
+    // A closed loop's wander: ln s an AR(1) with ρ = 0.99 (its autocorrelation falls under
+    // the drift test's 0.2 at lag 160, as `rsca demo`'s CartPole windows do near 200), so the
+    // drift test scans the blocks a real window gives it.
+    let mut x = 0.0f64;
     let window: Vec<f64> = (0..5000)
-        .map(|_| (rng.random_range(-1.0f64..1.0)).exp())
+        .map(|_| {
+            x = 0.99 * x + 0.141 * rng.random_range(-1.7f64..1.7);
+            x.exp()
+        })
         .collect();
     let cfg = CusumConfig::default();
     let mut sink = 0.0;
@@ -262,7 +269,7 @@ fn cusum_reference_entry(n: usize) -> Result<Entry> {
         if let Ok(r) = CusumReference::measure(&window, &cfg, 0) {
             sink += r.h;
         }
-        sink += rsca_core::detector::window_drift(&window, &cfg, 0).map_or(0.0, |d| d.share);
+        sink += rsca_core::detector::window_drift(&window).map_or(0.0, |d| d.size);
     })?;
     std::hint::black_box(sink);
     Ok(e)

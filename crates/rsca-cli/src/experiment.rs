@@ -94,8 +94,8 @@ pub struct ExperimentArgs {
     /// `adaptation` only: decisions after the change (default 5,000; 1,000 with --quick).
     #[arg(long)]
     after: Option<usize>,
-    /// `adaptation` only: the environments, comma-separated (default every stress
-    /// environment).
+    /// `adaptation` and `detection` only: the environments, comma-separated (default every
+    /// stress environment).
     #[arg(long, value_delimiter = ',')]
     envs: Vec<String>,
 }
@@ -154,9 +154,13 @@ pub fn run(a: &ExperimentArgs) -> Result<()> {
     if a.results.is_some() || !a.column.is_empty() || a.deviations.is_some() || a.assets.is_some() {
         bail!("--results, --column, --deviations and --assets belong to `rsca experiment report`");
     }
-    if a.name != "adaptation" && (a.age.is_some() || a.after.is_some() || !a.envs.is_empty()) {
-        bail!("--age, --after and --envs belong to `rsca experiment adaptation`");
+    if a.name != "adaptation" && (a.age.is_some() || a.after.is_some()) {
+        bail!("--age and --after belong to `rsca experiment adaptation`");
     }
+    if !matches!(a.name.as_str(), "adaptation" | "detection") && !a.envs.is_empty() {
+        bail!("--envs belongs to `rsca experiment adaptation` and `detection`");
+    }
+    check_envs(&a.envs)?;
     if a.name == "adaptation" {
         if a.ray.is_some() {
             bail!("`adaptation` runs here, not on Ray");
@@ -353,6 +357,9 @@ fn ray(a: &ExperimentArgs, address: &str) -> Result<()> {
 fn detection(a: &ExperimentArgs) -> Result<()> {
     let mut opts = DetectionOptions::new(a.seeds, a.quick);
     opts.lifecycle = a.lifecycle.into();
+    if !a.envs.is_empty() {
+        opts.envs = a.envs.clone();
+    }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
     let shared = Shared::default();
     let t0 = Instant::now();
@@ -427,13 +434,6 @@ fn adaptation(a: &ExperimentArgs) -> Result<()> {
         opts.after = n;
     }
     if !a.envs.is_empty() {
-        for e in &a.envs {
-            if rsca_lab::adaptation::change(e).is_none() {
-                bail!(
-                    "{e:?} has no stress range (CartPole-v1, Acrobot-v1, MountainCar-v0, MountainCarContinuous-v0, Pendulum-v1)"
-                );
-            }
-        }
         opts.envs = a.envs.clone();
     }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results"));
@@ -575,4 +575,16 @@ fn process_cpu_seconds() -> Option<f64> {
     // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
     let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
     Some(ticks as f64 / 100.0)
+}
+
+/// `--envs`: every name one of the stress environments (each has a range and a shift).
+fn check_envs(envs: &[String]) -> Result<()> {
+    for e in envs {
+        if rsca_lab::adaptation::change(e).is_none() {
+            bail!(
+                "{e:?} has no stress range (CartPole-v1, Acrobot-v1, MountainCar-v0, MountainCarContinuous-v0, Pendulum-v1)"
+            );
+        }
+    }
+    Ok(())
 }

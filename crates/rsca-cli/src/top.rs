@@ -23,6 +23,11 @@
 //! its first plan); a `distill` session also shows `no` until its L-layer is distilled.
 //! `off`: the spec's planner asks for neither (`policy_prior = 0`, `tail = 0`, Alg. 2). `?`:
 //! no counters record of the session yet.
+//!
+//! `drift` counts the session's calibration windows in which the world moved (rsca-core's
+//! `window_drift`): such a window's reference was measured on the side of the change point the
+//! world stayed nominal on, and the daemon's log names the change point. `-` for none, `?`
+//! without a counters record.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -159,6 +164,15 @@ fn prior(c: Option<&SessionCounters>) -> &'static str {
     }
 }
 
+/// The `drift` cell from the session's counters (see the module doc).
+fn drift(c: Option<&SessionCounters>) -> String {
+    match c.map(|c| c.calibration_drifts) {
+        None => "?".into(),
+        Some(0) => "-".into(),
+        Some(n) => n.to_string(),
+    }
+}
+
 /// The `phase` cell: where the session is in its life, from its latest record's flags.
 fn phase(p: Phase) -> &'static str {
     p.name()
@@ -216,7 +230,7 @@ fn table(
     secs: f64,
 ) -> String {
     let mut s = format!(
-        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>7} {:>5} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>5} {:>7}\n",
+        "{:<34} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>7} {:>5} {:>9} {:>9} {:>7} {:>8} {:>6} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>5} {:>5} {:>7}\n",
         "session",
         "steps/s",
         "slow%",
@@ -238,6 +252,7 @@ fn table(
         "swaps",
         "eps",
         "ckpt fail",
+        "drift",
         "prior",
         "phase"
     );
@@ -247,7 +262,7 @@ fn table(
         let latest = totals.get(id);
         let t = latest.copied().unwrap_or_default();
         s += &format!(
-            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9.2e} {:>9.2e} {:>7} {:>7} {:>5} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>5} {:>7}\n",
+            "{:<34} {:>8.0} {:>7.1} {:>7.3} {:>9.2e} {:>9.2e} {:>9.2e} {:>7} {:>7} {:>5} {:>9} {:>9} {:>7} {:>8} {:>6.2} {:>9} {:>7} {:>6} {:>6} {:>6} {:>9} {:>5} {:>5} {:>7}\n",
             id.to_string(),
             r.steps as f64 / secs,
             100.0 * r.slow as f64 / n,
@@ -269,6 +284,7 @@ fn table(
             t.weight_swaps,
             t.episodes,
             checkpoint_health(&t),
+            drift(latest),
             prior(latest),
             phase(r.phase)
         );
@@ -426,6 +442,7 @@ mod tests {
                 session_hi: 7,
                 iteration_cap: 12,
                 prior: PRIOR_NO,
+                calibration_drifts: 1,
                 ..SessionCounters::default()
             },
         )]);
@@ -436,7 +453,11 @@ mod tests {
             lines[0].contains(" fired   iters  cut% "),
             "iters and cut% follow fired: {t}"
         );
-        assert_eq!(header[header.len() - 2..], ["prior", "phase"], "{t}");
+        assert_eq!(
+            header[header.len() - 3..],
+            ["drift", "prior", "phase"],
+            "{t}"
+        );
         let cells = |id: SessionId| -> Vec<String> {
             let l = lines
                 .iter()
@@ -448,9 +469,12 @@ mod tests {
         let a = cells(client);
         assert_eq!((a[9].as_str(), a[10].as_str()), ("5.2/12", "20%"), "{t}");
         assert_eq!(a[a.len() - 2], "no", "{t}");
+        assert_eq!(a[a.len() - 3], "1", "one window the world moved in: {t}");
         let b = cells(other);
         assert_eq!((b[9].as_str(), b[10].as_str()), ("3.0/?", "0%"), "{t}");
         assert_eq!(b[b.len() - 2], "?", "{t}");
+        assert_eq!(b[b.len() - 3], "?", "{t}");
+        assert_eq!(drift(Some(&SessionCounters::default())), "-");
         // The width stays that of one wide terminal line.
         assert!(lines.iter().all(|l| l.chars().count() <= 240), "{t}");
     }

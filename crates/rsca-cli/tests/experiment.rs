@@ -400,23 +400,25 @@ fn bad_experiment_arguments_are_clear_errors() {
 #[test]
 fn detection_quick_writes_every_row_and_the_rules_choice() {
     let dir = Temp(std::env::temp_dir().join(format!("rsca-det-{}", std::process::id())));
-    let run = |out: &Path| {
-        let o = rsca()
-            .args([
-                "experiment",
-                "detection",
-                "--quick",
-                "--threads",
-                "2",
-                "--out",
-            ])
-            .arg(out)
-            .output()
-            .unwrap();
+    let run = |out: &Path, envs: &[&str]| {
+        let mut c = rsca();
+        c.args([
+            "experiment",
+            "detection",
+            "--quick",
+            "--threads",
+            "2",
+            "--out",
+        ])
+        .arg(out);
+        if !envs.is_empty() {
+            c.arg("--envs").arg(envs.join(","));
+        }
+        let o = c.output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         String::from_utf8_lossy(&o.stdout).into_owned()
     };
-    let stdout = run(&dir.0.join("a"));
+    let stdout = run(&dir.0.join("a"), &[]);
     assert!(stdout.contains("chosen:"), "{stdout}");
     let s = json(&dir.0.join("a/detection/summary.json"));
     let shifts = s["shifts"].as_array().unwrap();
@@ -476,15 +478,27 @@ fn detection_quick_writes_every_row_and_the_rules_choice() {
         let png = dir.0.join(format!("a/detection/{env}.png"));
         assert!(png.is_file(), "{}", png.display());
     }
-    // Deterministic for the seed.
-    run(&dir.0.join("b"));
-    for f in ["summary.json", "summary.csv"] {
-        assert_eq!(
-            std::fs::read(dir.0.join("a/detection").join(f)).unwrap(),
-            std::fs::read(dir.0.join("b/detection").join(f)).unwrap(),
-            "{f}"
-        );
-    }
+    // Deterministic for the seed, and an environment's rows do not depend on which others
+    // ran beside it: CartPole alone gives the same rows and shift (a second full run would
+    // cost the test's whole time again for the same check).
+    run(&dir.0.join("b"), &["CartPole-v1"]);
+    let b = json(&dir.0.join("b/detection/summary.json"));
+    let of = |v: &serde_json::Value, key: &str| -> Vec<serde_json::Value> {
+        v[key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["env"] == "CartPole-v1")
+            .cloned()
+            .collect()
+    };
+    assert_eq!(of(&b, "rows").len(), variants);
+    assert_eq!(of(&s, "rows"), of(&b, "rows"));
+    assert_eq!(of(&s, "shifts"), of(&b, "shifts"));
+    assert_eq!(
+        b["command"],
+        "rsca experiment detection --seeds 1 --quick --envs CartPole-v1"
+    );
 }
 
 /// `rsca experiment stress --quick`: per environment the seven agents (the oracles and both

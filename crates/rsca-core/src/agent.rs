@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::dagger::{Dagger, DaggerConfig, DistillJob};
-use crate::detector::{Cusum, CusumConfig, CusumReference, Half, WindowDrift, window_drift};
+use crate::detector::{Cusum, CusumReference, Half, WindowDrift, window_drift};
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
 use crate::iteration_cost::IterationCost;
@@ -1519,26 +1519,25 @@ impl RscaAgent {
         }
     }
 
-    /// The calibration window's reference, from the half the world stayed nominal in when it
-    /// moved inside the window ([`window_drift`] on its one-step surprises, measured with the
-    /// whole window's e_d): a shift that began (or ended) during the window must not become
+    /// The calibration window's reference, from the side of the change point the world stayed
+    /// nominal on when it moved inside the window ([`window_drift`] on its one-step surprises,
+    /// measured with the whole window's e_d): a shift that began (or ended) during the window must not become
     /// part of what nominal looks like, or the gate could never fire on it.
     fn window_reference(&mut self, o: usize, disagreement: Vec<f32>, rows: &[f64]) -> Reference {
-        let n = disagreement.len();
         let whole = Reference::measure(o, disagreement.clone(), rows);
         let one_step: Vec<f64> = rows
             .chunks_exact(2 * o)
             .map(|c| surprise(&c[..o], &c[o..], &whole.residual_var))
             .collect();
-        let Some(drift) = window_drift(&one_step, &CusumConfig::default(), n as u64) else {
+        let Some(drift) = window_drift(&one_step) else {
             return whole;
         };
         self.counters.calibration_drifts += 1;
         self.last_drift = Some(drift);
-        let half = n / 2;
+        let at = drift.at;
         let (d, r) = match drift.shifted {
-            Half::Later => (&disagreement[..half], &rows[..half * 2 * o]),
-            Half::Earlier => (&disagreement[half..], &rows[half * 2 * o..]),
+            Half::Later => (&disagreement[..at], &rows[..at * 2 * o]),
+            Half::Earlier => (&disagreement[at..], &rows[at * 2 * o..]),
         };
         Reference::measure(o, d.to_vec(), r)
     }

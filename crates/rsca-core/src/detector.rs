@@ -6,7 +6,8 @@
 //! statistic  G_t = min(cap·h, max(0, G_{t−1} + z_t − k)),   G_0 = 0,   k = δ/2
 //! alarm      G_t ≥ h;   gate input x_t = τ · G_t / h
 //! threshold  P̂(h) = share of a bootstrap path of G (no cap) at or over h: a circular block
-//!            bootstrap of the nominal scores, `path` decisions long
+//!            bootstrap of the nominal scores, `path` decisions long, in blocks of
+//!            max(`block`, the scores' correlation length) decisions
 //!            h₁ = P̂⁻¹(p₁), h₂ = P̂⁻¹(p₂),  p₁ = 5 %, p₂ = 0.5 %
 //!            θ = min( ln(p₁/p₂) / (h₂ − h₁),  θ₁·(1 − ρ)/(1 + ρ) ),  θ₁: mean_i e^{θ₁(z_i − k)} = 1,
 //!            ρ the scores' lag-1 autocorrelation
@@ -43,7 +44,20 @@
 //!
 //! **Why a cap.** The world comes back (a payload is put down, a gust ends). Uncapped, G would
 //! have grown for as long as the shift lasted and Fast Mode would return only after `G / k` nominal
-//! steps; capped at `cap · h`, it returns after about `(cap − 1) · h / k`.
+//! steps; capped at `cap · h`, it returns after about `(cap − 1) · h / k`. The cap is 1.1: on a
+//! closed loop's windows h is in the hundreds (below), and the first cap of 2 kept `rsca demo
+//! --signal cusum` in Slow Mode on 99.6 % of the decisions after the world was back.
+//!
+//! **Why the bootstrap's blocks follow the scores' correlation.** In a closed loop the surprise
+//! wanders with where the L-layer takes the system: on `rsca demo`'s CartPole windows the
+//! autocorrelation of ln s is 0.5 at lag 100 and 0.25 at lag 200. Blocks of 32 decisions cut
+//! that wander out of the bootstrap (h was 75–317 on one demo run's windows), and with the cap of
+//! 1.1 Slow Mode took 18.7 % of the demo's nominal decisions (75 % on one client). Blocks are
+//! now at least the first lag at which the scores' autocorrelation falls under 0.2 (the drift
+//! test's block, [`window_drift`]): Slow Mode at nominal went to 0 % in the next demo run, and h
+//! on the recorded windows of the tests is 286–803. The price is the delay:
+//! there a shift of 2σ takes 365–556 decisions to reach h, because the wander is itself 1–1.5σ
+//! from one stretch of episodes to the next and the budget has to cover it.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -130,9 +144,6 @@ fn lag1(v: &[f64]) -> f64 {
     }
 }
 
-/// √(π/2): the median's standard error over the mean's, for Gaussian data.
-const MEDIAN_SE: f64 = 1.253_314_137_315_500_3;
-
 /// The fewest nominal one-step surprises a threshold is measured from.
 pub const MIN_TRANSITIONS: usize = 64;
 
@@ -146,9 +157,10 @@ pub struct CusumConfig {
     pub budget: f64,
     /// Scores are clipped to ±clip. 3.
     pub clip: f64,
-    /// G is capped at cap · h (> 1). 2.
+    /// G is capped at cap · h (> 1). 1.1.
     pub cap: f64,
-    /// The bootstrap's block length (decisions). 32.
+    /// The bootstrap's shortest block (decisions); the scores' correlation length when
+    /// longer. 32.
     pub block: usize,
     /// The bootstrap path's length (decisions). 100,000.
     pub path: usize,
@@ -160,7 +172,7 @@ impl Default for CusumConfig {
             delta: 1.0,
             budget: 10_000.0,
             clip: 3.0,
-            cap: 2.0,
+            cap: 1.1,
             block: 32,
             path: 100_000,
         }
@@ -267,7 +279,12 @@ impl CusumReference {
         };
         let scores: Vec<f64> = one_step.iter().map(|&s| r.score(s)).collect();
         let n = scores.len();
-        let block = cfg.block.min(n);
+        // Blocks at least as long as the scores' correlation, so that the bootstrap keeps a
+        // closed loop's wander (ln s and z share it: z is affine in ln s up to the clip).
+        let block = cfg
+            .block
+            .max(correlation_length(&scores, 0.0, n / MIN_DRIFT_BLOCKS))
+            .min(n);
         let len = cfg.path;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut g = 0.0f64;
@@ -326,88 +343,191 @@ fn log_surprise(s: f64) -> f64 {
     }
 }
 
-/// Which half of a calibration window the world moved in ([`window_drift`]).
+/// Which side of a calibration window's change point the world was nominal on
+/// ([`window_drift`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Half {
-    /// The first half (the world came back during the window).
+    /// The part before the change point was the shifted one (the world came back during the
+    /// window).
     Earlier,
-    /// The second half (the world moved during the window).
+    /// The part after it (the world moved during the window and is still moved).
     Later,
 }
 
 /// A drift found inside a calibration window.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WindowDrift {
-    /// The half whose surprises the other half's test fired on: the one left out of the
+    /// The side of the change point whose surprises are higher: the one left out of the
     /// reference.
     pub shifted: Half,
-    /// The share of that half's decisions at or over the other half's h.
-    pub share: f64,
+    /// The change point: the window's decisions `..at` are one side, `at..` the other.
+    pub at: usize,
+    /// How far the shifted side's median block lies above the nominal side's, in the nominal
+    /// side's σ (1.4826 · MAD of its ln s).
+    pub size: f64,
+    /// The same gap in the nominal side's wander (the robust spread of its block medians).
+    pub separation: f64,
 }
 
-/// Share of a half's decisions at or over the other half's threshold above which the world
-/// moved inside the window: 1 %, a hundred times the test's budget, so that the tail a half's
-/// reference cannot pin down (2,500 decisions against a 1-in-10,000 budget) does not restart
-/// windows, while a shift in the last 1 % of the window is still caught.
-pub const DRIFT_SHARE: f64 = 0.01;
+/// The autocorrelation of ln s under which two decisions count as apart: 0.2. The first lag
+/// where the window's autocorrelation falls under it is [`window_drift`]'s block length.
+pub const DRIFT_DECORRELATED: f64 = 0.2;
 
-/// The shortest half a window is tested in: 500 decisions, so that the share at or over h
-/// counts at least 5 of them before it reads as a drift.
-pub const MIN_DRIFT_HALF: usize = 500;
+/// The shortest block: 50 decisions.
+pub const MIN_DRIFT_BLOCK: usize = 50;
 
-/// Standard errors of the difference of the halves' median log-surprises beyond which they
-/// differ (a two-sample median test): 4.
-pub const DRIFT_SE: f64 = 4.0;
+/// The fewest blocks a window is cut into: 8 (the block length is at most a window's eighth).
+pub const MIN_DRIFT_BLOCKS: usize = 8;
 
-/// [project] A two-sample test between the halves of a calibration window's one-step surprises
-/// (in the order they happened). The world moved when both
-/// - the halves' medians of ln s differ by more than [`DRIFT_SE`] standard errors of that
-///   difference (`1.2533·σ·sqrt(2/n_eff)`, σ the lower half's robust scale, n_eff a half's
-///   length times (1 − ρ)/(1 + ρ) for the lower half's lag-1 autocorrelation ρ), and
-/// - the CUSUM referenced on the lower half ([`CusumReference::measure`]) sits at or over h on
-///   more than [`DRIFT_SHARE`] of the higher half's decisions.
+/// The fewest blocks on the shifted side of a change point: 2, so that one odd stretch (a bad
+/// episode) is never a drift.
+pub const MIN_SHIFTED_BLOCKS: usize = 2;
+
+/// The fewest blocks on the nominal side: 3, the fewest whose spread means something.
+pub const MIN_NOMINAL_BLOCKS: usize = 3;
+
+/// The shortest window tested: 1,000 decisions.
+pub const MIN_DRIFT_WINDOW: usize = 1_000;
+
+/// How far above the nominal side the shifted side must lie, in the nominal side's σ: 2.
+pub const DRIFT_SIZE: f64 = 2.0;
+
+/// And in the nominal side's wander (its block medians' robust spread): 3.
+pub const DRIFT_SEPARATION: f64 = 3.0;
+
+/// [project] Did the world move inside a calibration window? A change-point test on its
+/// one-step surprises (in the order they happened), built for a closed loop's wander.
 ///
-/// The higher half is the shifted one (the surprise is measured against the nominal model, so
-/// a change of the physics raises it). The median test alone would call a tiny but persistent
-/// difference a drift; the CUSUM alone reads a 2,500-decision half's tail too roughly (measured:
-/// 2.2 % of a nominal half over the other half's h). `None`: no drift, or halves shorter than
-/// [`MIN_DRIFT_HALF`].
-pub fn window_drift(one_step: &[f64], cfg: &CusumConfig, seed: u64) -> Option<WindowDrift> {
-    let half = one_step.len() / 2;
-    if half < MIN_DRIFT_HALF {
+/// ```text
+/// ℓ      the first lag at which the autocorrelation of ln s falls under 0.2
+/// blocks B = n / L consecutive blocks,  L = clamp(ℓ, 50, n / 8);  b_j = median ln s of block j
+/// cut c  shifted side H (blocks after c, or before it), nominal side N (the others),
+///        |H| ≥ 2, |N| ≥ 3, and every b in H above every b in N (complete separation)
+/// gap    median_H(b) − median_N(b)
+/// drift  gap ≥ 2·σ_N  and  gap ≥ 3·max(w_N, 1.2533·σ_N / sqrt(L/2))
+///        σ_N: 1.4826·MAD of N's ln s,  w_N: 1.4826·MAD of N's block medians
+/// ```
+///
+/// The cut with the largest gap in w_N is reported; `None`: no drift, or fewer than
+/// [`MIN_DRIFT_WINDOW`] decisions. Allocates (once per calibration window).
+///
+/// Why so: in a closed loop the surprise wanders with where the L-layer takes the system.
+/// Measured on the daemon's nominal windows (`rsca demo`'s CartPole, 500-step episodes): the
+/// autocorrelation of ln s is still 0.5 at lag 100 and 0.25 at lag 200, and the medians of
+/// 250-decision stretches swing over 1.8 nats, 2–3 per-decision σ, in runs of 500–1,000
+/// decisions. A test that takes decisions, or 80-decision blocks, as exchangeable calls most of
+/// those windows drifted (lag-1-corrected medians: 3 of 8 demo sessions; a block-rank
+/// permutation test: p ≤ 0.005 on 9 of 12). Blocks one correlation length long are nearly
+/// independent, and a drift must leave the whole envelope the nominal side visited, by a
+/// margin in its own wander and in σ. Measured on 17 nominal windows (12 from `rsca demo`,
+/// 5 from `rsca experiment detection --quick --lifecycle daemon`): none is a drift; with 3σ
+/// added to the last quarter, 16 are, and with 3σ added to the first quarter (the world came
+/// back) 14. The price is the small shift: one below 2σ, or within the wander, is folded into
+/// the reference (the q = 0.999 surprise gate would not fire on it either).
+pub fn window_drift(one_step: &[f64]) -> Option<WindowDrift> {
+    let n = one_step.len();
+    if n < MIN_DRIFT_WINDOW {
         return None;
     }
-    let logs = |v: &[f64]| median(&mut v.iter().map(|&s| log_surprise(s)).collect::<Vec<_>>());
-    let (a, b) = one_step.split_at(half);
-    let (ma, mb) = (logs(a), logs(b));
-    let (lower, higher, shifted) = if mb > ma {
-        (a, b, Half::Later)
-    } else {
-        (b, a, Half::Earlier)
+    let logs: Vec<f64> = one_step.iter().map(|&s| log_surprise(s)).collect();
+    // The median of a stretch's finite logs (NaN when it has none).
+    let finite_median = |v: &[f64]| {
+        let mut f: Vec<f64> = v.iter().copied().filter(|l| !l.is_nan()).collect();
+        if f.is_empty() {
+            f64::NAN
+        } else {
+            median(&mut f)
+        }
     };
-    // Scale and autocorrelation of the lower half alone: a level shift inside the window
-    // would itself read as autocorrelation (measured: ρ 0.94 over a window shifted in its last
-    // quarter, 0.64 over its nominal half).
-    let r = CusumReference::measure(lower, cfg, seed).ok()?;
-    let scores: Vec<f64> = lower.iter().map(|&s| r.score(s)).collect();
-    let rho = lag1(&scores);
-    let n_eff = half as f64 * (1.0 - rho) / (1.0 + rho);
-    let se = MEDIAN_SE * r.scale * (2.0 / n_eff).sqrt();
-    // NaN (a constant lower half) is no evidence of a drift.
-    if (mb - ma).abs().partial_cmp(&(DRIFT_SE * se)) != Some(std::cmp::Ordering::Greater) {
+    let finite = |v: &[f64]| {
+        v.iter()
+            .copied()
+            .filter(|l| !l.is_nan())
+            .collect::<Vec<_>>()
+    };
+    let centre = finite_median(&logs);
+    if centre.is_nan() {
         return None;
     }
-    let mut c = Cusum::default();
-    let over = higher
+    let block = correlation_length(&logs, centre, n / MIN_DRIFT_BLOCKS)
+        .clamp(MIN_DRIFT_BLOCK, n / MIN_DRIFT_BLOCKS);
+    let b = n / block;
+    let bounds = |j: usize| j * n / b;
+    let blocks: Vec<f64> = (0..b)
+        .map(|j| finite_median(&logs[bounds(j)..bounds(j + 1)]))
+        .collect();
+    if blocks.iter().any(|m| m.is_nan()) {
+        return None;
+    }
+    let robust = |v: &mut Vec<f64>| {
+        let m = median(v);
+        let mut dev: Vec<f64> = v.iter().map(|x| (x - m).abs()).collect();
+        (m, MAD_SCALE * median(&mut dev))
+    };
+    let mut best: Option<WindowDrift> = None;
+    for c in 1..b {
+        for shifted in [Half::Later, Half::Earlier] {
+            let (high, low, nominal) = match shifted {
+                Half::Later => (&blocks[c..], &blocks[..c], &logs[..bounds(c)]),
+                Half::Earlier => (&blocks[..c], &blocks[c..], &logs[bounds(c)..]),
+            };
+            if high.len() < MIN_SHIFTED_BLOCKS || low.len() < MIN_NOMINAL_BLOCKS {
+                continue;
+            }
+            let top = low.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            if high.iter().any(|&x| x <= top) {
+                continue;
+            }
+            let (m_low, wander) = robust(&mut low.to_vec());
+            let (m_high, _) = robust(&mut high.to_vec());
+            let (_, sigma) = robust(&mut finite(nominal));
+            let sigma = sigma.max(SCALE_FLOOR);
+            let wander = wander.max(MEDIAN_SE * sigma / (block as f64 / 2.0).sqrt());
+            let gap = m_high - m_low;
+            let (size, separation) = (gap / sigma, gap / wander);
+            if size >= DRIFT_SIZE
+                && separation >= DRIFT_SEPARATION
+                && best.is_none_or(|d| separation > d.separation)
+            {
+                best = Some(WindowDrift {
+                    shifted,
+                    at: bounds(c),
+                    size,
+                    separation,
+                });
+            }
+        }
+    }
+    best
+}
+
+/// √(π/2): a median's standard error over the mean's, for Gaussian data.
+const MEDIAN_SE: f64 = 1.253_314_137_315_500_3;
+
+/// The first lag (1..=max) at which the autocorrelation of `logs` about `centre` falls under
+/// [`DRIFT_DECORRELATED`] (NaN counts as the centre); `max` if it never does.
+fn correlation_length(logs: &[f64], centre: f64, max: usize) -> usize {
+    let y: Vec<f64> = logs
         .iter()
-        .filter(|&&s| {
-            c.push(&r, s);
-            c.alarm(&r)
+        .map(|&l| if l.is_nan() { 0.0 } else { l - centre })
+        .collect();
+    let n = y.len();
+    let var = y.iter().map(|v| v * v).sum::<f64>() / n as f64;
+    if var <= 0.0 {
+        return 1;
+    }
+    (1..max.max(1))
+        .find(|&lag| {
+            let c = y[..n - lag]
+                .iter()
+                .zip(&y[lag..])
+                .map(|(a, b)| a * b)
+                .sum::<f64>()
+                / (n - lag) as f64;
+            c / var < DRIFT_DECORRELATED
         })
-        .count();
-    let share = over as f64 / higher.len() as f64;
-    (share > DRIFT_SHARE).then_some(WindowDrift { shifted, share })
+        .unwrap_or(max)
 }
 
 /// The running statistic G_t. One f64: pushing allocates nothing.
@@ -565,6 +685,122 @@ mod tests {
             .collect()
     }
 
+    /// [`nominal`] plus the closed loop's wander: every `episode` decisions the level moves to
+    /// a fresh N(0, (wander·σ)²) offset (where the L-layer takes the system this episode).
+    fn wandering(
+        rng: &mut ChaCha8Rng,
+        n: usize,
+        sigma: f64,
+        rho: f64,
+        wander: f64,
+        episode: usize,
+    ) -> Vec<f64> {
+        let mut v = nominal(rng, n, sigma, rho, 0.005);
+        for ep in v.chunks_mut(episode) {
+            let e: f64 = StandardNormal.sample(rng);
+            let lift = (wander * sigma * e).exp();
+            ep.iter_mut().for_each(|s| *s *= lift);
+        }
+        v
+    }
+
+    /// Real nominal calibration windows, recorded from the daemon's lifecycle (the file's
+    /// header says where), as one-step surprises.
+    fn recorded_windows() -> Vec<Vec<f64>> {
+        include_str!("../tests/data/nominal_windows.csv")
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| {
+                l.split(',')
+                    .map(|x| x.parse::<f64>().unwrap().exp())
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// On recorded nominal windows, whose surprise swings by 2–3 σ between stretches of an
+    /// episode, no drift is found (the test this replaced found one in 1 or 2 of 4 demo
+    /// sessions); 4 σ added to the last quarter, or to the first, is found on that side.
+    #[test]
+    fn recorded_nominal_windows_show_no_drift_and_a_shift_in_them_is_found() {
+        let windows = recorded_windows();
+        assert_eq!(windows.len(), 3);
+        for (i, w) in windows.iter().enumerate() {
+            assert_eq!(w.len(), 5_000);
+            assert_eq!(window_drift(w), None, "window {i}");
+            let mut logs: Vec<f64> = w.iter().map(|s| s.ln()).collect();
+            let m = median(&mut logs.clone());
+            logs.iter_mut().for_each(|l| *l = (*l - m).abs());
+            let sigma = MAD_SCALE * median(&mut logs);
+            let rise = (4.0 * sigma).exp();
+            let mut later = w.clone();
+            later[3_750..].iter_mut().for_each(|s| *s *= rise);
+            let d = window_drift(&later).unwrap_or_else(|| panic!("window {i}: later"));
+            assert_eq!(d.shifted, Half::Later, "window {i}: {d:?}");
+            assert!(
+                d.size >= DRIFT_SIZE && d.separation >= DRIFT_SEPARATION,
+                "{d:?}"
+            );
+            let mut earlier = w.clone();
+            earlier[..1_250].iter_mut().for_each(|s| *s *= rise);
+            let d = window_drift(&earlier).unwrap_or_else(|| panic!("window {i}: earlier"));
+            assert_eq!(d.shifted, Half::Earlier, "window {i}: {d:?}");
+        }
+    }
+
+    /// On a closed loop's wander: calibrated on one recorded `rsca demo` window, the CUSUM stays
+    /// under h over another session's window of the same loop (and its own), and a persistent
+    /// shift of 2σ reaches h within 600 decisions (measured 365–556: the price of a threshold
+    /// that covers the wander).
+    #[test]
+    fn on_recorded_windows_the_cusum_holds_at_nominal_and_fires_on_a_shift() {
+        let w = recorded_windows();
+        let cfg = CusumConfig::default();
+        for (i, j) in [(0, 1), (1, 0), (0, 0), (1, 1), (2, 2)] {
+            let r = CusumReference::measure(&w[i], &cfg, 7).unwrap();
+            let mut c = Cusum::default();
+            let over = w[j]
+                .iter()
+                .filter(|&&s| {
+                    c.push(&r, s);
+                    c.alarm(&r)
+                })
+                .count();
+            assert_eq!(over, 0, "reference {i} on window {j} (h = {})", r.h);
+            let rise = (2.0 * r.scale).exp();
+            let mut c = Cusum::default();
+            let first = w[j].iter().position(|&s| {
+                c.push(&r, s * rise);
+                c.alarm(&r)
+            });
+            assert!(first.is_some_and(|t| t < 600), "{first:?} (h = {})", r.h);
+        }
+    }
+
+    /// The block length follows the stream's correlation: an AR(1) with ρ = 0.99 decorrelates
+    /// under 0.2 at lag ln 0.2 / ln 0.99 ≈ 160; white noise at lag 1.
+    #[test]
+    fn the_block_length_is_the_correlation_length() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut x = 0.0f64;
+        let ar: Vec<f64> = (0..200_000)
+            .map(|_| {
+                let e: f64 = StandardNormal.sample(&mut rng);
+                x = 0.99 * x + e;
+                x
+            })
+            .collect();
+        let l = correlation_length(&ar, 0.0, 1_000);
+        assert!((140..=180).contains(&l), "{l}");
+        let white: Vec<f64> = (0..10_000)
+            .map(|_| StandardNormal.sample(&mut rng))
+            .collect();
+        assert_eq!(correlation_length(&white, 0.0, 1_000), 1);
+        // Too short, or all NaN: no test.
+        assert_eq!(window_drift(&white[..999]), None);
+        assert_eq!(window_drift(&[f64::NAN; 2_000]), None);
+    }
+
     proptest! {
         // Statistical properties: a fixed stream of cases, so that CI is deterministic.
         #![proptest_config(ProptestConfig {
@@ -573,29 +809,34 @@ mod tests {
             ..ProptestConfig::default()
         })]
 
-        /// A window of nominal surprises shows no drift; the same window with its last quarter
-        /// (or its first quarter) raised by 2 nominal standard deviations of the log shows
-        /// one, in that half.
+        /// A window of nominal surprises that wanders from episode to episode (by up to 0.6 σ,
+        /// in episodes of 200 to 1,000 decisions) shows no drift; the same window with its last
+        /// quarter (or its first) raised by 4 nominal σ of the log shows one, on that side, with
+        /// the change point within a block of where it happened.
         #[test]
-        fn a_drift_inside_the_window_is_found_in_its_half(
+        fn a_drift_inside_the_window_is_found_on_its_side(
             seed in 0u64..1_000_000,
             sigma in 0.2f64..1.5,
             rho in 0.0f64..0.5,
-            spikes in 0.0f64..0.01,
+            wander in 0.0f64..0.6,
+            episode in 200usize..1000,
         ) {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let cfg = CusumConfig::default();
-            let window = nominal(&mut rng, 5_000, sigma, rho, spikes);
-            prop_assert_eq!(window_drift(&window, &cfg, seed), None);
-            let rise = (2.0 * sigma).exp();
+            let window = wandering(&mut rng, 5_000, sigma, rho, wander, episode);
+            prop_assert_eq!(window_drift(&window), None);
+            let rise = (4.0 * sigma).exp();
             let mut later = window.clone();
             later[3_750..].iter_mut().for_each(|s| *s *= rise);
-            let d = window_drift(&later, &cfg, seed);
+            let d = window_drift(&later);
             prop_assert_eq!(d.map(|d| d.shifted), Some(Half::Later), "{:?}", d);
+            let at = d.map_or(0, |d| d.at);
+            prop_assert!(at.abs_diff(3_750) <= 5_000 / MIN_DRIFT_BLOCKS, "{:?}", d);
             let mut earlier = window;
             earlier[..1_250].iter_mut().for_each(|s| *s *= rise);
-            let d = window_drift(&earlier, &cfg, seed);
+            let d = window_drift(&earlier);
             prop_assert_eq!(d.map(|d| d.shifted), Some(Half::Earlier), "{:?}", d);
+            let at = d.map_or(0, |d| d.at);
+            prop_assert!(at.abs_diff(1_250) <= 5_000 / MIN_DRIFT_BLOCKS, "{:?}", d);
         }
 
         /// Calibrated on a 5,000-decision window of a nominal stream, the share of a fresh

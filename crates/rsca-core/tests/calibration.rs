@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rsca_core::ActionSpace;
-use rsca_core::agent::{AgentConfig, AgentState, RscaAgent, StepInput};
+use rsca_core::agent::{AgentConfig, AgentState, Phase, RscaAgent, StepInput};
 use rsca_core::detector::Half;
 use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch, UncertaintySpace};
 use rsca_core::gate::{GateConfig, GateKind};
@@ -432,7 +432,8 @@ fn a_shift_inside_the_calibration_window_stays_out_of_the_reference() {
     assert_eq!(calm.take_calibration_drift(), None);
     assert_eq!(calm.reference_in_force().unwrap().transitions, 2000);
     // The push doubles three quarters into the window (warm-up 400, window 400..2400) and
-    // stays doubled: the reference is the first half's, and the gate fires on the shift.
+    // stays doubled: the reference is measured on the decisions before the change point
+    // (within a block of it), and the gate fires on the shift.
     let mut moved = new();
     let trace = play(&mut moved, 3000, 1900, 6);
     assert_eq!(moved.counters().calibration_drifts, 1);
@@ -440,9 +441,10 @@ fn a_shift_inside_the_calibration_window_stays_out_of_the_reference() {
         .take_calibration_drift()
         .expect("the drift is reported once");
     assert_eq!(d.shifted, Half::Later);
-    assert!(d.share > 0.1, "{d:?}");
+    assert!(d.size >= 2.0 && d.separation >= 3.0, "{d:?}");
+    assert!(d.at.abs_diff(1500) <= 2000 / 8, "{d:?}");
     assert_eq!(moved.take_calibration_drift(), None);
-    assert_eq!(moved.reference_in_force().unwrap().transitions, 1000);
+    assert_eq!(moved.reference_in_force().unwrap().transitions, d.at);
     let above = trace.iter().filter(|(_, x, _)| *x > 0.5).count() as f64 / trace.len() as f64;
     assert!(above > 0.5, "after the window, shifted, above τ: {above}");
 }
@@ -708,5 +710,68 @@ fn a_checkpoint_with_a_malformed_cusum_is_refused() {
             matches!(&err, rsca_core::agent::AgentError::Config(m) if m.contains("CUSUM")),
             "{err:?}"
         );
+    }
+}
+
+/// Episode boundaries, as documented in the README: the transition into a terminal (or
+/// time-limit) state is stored for training but measured by neither signal, and no transition
+/// is measured across a reset (the first one measured starts at the reset state). An episode
+/// that ends in a state no model predicts (a fall) leaves the one-step surprise's statistics
+/// exactly where an episode cut one step earlier leaves them.
+#[test]
+fn falls_and_resets_stay_out_of_the_signal() {
+    let cfg = AgentConfig {
+        warmup_steps: 2000,
+        ..agent_config(nominal_gate(Signal::Cusum, 0.99))
+    };
+    let space = ActionSpace::Discrete { n: 2 };
+    let mut a = RscaAgent::new(cfg, 2, space, learned_ensemble(), LPolicy::Client).unwrap();
+    play(&mut a, 2600, usize::MAX, 8);
+    assert_eq!(a.phase(), Phase::Gating);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for done in [(true, false), (false, true)] {
+        let before = a.snapshot();
+        let statistics = |a: &RscaAgent, d: &rsca_core::agent::Decision| (a.cusum(), d.surprise);
+        // With the fall: a terminal (or truncated) step into [40, −40], then a reset.
+        let mut with = RscaAgent::restore(before.clone()).unwrap();
+        let fell = with
+            .step(&StepInput {
+                obs: &[40.0, -40.0],
+                reward: 0.0,
+                terminated: done.0,
+                truncated: done.1,
+                difficulty: 1.0,
+                client_action: None,
+            })
+            .unwrap();
+        assert!(fell.done);
+        assert_eq!(
+            with.replay().len(),
+            a.replay().len() + 1,
+            "stored for training"
+        );
+        // Without it: the same reset right away.
+        let mut without = RscaAgent::restore(before).unwrap();
+        let s0 = [rng.random_range(-0.5..0.5), 0.0];
+        let act = [rng.random_range(0..2) as f32];
+        let mut dw = with.reset(&s0, Some(&act)).unwrap();
+        let mut dn = without.reset(&s0, Some(&act)).unwrap();
+        assert_eq!(statistics(&with, &dw), statistics(&without, &dn));
+        let mut s = s0;
+        for _ in 0..20 {
+            s = step(s, dw.action()[0], 1.0, 1.0);
+            let input = StepInput {
+                obs: &s,
+                reward: 0.0,
+                terminated: false,
+                truncated: false,
+                difficulty: 1.0,
+                client_action: Some(&act),
+            };
+            dw = with.step(&input).unwrap();
+            dn = without.step(&input).unwrap();
+            assert_eq!(statistics(&with, &dw), statistics(&without, &dn));
+        }
+        a = with;
     }
 }

@@ -30,8 +30,8 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// [`TelemetryRecord`] v3 (the plan's iterations) and [`SessionCounters`] v5 (plans,
 /// iterations, cut plans, the iteration cap, the time budget, the policy prior); 8 the gate's
 /// `signal = "cusum"` (`Signal` variant 3, the spec's sequential test) and trigger code 4
-/// ([`TRIGGER_CUSUM`]).
-pub const PROTOCOL_VERSION: u32 = 8;
+/// ([`TRIGGER_CUSUM`]); 9 [`SessionCounters`] v6 (the calibration windows the world moved in).
+pub const PROTOCOL_VERSION: u32 = 9;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");
@@ -686,14 +686,15 @@ impl TelemetryRecord {
 
 /// A session's running totals as the daemon reports them on `counters`: published every
 /// counters period (1 s by default) while the session lives and once more, with `closed = 1`,
-/// when it ends. 152 bytes, align 8, no padding.
+/// when it ends. 160 bytes, align 8, no padding.
 ///
 /// Version 2 (protocol 3) appended the Slow-Mode decisions per trigger; version 3 (protocol 5)
 /// the checkpoint-write health; version 4 (protocol 6) the phase, at version 3's `reserved`;
 /// version 5 (protocol 7) the planner's work against its budget (`plans` … `prior`, from
-/// offset 112). The type name carries the version.
+/// offset 112); version 6 (protocol 9) `calibration_drifts`. The type name carries the
+/// version.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rsca_counters_v5")]
+#[type_name("rsca_counters_v6")]
 #[repr(C)]
 pub struct SessionCounters {
     /// [`SessionId::hi`].
@@ -755,6 +756,10 @@ pub struct SessionCounters {
     /// prior rows and the tail), [`PRIOR_NO`] (it cannot: a `client` L-layer, or one still
     /// being distilled) or [`PRIOR_OFF`] (the spec's planner asks for neither).
     pub prior: u32,
+    /// Calibration windows of this session in which the world moved (rsca-core's
+    /// `window_drift`): their reference was measured on the nominal side of the change point,
+    /// and the daemon's log names it.
+    pub calibration_drifts: u64,
 }
 
 /// [`SessionCounters::prior`]: the planner plans without a policy prior and tail although its
@@ -993,7 +998,7 @@ mod tests {
         assert_eq!(offset_of!(TelemetryRecord, flags), 76);
         assert_eq!(offset_of!(TelemetryRecord, plan_iterations), 80);
         assert_eq!(offset_of!(TelemetryRecord, reserved), 84);
-        assert_eq!(size_of::<SessionCounters>(), 152);
+        assert_eq!(size_of::<SessionCounters>(), 160);
         assert_eq!(align_of::<SessionCounters>(), 8);
         assert_eq!(offset_of!(SessionCounters, latency_p50_us), 64);
         assert_eq!(offset_of!(SessionCounters, closed), 80);
@@ -1008,6 +1013,7 @@ mod tests {
         assert_eq!(offset_of!(SessionCounters, iteration_cap), 140);
         assert_eq!(offset_of!(SessionCounters, budget_us), 144);
         assert_eq!(offset_of!(SessionCounters, prior), 148);
+        assert_eq!(offset_of!(SessionCounters, calibration_drifts), 152);
         assert_eq!(HELLO_MAGIC, 0x4f4c_4548_4143_5352);
     }
 

@@ -989,6 +989,12 @@ pub fn run(
     if opts.quick {
         command.push_str(" --quick");
     }
+    if opts.lifecycle == LabLifecycle::Daemon {
+        command.push_str(" --lifecycle daemon");
+    }
+    if opts.envs.iter().map(String::as_str).ne(ENVS) {
+        command.push_str(&format!(" --envs {}", opts.envs.join(",")));
+    }
     let summary = DetectionSummary {
         experiment: "detection".into(),
         command,
