@@ -1,28 +1,38 @@
-"""The Hopper rows of ``rsca experiment detection`` through the Python client: does the gate
-notice when the physics change? One run is three segments of whole episodes of Hopper-v5 with
-the PD controller of experiments_mujoco.py as the L-layer: *nominal*, then one knob stepped to
-×5 and held (*shifted*), then *back* at nominal; each segment lasts until it holds at least
-``--segment-steps`` decisions and its episode in progress has ended. The shifts are gravity ×5
-and torso mass ×5 (both hurt the PD controller alone: a loss of at least ½ of its return, see
-``stress_mujoco.py --scan``); the gates are the Single Policy (always fast), the paper's gate
-(``rsca.paper_gate()``) and the project default (``rsca.default_gate()``, once if it is the
-paper's). Written where the report's detection section reads it:
-``<out>/detection_mujoco/`` (summary.json, summary.csv, hopper.png), by rsca-lab's own
-definitions (``rsca._rsca.write_detection``: false alarms, detection delay, recovery,
-returns, the rule's table).
+"""The external-simulator rows of ``rsca experiment detection`` through the Python client: does
+the gate notice when the physics of a MuJoCo simulator change, with the user's own controller as
+the L-layer (``l_layer=<callable>``, a client-side L-layer) on the daemon's lifecycle? One run is
+three segments of whole episodes: *nominal*, then one knob stepped and held (*shifted*), then
+*back* at nominal; each segment lasts until it holds at least ``--segment-steps`` decisions and
+its episode in progress has ended. The environments and their controllers (:data:`ENVS`):
 
-    python examples/python/detection_mujoco.py               # 2 shifts × 3 gates × 3 seeds
-    python examples/python/detection_mujoco.py --quick       # 1 seed, 100-step segments: seconds
+- ``hopper`` (Hopper-v5, locomotion): the PD controller of experiments_mujoco.py holding every
+  joint at its initial angle; shifts gravity ×5 and torso mass ×5 (both cost the controller
+  alone at least ½ of its return, see ``stress_mujoco.py --scan``);
+- ``inverted_pendulum`` (InvertedPendulum-v5, balancing): a hand-tuned state feedback
+  ``a = clip(x + 10·θ + ẋ + θ̇, ±3)`` that balances for the whole 1,000 steps at nominal and
+  at gravity ×2, and falls at gravity ×4 (~85) and with its motor at 0.2× its strength (~114);
+  shifts gravity ×4 and actuator strength ×0.2 (``rsca.shift.set_mujoco_actuator_strength``).
+
+The gates are the Single Policy (always fast), the paper's gate (``rsca.paper_gate()``), the
+project default (``rsca.default_gate()``, once if it is the paper's) and the sequential test
+(``signal="cusum"`` on the default's other settings). Written where the report's detection
+section reads it: ``<out>/detection_mujoco/`` (summary.json, summary.csv, one PNG per
+environment), by rsca-lab's own definitions (``rsca._rsca.write_detection``: false alarms,
+detection delay, recovery, returns, the rule's table).
+
+    python examples/python/detection_mujoco.py               # 4 shifts × 4 gates × 3 seeds
+    python examples/python/detection_mujoco.py --quick       # 1 seed, 100-step segments
+    python examples/python/detection_mujoco.py --envs hopper # one environment
     rsca experiment report --results results                 # then the report
 
 Every run is a fresh session, as in stress_mujoco.py: it warms up on 10,000 uniformly random
 actions (its replay capacity) at nominal physics, then plays its calibration window (if its
-gate calibrates) with the PD controller, training inline, so a run is a function of its seed
-and the files do not depend on ``--workers``. Every gate plays the same episodes (the same
-reset seeds per seed). The oracle shift (the built-in experiment steps its simulator at
-nominal physics beside the shifted one) and the ensemble's nominal error are not known here:
-the summary has them as ``null``. A full-size run takes ~16 s per (shift, gate, seed) on 2
-busy cores: 2–3 minutes with two workers.
+gate calibrates) with the controller, training inline, so a run is a function of its seed and
+the files do not depend on ``--workers``. Every gate plays the same episodes (the same reset
+seeds per seed). The oracle shift (the built-in experiment steps its simulator at nominal
+physics beside the shifted one) and the ensemble's nominal error are not known here: the
+summary has them as ``null``. A full-size Hopper run takes ~16 s per (shift, gate, seed) on 2
+busy cores.
 """
 
 from __future__ import annotations
@@ -35,38 +45,91 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
+import numpy as np
 
 import rsca
 import rsca.gymnasium as rg
-from experiments_mujoco import ENVS, num, pd_controller
-from rsca import _rsca
-from stress_mujoco import set_knob
+from experiments_mujoco import ENVS as PD_ENVS
+from experiments_mujoco import num, pd_controller
+from rsca import _rsca, shift
 
-ENV = "hopper"
-SHIFTS = [
-    {
-        "knob": "gravity",
-        "multiplier": 5.0,
-        "why": "the top of the stress range: the PD controller alone keeps ~64 of ~999",
-    },
-    {
-        "knob": "torso_mass",
-        "multiplier": 5.0,
-        "why": "the torso mass's cliff: the PD controller alone keeps ~268 of ~999",
-    },
-]
+
+def balance_controller(_name: str) -> Callable[[np.ndarray], np.ndarray]:
+    """InvertedPendulum-v5's L-layer: state feedback on (cart x, pole θ, ẋ, θ̇), clipped to
+    the action space; found by hand (balances 1,000 steps at nominal and gravity ×2)."""
+    k = np.array([1.0, 10.0, 1.0, 1.0])
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return np.clip(np.array([k @ obs], np.float32), -3.0, 3.0)
+
+    return act
+
+
+# name: (gymnasium id, kwargs, the controller's factory, the shifts).
+ENVS: dict[str, tuple[str, dict[str, Any], Callable[[str], Any], list[dict[str, Any]]]] = {
+    "hopper": (
+        PD_ENVS["hopper"][0],
+        PD_ENVS["hopper"][1],
+        pd_controller,
+        [
+            {
+                "knob": "gravity",
+                "multiplier": 5.0,
+                "why": "the top of the stress range: the PD controller alone keeps ~64 of ~999",
+            },
+            {
+                "knob": "torso_mass",
+                "multiplier": 5.0,
+                "why": "the torso mass's cliff: the PD controller alone keeps ~268 of ~999",
+            },
+        ],
+    ),
+    "inverted_pendulum": (
+        "InvertedPendulum-v5",
+        {},
+        balance_controller,
+        [
+            {
+                "knob": "gravity",
+                "multiplier": 4.0,
+                "why": "the controller alone keeps ~85 of 1,000 (×2: all of it)",
+            },
+            {
+                "knob": "actuator",
+                "multiplier": 0.2,
+                "why": "a motor at a fifth of its strength: the controller alone keeps ~114",
+            },
+        ],
+    ),
+}
+
+
+def set_knob(env: Any, knob: str, multiplier: float) -> None:
+    """A knob as a multiplier of its nominal value: ``gravity``, ``torso_mass`` (the torso's
+    mass, its inertia along) or ``actuator`` (every actuator's gear)."""
+    if knob == "gravity":
+        shift.set_mujoco_gravity(env, scale=multiplier)
+    elif knob == "torso_mass":
+        shift.set_mujoco_body_mass(env, "torso", scale=multiplier)
+    elif knob == "actuator":
+        shift.set_mujoco_actuator_strength(env, multiplier)
+    else:
+        raise ValueError(f"no knob {knob!r} (gravity, torso_mass, actuator)")
 
 
 def gates() -> list[tuple[str, dict[str, Any]]]:
     """(label, gate) of every variant: the Single Policy, the paper's, the default's (left out
-    when it is the paper's, which would be the same variant twice)."""
+    when it is the paper's, which would be the same variant twice), the sequential test."""
     paper, default = rsca.paper_gate(), rsca.default_gate()
     out = [("single_policy", {**paper, "kind": "always_fast"}), ("paper", paper)]
     if default != paper:
         out.append(("default", default))
+    cusum = {**default, "signal": "cusum", "calibration": "nominal"}
+    if cusum != default:
+        out.append(("cusum", cusum))
     return out
 
 
@@ -77,7 +140,8 @@ def json_gate(g: dict[str, Any]) -> dict[str, Any]:
 
 def play(
     instance: str,
-    shift: dict[str, Any],
+    env_name: str,
+    knob: dict[str, Any],
     gate: dict[str, Any],
     seed: int,
     segment_steps: int,
@@ -87,9 +151,9 @@ def play(
 ) -> dict[str, Any]:
     """One run: a fresh session warmed up, then nominal → shifted → back. Returns ``Played``'s
     fields (``oracle`` empty, ``nominal_error`` unknown) and the per-decision trace."""
-    env_id, kwargs, _, _ = ENVS[ENV]
+    env_id, kwargs, controller, _ = ENVS[env_name]
     env = gym.make(env_id, **kwargs)
-    pd = pd_controller(ENV)
+    pd = controller(env_name)
     space = env.action_space
     space.seed(seed)
     slow: list[bool] = []
@@ -111,7 +175,7 @@ def play(
             inline_training=True,
             timeout=120.0,
         ) as client:
-            set_knob(env, shift["knob"], 1.0)
+            set_knob(env, knob["knob"], 1.0)
             rg.warm_up(
                 env,
                 client,
@@ -125,8 +189,8 @@ def play(
             episode = 0
             episode_seed = seed * 100_003 + 29
             for seg in range(3):
-                m = shift["multiplier"] if seg == 1 else 1.0
-                set_knob(env, shift["knob"], m)
+                m = knob["multiplier"] if seg == 1 else 1.0
+                set_knob(env, knob["knob"], m)
                 starts.append(len(slow))
                 played = 0
                 while played < segment_steps:
@@ -144,7 +208,7 @@ def play(
                         for s, trig in zip(modes, ep.triggers):
                             if s and trig == "disagreement":
                                 fired[0] += 1
-                            elif s and trig == "surprise":
+                            elif s and trig in ("surprise", "cusum"):
                                 fired[1] += 1
     finally:
         env.close()
@@ -172,6 +236,11 @@ def main() -> None:
         help="decisions per segment at least (default 1000; 100 with --quick)",
     )
     ap.add_argument("--out", default="results", help="results directory (detection_mujoco/)")
+    ap.add_argument(
+        "--envs",
+        default=",".join(ENVS),
+        help=f"environments, comma-separated (default {','.join(ENVS)})",
+    )
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument(
         "--quick",
@@ -187,17 +256,21 @@ def main() -> None:
     segment_steps = a.segment_steps if a.segment_steps is not None else segment_steps
     if seeds < 1 or segment_steps < 1:
         ap.error("--seeds and --segment-steps must be at least 1")
-    env_id = ENVS[ENV][0]
+    names = [e for e in a.envs.split(",") if e]
+    unknown = [e for e in names if e not in ENVS]
+    if unknown or not names:
+        ap.error(f"--envs: unknown {unknown} (known: {', '.join(ENVS)})")
+    shifts = [(e, sh) for e in names for sh in ENVS[e][3]]
     variants = gates()
     jobs = [
         (si, vi, s)
-        for si in range(len(SHIFTS))
+        for si in range(len(shifts))
         for vi in range(len(variants))
         for s in range(seeds)
     ]
     instance = _rsca.random_instance("detect")
     print(
-        f"{env_id}: {len(SHIFTS)} shifts × {len(variants)} gates "
+        f"{', '.join(ENVS[e][0] for e in names)}: {len(shifts)} shifts × {len(variants)} gates "
         f"({', '.join(v[0] for v in variants)}) × {seeds} seeds, segments ≥ {segment_steps} "
         f"decisions, {a.workers} workers",
         flush=True,
@@ -207,7 +280,8 @@ def main() -> None:
     def one(job: tuple[int, int, int]) -> dict[str, Any]:
         si, vi, s = job
         t = time.monotonic()
-        r = play(instance, SHIFTS[si], variants[vi][1], s, segment_steps, cap, warmup, window)
+        env_name, sh = shifts[si]
+        r = play(instance, env_name, sh, variants[vi][1], s, segment_steps, cap, warmup, window)
         p = r["played"]
         b, c = p["segment_starts"][1:]
         share = [
@@ -215,9 +289,9 @@ def main() -> None:
             for lo, hi in ((0, b), (b, c), (c, len(p["slow"])))
         ]
         rets = [sum(x) / len(x) for x in p["returns"]]
-        sh = SHIFTS[si]
         print(
-            f"{sh['knob']}×{sh['multiplier']:g} {variants[vi][0]:>13} seed {s}: Slow-Mode share "
+            f"{env_name} {sh['knob']}×{sh['multiplier']:g} {variants[vi][0]:>13} seed {s}: "
+            "Slow-Mode share "
             f"{share[0]:.3f} / {share[1]:.3f} / {share[2]:.3f}, return "
             f"{rets[0]:.1f} / {rets[1]:.1f} / {rets[2]:.1f} "
             f"(nominal / shifted / back), {time.monotonic() - t:.0f} s",
@@ -245,7 +319,7 @@ def main() -> None:
         "command": " ".join(["python", "examples/python/detection_mujoco.py", *sys.argv[1:]]),
         "quick": a.quick,
         "segment_steps": segment_steps,
-        "shifts": [{"env": env_id, **sh} for sh in SHIFTS],
+        "shifts": [{"env": ENVS[e][0], **sh} for e, sh in shifts],
         "variants": [{"gate": json_gate(g)} for _, g in variants],
         "runs": runs,
         "traces": traces,
@@ -253,16 +327,17 @@ def main() -> None:
     out = Path(a.out) / "detection_mujoco"
     text, files = _rsca.write_detection(json.dumps(records), str(out))
     summary = json.loads(text)
-    print(f"\n{env_id}, nominal → shifted → back ({seeds} seeds)")
+    print(f"\nnominal → shifted → back ({seeds} seeds)")
     print(
-        f"{'shift':>14} {'L loss':>7} {'hurts':>5} {'variant':>26} {'false alarms':>12} "
-        f"{'detected':>8} {'delay':>7} {'shifted return':>14}"
+        f"{'env':>20} {'shift':>14} {'L loss':>7} {'hurts':>5} {'variant':>34} "
+        f"{'false alarms':>12} {'detected':>8} {'delay':>7} {'shifted return':>14}"
     )
     for x in summary["shifts"]:
-        for row in (r for r in summary["rows"] if r["shift"] == x["shift"]):
+        rows = (r for r in summary["rows"] if r["env"] == x["env"] and r["shift"] == x["shift"])
+        for row in rows:
             print(
-                f"{x['shift']:>14} {num(x['single_policy_loss']):>7} "
-                f"{'yes' if x['hurts'] else 'no':>5} {row['variant']:>26} "
+                f"{x['env']:>20} {x['shift']:>14} {num(x['single_policy_loss']):>7} "
+                f"{'yes' if x['hurts'] else 'no':>5} {row['variant']:>34} "
                 f"{num(row['false_alarm_rate']['mean']):>12} "
                 f"{num(row['detected_fraction']):>8} {num(row['mean_delay']):>7} "
                 f"{num(row['shifted_return']['mean']):>14}"

@@ -296,15 +296,20 @@ fn check(d: PyDetection) -> Result<Checked, String> {
     })
 }
 
-/// The built-in experiment's PNG: the first seed's run of the shift that hurt the Single
-/// Policy most, α of the paper's gate and of the project default (`GateConfig::default()`)
+/// The built-in experiment's PNG of one environment (`<env>.png`, the id's name part in lower
+/// case): the first seed's run of its shift that hurt the Single Policy most, α of the paper's gate and of the project default (`GateConfig::default()`)
 /// and each one's gate input over τ (clipped at 3), with the segment starts marked: each of
 /// the two whose trace is there; no PNG without either.
-fn plot(dir: &Path, s: &DetectionSummary, c: &Checked) -> Result<Option<PathBuf>, String> {
+fn plot_env(
+    dir: &Path,
+    env: &str,
+    s: &DetectionSummary,
+    c: &Checked,
+) -> Result<Option<PathBuf>, String> {
     let Some(worst) = s
         .shifts
         .iter()
-        .filter(|x| x.single_policy_loss.is_finite())
+        .filter(|x| x.env == env && x.single_policy_loss.is_finite())
         .max_by(|a, b| a.single_policy_loss.total_cmp(&b.single_policy_loss))
     else {
         return Ok(None);
@@ -378,6 +383,21 @@ fn plot(dir: &Path, s: &DetectionSummary, c: &Checked) -> Result<Option<PathBuf>
     )
     .map_err(|e| e.to_string())?;
     Ok(Some(path))
+}
+
+/// One PNG per environment of the summary ([`plot_env`]), in the order they first appear.
+fn plot(dir: &Path, s: &DetectionSummary, c: &Checked) -> Result<Vec<PathBuf>, String> {
+    let mut envs: Vec<&str> = Vec::new();
+    for x in &s.shifts {
+        if !envs.contains(&x.env.as_str()) {
+            envs.push(&x.env);
+        }
+    }
+    let mut files = Vec::new();
+    for env in envs {
+        files.extend(plot_env(dir, env, s, c)?);
+    }
+    Ok(files)
 }
 
 fn write(dir: &Path, c: &Checked, summary: &DetectionSummary) -> Result<Vec<PathBuf>, String> {

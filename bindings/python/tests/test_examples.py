@@ -268,24 +268,33 @@ def test_experiments_mujoco_writes_the_report_rows_and_ignores_workers(tmp_path:
 
 
 def test_detection_mujoco_writes_the_report_rows_and_ignores_workers(tmp_path: Path) -> None:
-    """Hopper's detection rows where the report's detection section reads them
-    (``detection_mujoco/summary.json``, rsca-lab's ``DetectionSummary``), the same from one
-    worker as from two apart from the command line."""
+    """The MuJoCo detection rows (Hopper and InvertedPendulum, each with its controller as a
+    client-side L-layer) where the report's detection section reads them
+    (``detection_mujoco/summary.json``, rsca-lab's ``DetectionSummary``, a PNG per
+    environment), the same from one worker as from two apart from the command line."""
     summaries = []
     for workers in ("1", "2"):
         out = run(
             "detection_mujoco.py", "--quick", "--workers", workers, "--out", str(tmp_path / workers)
         )
-        assert re.search(r"^\s+gravity×5\s+-?\d+\.\d+\s+(yes|no)\s+single_policy\s", out, re.M), out
+        for env, sh in (("Hopper-v5", "gravity×5"), ("InvertedPendulum-v5", "actuator×0.2")):
+            line = rf"^\s+{env}\s+{sh}\s+-?\d+\.\d+\s+(yes|no)\s+single_policy\s"
+            assert re.search(line, out, re.M), out
         d = tmp_path / workers / "detection_mujoco"
-        for f in ("summary.json", "summary.csv", "hopper.png"):
+        for f in ("summary.json", "summary.csv", "hopper.png", "invertedpendulum.png"):
             assert (d / f).is_file(), f
         s = json.loads((d / "summary.json").read_text())
         assert s["experiment"] == "detection" and s["quick"] is True and s["seeds"] == [0]
         assert s["segment_steps"] == 100
-        assert [x["shift"] for x in s["shifts"]] == ["gravity×5", "torso_mass×5"]
+        assert [(x["env"], x["shift"]) for x in s["shifts"]] == [
+            ("Hopper-v5", "gravity×5"),
+            ("Hopper-v5", "torso_mass×5"),
+            ("InvertedPendulum-v5", "gravity×4"),
+            ("InvertedPendulum-v5", "actuator×0.2"),
+        ]
         variants = {r["variant"] for r in s["rows"]}
-        assert {"single_policy", "disagreement-none-sample"} <= variants, variants
+        expected = {"single_policy", "disagreement-none-sample", "cusum-threshold"}
+        assert expected <= variants, variants
         for x in s["shifts"]:
             # The Python side knows neither the oracle shift nor the model's nominal error.
             assert x["oracle_shift"] is None and x["nominal_error"] is None

@@ -68,6 +68,20 @@ def test_mujoco_body_mass_scales_from_the_nominal_value_with_its_inertia() -> No
     assert m.body_mass[torso] == pytest.approx(2 * m0)
 
 
+def test_mujoco_actuator_strength_scales_every_gear_from_its_nominal_value() -> None:
+    env = gym.make("InvertedPendulum-v5")
+    m = env.unwrapped.model
+    g0 = m.actuator_gear.copy()
+    shift.set_mujoco_actuator_strength(env, 0.2)
+    np.testing.assert_allclose(m.actuator_gear, 0.2 * g0)
+    shift.set_mujoco_actuator_strength(env, 0.5)  # relative to nominal, not to ×0.2
+    np.testing.assert_allclose(m.actuator_gear, 0.5 * g0)
+    shift.set_mujoco_actuator_strength(env, 1.0)
+    np.testing.assert_array_equal(m.actuator_gear, g0)
+    with pytest.raises(rsca.SpecError):
+        shift.set_mujoco_actuator_strength(env, 0.0)
+
+
 def test_mujoco_gravity_scales_from_the_nominal_value() -> None:
     env = gym.make("Hopper-v5")
     m = env.unwrapped.model

@@ -288,7 +288,7 @@ fn detection_section(ctx: &mut SectionContext) -> Result<Option<String>, LabErro
     if hopper.is_none() {
         let _ = writeln!(
             md,
-            "\n(Hopper's rows come from `examples/python/detection_mujoco.py`; not run here.)"
+            "\n(The MuJoCo rows come from `examples/python/detection_mujoco.py`; not run here.)"
         );
     }
     if undetected.is_empty() {
@@ -320,15 +320,25 @@ fn detection_section(ctx: &mut SectionContext) -> Result<Option<String>, LabErro
             let _ = writeln!(md, "- {env}: ![{env}]({l})");
         }
     }
-    if let Some((h, _)) = hopper {
-        let rel = "detection_mujoco/hopper.png";
-        if ctx
-            .configurations()
-            .get(h)
-            .is_some_and(|c| c.results.join(rel).is_file())
-        {
-            let l = ctx.link(h, rel);
-            let _ = writeln!(md, "- Hopper-v5: ![Hopper-v5]({l})");
+    if let Some((h, external)) = &hopper {
+        let h = *h;
+        let mut envs: Vec<&str> = Vec::new();
+        for x in &external.shifts {
+            if !envs.contains(&x.env.as_str()) {
+                envs.push(&x.env);
+            }
+        }
+        for env in envs {
+            let short = env.split('-').next().unwrap_or(env).to_lowercase();
+            let rel = format!("detection_mujoco/{short}.png");
+            if ctx
+                .configurations()
+                .get(h)
+                .is_some_and(|c| c.results.join(&rel).is_file())
+            {
+                let l = ctx.link(h, &rel);
+                let _ = writeln!(md, "- {env}: ![{env}]({l})");
+            }
         }
     }
     Ok(Some(md))

@@ -30,6 +30,7 @@ __all__ = [
     "set_mountaincar_continuous_gravity",
     "set_mountaincar_continuous_power",
     "set_mountaincar_gravity",
+    "set_mujoco_actuator_strength",
     "set_mujoco_body_mass",
     "set_mujoco_gravity",
     "set_pendulum",
@@ -213,6 +214,20 @@ def set_mujoco_gravity(env: Any, g: float | None = None, *, scale: float | None 
     new = _positive("g", g) if g is not None else nominal * _positive("scale", scale)
     model.opt.gravity[:] = (0.0, 0.0, -new)
     return new
+
+
+def set_mujoco_actuator_strength(env: Any, scale: float) -> None:
+    """Every MuJoCo actuator's strength as ``scale`` × its nominal value: the gear (the factor
+    from control to force or torque) of each actuator, relative to the values before rsca's
+    first change, so a weaker motor (``scale < 1``) or a stronger one. The action space is
+    unchanged: the same command gives ``scale`` times the force."""
+    model = _mj_model(env)
+    u = _u(env)
+    nominal = getattr(u, "_rsca_nominal_gear", None)
+    if nominal is None:
+        nominal = model.actuator_gear.copy()
+        u._rsca_nominal_gear = nominal
+    model.actuator_gear[:] = nominal * _positive("scale", scale)
 
 
 # --- pybullet -------------------------------------------------------------------------------
