@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::dagger::{Dagger, DaggerConfig, DistillJob};
-use crate::detector::{Cusum, CusumReference, Half, WindowDrift, window_drift};
+use crate::detector::{Cusum, CusumReference, WindowDrift, window_drift};
 use crate::ensemble::{Ensemble, EnsembleConfig, EnsembleError, EnsembleScratch};
 use crate::gate::{Gate, GateConfig, GateError, GateKind, GateStep};
 use crate::iteration_cost::IterationCost;
@@ -1519,10 +1519,10 @@ impl RscaAgent {
         }
     }
 
-    /// The calibration window's reference, from the side of the change point the world stayed
-    /// nominal on when it moved inside the window ([`window_drift`] on its one-step surprises,
-    /// measured with the whole window's e_d): a shift that began (or ended) during the window must not become
-    /// part of what nominal looks like, or the gate could never fire on it.
+    /// The calibration window's reference, from the decisions before the change point when the
+    /// world moved inside the window and stayed moved ([`window_drift`] on its one-step
+    /// surprises, measured with the whole window's e_d): a shift that began during the window
+    /// must not become part of what nominal looks like, or the gate could never fire on it.
     fn window_reference(&mut self, o: usize, disagreement: Vec<f32>, rows: &[f64]) -> Reference {
         let whole = Reference::measure(o, disagreement.clone(), rows);
         let one_step: Vec<f64> = rows
@@ -1535,10 +1535,7 @@ impl RscaAgent {
         self.counters.calibration_drifts += 1;
         self.last_drift = Some(drift);
         let at = drift.at;
-        let (d, r) = match drift.shifted {
-            Half::Later => (&disagreement[..at], &rows[..at * 2 * o]),
-            Half::Earlier => (&disagreement[at..], &rows[at * 2 * o..]),
-        };
+        let (d, r) = (&disagreement[..at], &rows[..at * 2 * o]);
         Reference::measure(o, d.to_vec(), r)
     }
 

@@ -343,25 +343,11 @@ fn log_surprise(s: f64) -> f64 {
     }
 }
 
-/// Which side of a calibration window's change point the world was nominal on
-/// ([`window_drift`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Half {
-    /// The part before the change point was the shifted one (the world came back during the
-    /// window).
-    Earlier,
-    /// The part after it (the world moved during the window and is still moved).
-    Later,
-}
-
-/// A drift found inside a calibration window.
+/// A drift found inside a calibration window: the world moved at `at` and stayed moved.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WindowDrift {
-    /// The side of the change point whose surprises are higher: the one left out of the
-    /// reference.
-    pub shifted: Half,
-    /// The change point: the window's decisions `..at` are one side, `at..` the other.
+    /// The change point: the window's decisions `..at` are nominal (the reference is measured
+    /// on them), `at..` shifted.
     pub at: usize,
     /// How far the shifted side's median block lies above the nominal side's, in the nominal
     /// side's σ (1.4826 · MAD of its ln s).
@@ -380,11 +366,11 @@ pub const MIN_DRIFT_BLOCK: usize = 50;
 /// The fewest blocks a window is cut into: 8 (the block length is at most a window's eighth).
 pub const MIN_DRIFT_BLOCKS: usize = 8;
 
-/// The fewest blocks on the shifted side of a change point: 2, so that one odd stretch (a bad
-/// episode) is never a drift.
+/// The fewest blocks after a change point: 2, so that one odd stretch (a bad episode, a fall at
+/// the window's end) is never a drift.
 pub const MIN_SHIFTED_BLOCKS: usize = 2;
 
-/// The fewest blocks on the nominal side: 3, the fewest whose spread means something.
+/// The fewest blocks before it: 3, the fewest whose spread means something.
 pub const MIN_NOMINAL_BLOCKS: usize = 3;
 
 /// The shortest window tested: 1,000 decisions.
@@ -396,13 +382,14 @@ pub const DRIFT_SIZE: f64 = 2.0;
 /// And in the nominal side's wander (its block medians' robust spread): 3.
 pub const DRIFT_SEPARATION: f64 = 3.0;
 
-/// [project] Did the world move inside a calibration window? A change-point test on its
-/// one-step surprises (in the order they happened), built for a closed loop's wander.
+/// [project] Did the world move inside a calibration window, and stay moved? A change-point
+/// test on its one-step surprises (in the order they happened), built for a closed loop's
+/// wander.
 ///
 /// ```text
 /// ℓ      the first lag at which the autocorrelation of ln s falls under 0.2
 /// blocks B = n / L consecutive blocks,  L = clamp(ℓ, 50, n / 8);  b_j = median ln s of block j
-/// cut c  shifted side H (blocks after c, or before it), nominal side N (the others),
+/// cut c  shifted side H: the blocks after c; nominal side N: the blocks before it;
 ///        |H| ≥ 2, |N| ≥ 3, and every b in H above every b in N (complete separation)
 /// gap    median_H(b) − median_N(b)
 /// drift  gap ≥ 2·σ_N  and  gap ≥ 3·max(w_N, 1.2533·σ_N / sqrt(L/2))
@@ -423,8 +410,18 @@ pub const DRIFT_SEPARATION: f64 = 3.0;
 /// margin in its own wander and in σ. Measured on 17 nominal windows (12 from `rsca demo`,
 /// 5 from `rsca experiment detection --quick --lifecycle daemon`): none is a drift; with 3σ
 /// added to the last quarter, 16 are, and with 3σ added to the first quarter (the world came
-/// back) 14. The price is the small shift: one below 2σ, or within the wander, is folded into
-/// the reference (the q = 0.999 surprise gate would not fire on it either).
+/// back, which this test no longer looks for, below) 14. The price is the small shift: one below
+/// 2σ, or within the wander, is folded into the reference (the q = 0.999 surprise gate would
+/// not fire on it either).
+///
+/// Why only a shift that lasts to the window's end: that is the one that would hide itself (the
+/// gate, calibrated on it, could never fire on the world it is in). A window whose *first* part
+/// is higher is what a session's start looks like: the first L-layer steps after a random-policy
+/// warm-up recover from random states, and a Hopper's first episode lands. Measured:
+/// `detection_mujoco.py` with the first version of this test, which also calibrated such windows
+/// on their later part, put two of three Hopper sessions in Slow Mode on every nominal decision
+/// (return 173 and 218 against 998). A shift that came and went inside the window only
+/// widens the reference, so the gate stays able to fire on a larger one.
 pub fn window_drift(one_step: &[f64]) -> Option<WindowDrift> {
     let n = one_step.len();
     if n < MIN_DRIFT_WINDOW {
@@ -466,37 +463,28 @@ pub fn window_drift(one_step: &[f64]) -> Option<WindowDrift> {
         (m, MAD_SCALE * median(&mut dev))
     };
     let mut best: Option<WindowDrift> = None;
-    for c in 1..b {
-        for shifted in [Half::Later, Half::Earlier] {
-            let (high, low, nominal) = match shifted {
-                Half::Later => (&blocks[c..], &blocks[..c], &logs[..bounds(c)]),
-                Half::Earlier => (&blocks[..c], &blocks[c..], &logs[bounds(c)..]),
-            };
-            if high.len() < MIN_SHIFTED_BLOCKS || low.len() < MIN_NOMINAL_BLOCKS {
-                continue;
-            }
-            let top = low.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            if high.iter().any(|&x| x <= top) {
-                continue;
-            }
-            let (m_low, wander) = robust(&mut low.to_vec());
-            let (m_high, _) = robust(&mut high.to_vec());
-            let (_, sigma) = robust(&mut finite(nominal));
-            let sigma = sigma.max(SCALE_FLOOR);
-            let wander = wander.max(MEDIAN_SE * sigma / (block as f64 / 2.0).sqrt());
-            let gap = m_high - m_low;
-            let (size, separation) = (gap / sigma, gap / wander);
-            if size >= DRIFT_SIZE
-                && separation >= DRIFT_SEPARATION
-                && best.is_none_or(|d| separation > d.separation)
-            {
-                best = Some(WindowDrift {
-                    shifted,
-                    at: bounds(c),
-                    size,
-                    separation,
-                });
-            }
+    for c in MIN_NOMINAL_BLOCKS..=b.saturating_sub(MIN_SHIFTED_BLOCKS) {
+        let (low, high) = blocks.split_at(c);
+        let top = low.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if high.iter().any(|&x| x <= top) {
+            continue;
+        }
+        let (m_low, wander) = robust(&mut low.to_vec());
+        let (m_high, _) = robust(&mut high.to_vec());
+        let (_, sigma) = robust(&mut finite(&logs[..bounds(c)]));
+        let sigma = sigma.max(SCALE_FLOOR);
+        let wander = wander.max(MEDIAN_SE * sigma / (block as f64 / 2.0).sqrt());
+        let gap = m_high - m_low;
+        let (size, separation) = (gap / sigma, gap / wander);
+        if size >= DRIFT_SIZE
+            && separation >= DRIFT_SEPARATION
+            && best.is_none_or(|d| separation > d.separation)
+        {
+            best = Some(WindowDrift {
+                at: bounds(c),
+                size,
+                separation,
+            });
         }
     }
     best
@@ -720,7 +708,8 @@ mod tests {
 
     /// On recorded nominal windows, whose surprise swings by 2–3 σ between stretches of an
     /// episode, no drift is found (the test this replaced found one in 1 or 2 of 4 demo
-    /// sessions); 4 σ added to the last quarter, or to the first, is found on that side.
+    /// sessions); 4 σ added to the last quarter is found where it began; 4 σ added to the
+    /// first quarter (a session's start) is not a drift.
     #[test]
     fn recorded_nominal_windows_show_no_drift_and_a_shift_in_them_is_found() {
         let windows = recorded_windows();
@@ -736,15 +725,21 @@ mod tests {
             let mut later = w.clone();
             later[3_750..].iter_mut().for_each(|s| *s *= rise);
             let d = window_drift(&later).unwrap_or_else(|| panic!("window {i}: later"));
-            assert_eq!(d.shifted, Half::Later, "window {i}: {d:?}");
+            assert!(
+                d.at.abs_diff(3_750) <= 5_000 / MIN_DRIFT_BLOCKS,
+                "window {i}: {d:?}"
+            );
             assert!(
                 d.size >= DRIFT_SIZE && d.separation >= DRIFT_SEPARATION,
                 "{d:?}"
             );
             let mut earlier = w.clone();
             earlier[..1_250].iter_mut().for_each(|s| *s *= rise);
-            let d = window_drift(&earlier).unwrap_or_else(|| panic!("window {i}: earlier"));
-            assert_eq!(d.shifted, Half::Earlier, "window {i}: {d:?}");
+            assert_eq!(
+                window_drift(&earlier),
+                None,
+                "window {i}: a session's start"
+            );
         }
     }
 
@@ -811,10 +806,10 @@ mod tests {
 
         /// A window of nominal surprises that wanders from episode to episode (by up to 0.6 σ,
         /// in episodes of 200 to 1,000 decisions) shows no drift; the same window with its last
-        /// quarter (or its first) raised by 4 nominal σ of the log shows one, on that side, with
-        /// the change point within a block of where it happened.
+        /// quarter raised by 4 nominal σ of the log shows one, with the change point within a
+        /// block of where it happened; with its first quarter raised, none.
         #[test]
-        fn a_drift_inside_the_window_is_found_on_its_side(
+        fn a_drift_inside_the_window_is_found_where_it_began(
             seed in 0u64..1_000_000,
             sigma in 0.2f64..1.5,
             rho in 0.0f64..0.5,
@@ -828,15 +823,13 @@ mod tests {
             let mut later = window.clone();
             later[3_750..].iter_mut().for_each(|s| *s *= rise);
             let d = window_drift(&later);
-            prop_assert_eq!(d.map(|d| d.shifted), Some(Half::Later), "{:?}", d);
-            let at = d.map_or(0, |d| d.at);
-            prop_assert!(at.abs_diff(3_750) <= 5_000 / MIN_DRIFT_BLOCKS, "{:?}", d);
+            let at = d.map(|d| d.at);
+            prop_assert!(at.is_some_and(|at| at.abs_diff(3_750) <= 5_000 / MIN_DRIFT_BLOCKS), "{:?}", d);
+            // A raised first quarter is how a session starts (the L-layer recovering from the
+            // warm-up's random states), not a world that moved: no drift.
             let mut earlier = window;
             earlier[..1_250].iter_mut().for_each(|s| *s *= rise);
-            let d = window_drift(&earlier);
-            prop_assert_eq!(d.map(|d| d.shifted), Some(Half::Earlier), "{:?}", d);
-            let at = d.map_or(0, |d| d.at);
-            prop_assert!(at.abs_diff(1_250) <= 5_000 / MIN_DRIFT_BLOCKS, "{:?}", d);
+            prop_assert_eq!(window_drift(&earlier), None);
         }
 
         /// Calibrated on a 5,000-decision window of a nominal stream, the share of a fresh

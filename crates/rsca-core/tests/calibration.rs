@@ -7,7 +7,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, AgentState, Phase, RscaAgent, StepInput};
-use rsca_core::detector::Half;
 use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch, UncertaintySpace};
 use rsca_core::gate::{GateConfig, GateKind};
 use rsca_core::policy::LPolicy;
@@ -440,7 +439,6 @@ fn a_shift_inside_the_calibration_window_stays_out_of_the_reference() {
     let d = moved
         .take_calibration_drift()
         .expect("the drift is reported once");
-    assert_eq!(d.shifted, Half::Later);
     assert!(d.size >= 2.0 && d.separation >= 3.0, "{d:?}");
     assert!(d.at.abs_diff(1500) <= 2000 / 8, "{d:?}");
     assert_eq!(moved.take_calibration_drift(), None);

@@ -624,7 +624,7 @@ fn serve_session(
                                 info!(session = %id, "the planner runs without a policy prior or tail: {why}");
                             }
                             if let Some(d) = session.take_calibration_drift() {
-                                warn!(session = %id, shifted = ?d.shifted, at = d.at, size = d.size, separation = d.separation, "the world moved inside the calibration window: its reference was measured on the nominal side of the change point");
+                                warn!(session = %id, at = d.at, size = d.size, separation = d.separation, "the world moved inside the calibration window and stayed moved: its reference was measured on the decisions before the change point");
                             }
                             if let Some(sv) = saving.as_mut() {
                                 sv.save(&session, &shared, false);
