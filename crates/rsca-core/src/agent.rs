@@ -347,8 +347,8 @@ pub struct AgentCounters {
     pub episodes: u64,
     /// decisions whose time budget cut or skipped the plan
     pub deadline_misses: u64,
-    /// [project] calibration windows in which the world moved (their reference was measured
-    /// on the half before or after the move: [`window_drift`])
+    /// [project] calibration windows in which the world moved and stayed moved (their
+    /// reference was measured on the decisions before the change point: [`window_drift`])
     pub calibration_drifts: u64,
 }
 
@@ -1539,8 +1539,8 @@ impl RscaAgent {
         Reference::measure(o, d.to_vec(), r)
     }
 
-    /// Once, after a calibration window whose world moved: which half was left out and how
-    /// strongly the test fired (for the host's log).
+    /// Once, after a calibration window whose world moved: where the change point was and
+    /// how far the shift lay above the nominal part (for the host's log).
     pub fn take_calibration_drift(&mut self) -> Option<WindowDrift> {
         self.last_drift.take()
     }

@@ -293,8 +293,9 @@ impl Session {
         self.no_prior_note.take()
     }
 
-    /// Once, after a calibration window in which the world moved: which half the reference
-    /// left out (rsca-core's `window_drift`), for the session's log.
+    /// Once, after a calibration window in which the world moved: the change point whose
+    /// later decisions the reference left out (rsca-core's `window_drift`), for the session's
+    /// log.
     pub fn take_calibration_drift(&mut self) -> Option<rsca_core::detector::WindowDrift> {
         self.agent.take_calibration_drift()
     }
