@@ -387,14 +387,8 @@ fn plot_env(
 
 /// One PNG per environment of the summary ([`plot_env`]), in the order they first appear.
 fn plot(dir: &Path, s: &DetectionSummary, c: &Checked) -> Result<Vec<PathBuf>, String> {
-    let mut envs: Vec<&str> = Vec::new();
-    for x in &s.shifts {
-        if !envs.contains(&x.env.as_str()) {
-            envs.push(&x.env);
-        }
-    }
     let mut files = Vec::new();
-    for env in envs {
+    for env in s.envs() {
         files.extend(plot_env(dir, env, s, c)?);
     }
     Ok(files)

@@ -730,6 +730,19 @@ pub struct DetectionSummary {
     pub choice: DefaultChoice,
 }
 
+impl DetectionSummary {
+    /// The environments of its shifts, in the order they first appear.
+    pub fn envs(&self) -> Vec<&str> {
+        let mut envs: Vec<&str> = Vec::new();
+        for x in &self.shifts {
+            if !envs.contains(&x.env.as_str()) {
+                envs.push(&x.env);
+            }
+        }
+        envs
+    }
+}
+
 /// One candidate's line of the rule's table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Candidate {

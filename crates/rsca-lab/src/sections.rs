@@ -322,13 +322,7 @@ fn detection_section(ctx: &mut SectionContext) -> Result<Option<String>, LabErro
     }
     if let Some((h, external)) = &hopper {
         let h = *h;
-        let mut envs: Vec<&str> = Vec::new();
-        for x in &external.shifts {
-            if !envs.contains(&x.env.as_str()) {
-                envs.push(&x.env);
-            }
-        }
-        for env in envs {
+        for env in external.envs() {
             let short = env.split('-').next().unwrap_or(env).to_lowercase();
             let rel = format!("detection_mujoco/{short}.png");
             if ctx
