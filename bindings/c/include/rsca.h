@@ -38,7 +38,7 @@
 // The protocol version this library speaks (`rsca_protocol_version()` returns the same at
 // run time; a daemon of another version refuses the hello with
 // `RSCA_ERR_PROTOCOL_MISMATCH`).
-#define RSCA_PROTOCOL_VERSION 9
+#define RSCA_PROTOCOL_VERSION 10
 
 // `rsca_step` flag: the observation is terminal (the episode ended in a terminal state).
 #define RSCA_TERMINATED 1

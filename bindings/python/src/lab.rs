@@ -18,7 +18,7 @@ use serde::Deserialize;
 use crate::errors::{RscaError, spec_error};
 
 /// The gate-input options of `rsca experiment` (`--paper-gate`, `--signal`, `--calibration`,
-/// `--quantile`, `--selection`), as JSON from Python.
+/// `--quantile`, `--selection`, `--episode-probe`), as JSON from Python.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct GateOptions {
@@ -28,6 +28,8 @@ struct GateOptions {
     calibration: Option<Calibration>,
     quantile: Option<f64>,
     selection: Option<Selection>,
+    #[serde(default)]
+    episode_probe: Option<bool>,
 }
 
 /// The options of one `rsca experiment` command, checked as the CLI checks them.
@@ -39,11 +41,7 @@ fn options(seeds: Option<usize>, quick: bool, gate_json: &str) -> PyResult<Exper
     }
     let mut gate = GateConfig::default();
     if o.paper_gate {
-        let p = GateConfig::paper();
-        gate.signal = p.signal;
-        gate.calibration = p.calibration;
-        gate.quantile = p.quantile;
-        gate.selection = p.selection;
+        gate.adopt_paper_input();
     }
     if let Some(s) = o.signal {
         gate.signal = s;
@@ -56,6 +54,9 @@ fn options(seeds: Option<usize>, quick: bool, gate_json: &str) -> PyResult<Exper
     }
     if let Some(s) = o.selection {
         gate.selection = s;
+    }
+    if let Some(p) = o.episode_probe {
+        gate.episode_probe = p;
     }
     gate.validate()
         .map_err(|e| spec_error(format!("gate options: {e}")))?;

@@ -392,6 +392,8 @@ def test_the_gate_vocabulary_and_defaults_come_from_the_core() -> None:
         ({"quantile": float("nan")}, "quantile"),
         ({"quantile": "0.9"}, "quantile"),
         ({"quantile": True}, "quantile"),
+        ({"episode_probe": 1}, "episode_probe"),
+        ({"episode_probe": "false"}, "episode_probe"),
     ],
 )
 def test_bad_gate_input_settings_raise_spec_error_before_anything_is_sent(

@@ -179,7 +179,9 @@ def test_paper_gate_is_the_papers_and_differs_from_the_default_only_in_the_gate_
     assert paper["selection"] == "sample" and math.isinf(paper["theta_shock"])
     assert set(paper) == set(default)
     differ = {k for k in paper if paper[k] != default[k]}
-    assert differ <= {"signal", "calibration", "quantile", "selection"}, differ
+    assert differ <= {"signal", "calibration", "quantile", "selection", "episode_probe"}, differ
+    # The paper carries α over episodes; the project's gate starts each one afresh.
+    assert paper["episode_probe"] is False and default["episode_probe"] is True
     # Fresh dicts: changing one does not change the next.
     paper["tau"] = 9.0
     assert rsca.paper_gate()["tau"] == 0.5

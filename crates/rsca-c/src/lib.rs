@@ -39,7 +39,7 @@ use error::{FfiError, rsca_status::*, set_thread_error, thread_error};
 /// The protocol version this library speaks (`rsca_protocol_version()` returns the same at
 /// run time; a daemon of another version refuses the hello with
 /// `RSCA_ERR_PROTOCOL_MISMATCH`).
-pub const RSCA_PROTOCOL_VERSION: u32 = 9;
+pub const RSCA_PROTOCOL_VERSION: u32 = 10;
 const _: () = assert!(RSCA_PROTOCOL_VERSION == PROTOCOL_VERSION);
 
 /// `rsca_step` flag: the observation is terminal (the episode ended in a terminal state).

@@ -84,6 +84,9 @@ pub struct DemoArgs {
     /// default's].
     #[arg(long, value_enum)]
     selection: Option<crate::gate_args::SelectionArg>,
+    /// Start each episode's gate afresh (α = 0, S at its nominal median): true or false.
+    #[arg(long, value_name = "BOOL", default_value_t = GateConfig::default().episode_probe, action = clap::ArgAction::Set)]
+    episode_probe: bool,
     /// Print one JSON object on stdout instead of the tables (the banner goes to stderr).
     #[arg(long)]
     json: bool,
@@ -354,6 +357,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         selection: a
             .selection
             .map_or(GateConfig::default().selection, Into::into),
+        episode_probe: a.episode_probe,
         ..GateConfig::default()
     };
     gate.validate()?;
@@ -398,7 +402,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
     let banner = format!(
         "rsca demo: daemon on instance {instance:?}; {} CartPole clients; each warms up first \
          as fast as it can ({} transitions and the fit{window}); then {} s at {} Hz with the \
-         shift {} held from {:.1} s to {:.1} s; gate {} (signal {}, calibration {}, q {}, selection {})",
+         shift {} held from {:.1} s to {:.1} s; gate {} (signal {}, calibration {}, q {}, selection {}, episode probe {})",
         a.clients,
         a.warmup,
         a.seconds,
@@ -414,6 +418,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
             rsca_core::gate::Selection::Sample => "sample",
             rsca_core::gate::Selection::Threshold => "threshold",
         },
+        if gate.episode_probe { "on" } else { "off" },
     );
     if a.json {
         eprintln!("{banner}");
@@ -468,6 +473,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
                 "tau": gate.tau,
                 "k": gate.k,
                 "selection": gate.selection,
+                "episode_probe": gate.episode_probe,
             },
             "clients": results.iter().enumerate().map(|(i, r)| client_json(i, r)).collect::<Vec<_>>(),
             "total": {

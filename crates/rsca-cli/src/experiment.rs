@@ -338,6 +338,9 @@ fn ray(a: &ExperimentArgs, address: &str) -> Result<()> {
     if let Some(q) = g.quantile {
         cmd.args(["--quantile", &q.to_string()]);
     }
+    if let Some(p) = g.episode_probe {
+        cmd.args(["--episode-probe", &p.to_string()]);
+    }
     if let Some(s) = a.selection.and_then(|s| name(s.to_possible_value())) {
         cmd.args(["--selection", &s]);
     }
@@ -357,6 +360,9 @@ fn ray(a: &ExperimentArgs, address: &str) -> Result<()> {
 fn detection(a: &ExperimentArgs) -> Result<()> {
     let mut opts = DetectionOptions::new(a.seeds, a.quick);
     opts.lifecycle = a.lifecycle.into();
+    let mut gate = rsca_core::gate::GateConfig::default();
+    a.gate_input.apply(&mut gate);
+    opts.episode_probe = gate.episode_probe;
     if !a.envs.is_empty() {
         opts.envs = a.envs.clone();
     }

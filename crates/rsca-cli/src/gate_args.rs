@@ -1,5 +1,5 @@
 //! The gate-input flags shared by `rsca sweep` and `rsca experiment`: which signal the gate
-//! reads, its calibration and reference quantile, and `--paper-gate` for the paper's
+//! reads, its calibration and reference quantile, the episode probe, and `--paper-gate` for the paper's
 //! configuration in one flag.
 
 use clap::{Args, ValueEnum};
@@ -58,8 +58,13 @@ pub struct GateInputArgs {
     /// Reference quantile q ∈ (0, 1) of nominal calibration.
     #[arg(long)]
     pub quantile: Option<f64>,
-    /// The paper's gate input: disagreement, no calibration, sampled selection (the flags
-    /// above override parts of it).
+    /// Start each episode's gate afresh (α = 0, S at its nominal median) so the L-layer acts
+    /// until the episode's own transitions call for the planner [default: true; the paper's:
+    /// false].
+    #[arg(long, value_name = "BOOL")]
+    pub episode_probe: Option<bool>,
+    /// The paper's gate input: disagreement, no calibration, sampled selection, no episode
+    /// probe (the flags above override parts of it).
     #[arg(long)]
     pub paper_gate: bool,
 }
@@ -68,11 +73,7 @@ impl GateInputArgs {
     /// Applies the flags to `g` (`--paper-gate` first, then the single flags).
     pub fn apply(&self, g: &mut GateConfig) {
         if self.paper_gate {
-            let p = GateConfig::paper();
-            g.signal = p.signal;
-            g.calibration = p.calibration;
-            g.quantile = p.quantile;
-            g.selection = p.selection;
+            g.adopt_paper_input();
         }
         if let Some(s) = self.signal {
             g.signal = match s {
@@ -90,6 +91,9 @@ impl GateInputArgs {
         }
         if let Some(q) = self.quantile {
             g.quantile = q;
+        }
+        if let Some(p) = self.episode_probe {
+            g.episode_probe = p;
         }
     }
 }

@@ -1093,8 +1093,10 @@ impl RscaAgent {
         self.obs_dim
     }
 
-    /// Starts an episode at `obs` and decides its first action. Gate state (α) carries over
-    /// between episodes: the sweep is one continuous experience.
+    /// Starts an episode at `obs` and decides its first action. Once gating, the gate starts
+    /// the episode afresh under [`GateConfig::episode_probe`](crate::gate::GateConfig) (the
+    /// default); without it (the paper's) α and S carry over: the sweep is one continuous
+    /// experience.
     pub fn reset(
         &mut self,
         obs: &[f32],
@@ -1119,10 +1121,37 @@ impl RscaAgent {
         self.planner.reset();
         let t0 = Instant::now();
         let phase = self.phase();
+        if phase == Phase::Gating && self.config.gate.episode_probe {
+            self.probe();
+        }
         let mut d = self.decide(obs, client_action, budget.map(|b| (t0, b)));
         d.phase = phase;
         d.timings.total_us = t0.elapsed().as_secs_f32() * 1e6;
         Ok(d)
+    }
+
+    /// [`GateConfig::episode_probe`](crate::gate::GateConfig::episode_probe): the gate
+    /// starts the episode at α = 0 and S's window at the reference's median S (emptied
+    /// without a reference). S then reads nominal until more than half of the window is this
+    /// episode's: one surprising transition at a reset does not fire, and a shift that
+    /// persists does again. The CUSUM keeps its evidence up to its threshold (G = min(G, h),
+    /// gate input at most τ): it is evidence accumulated over hundreds of decisions, which a
+    /// reset to 0 would throw away in episodes shorter than its delay, while a G kept over h
+    /// would call the planner back before the L-layer's own transitions could draw it down.
+    fn probe(&mut self) {
+        self.gate.restart();
+        let nominal = self
+            .reference_in_force()
+            .filter(|r| !r.surprise.is_empty())
+            .map(|r| crate::uncertainty::quantile(&r.surprise, 0.5));
+        match nominal {
+            Some(s) => self.surprise_window.fill(s),
+            None => self.surprise_window.clear(),
+        }
+        self.last_surprise = nominal.unwrap_or(0.0);
+        if let Some(r) = &self.cusum_reference {
+            self.cusum.hold_at_threshold(r);
+        }
     }
 
     fn check_client(&self, client_action: Option<&[f32]>) -> Result<(), AgentError> {

@@ -552,6 +552,13 @@ impl Cusum {
         self.g = 0.0;
     }
 
+    /// G = min(G, h): the evidence kept up to the threshold, where the gate input is τ, so the
+    /// next decisions' scores decide whether it rises over h again or falls (an episode's
+    /// start under the gate's episode probe).
+    pub fn hold_at_threshold(&mut self, reference: &CusumReference) {
+        self.g = self.g.min(reference.h);
+    }
+
     /// G is finite and non-negative (a deserialised state may not be).
     pub fn is_valid(&self) -> bool {
         self.g.is_finite() && self.g >= 0.0
@@ -595,6 +602,14 @@ mod tests {
         assert!(c.alarm(&r));
         assert!((c.input(&r, 0.5) - 0.625).abs() < 1e-12);
         assert_eq!(c.push(&r, e.powi(10)), 4.0);
+        // Held at the threshold: G = h, the input exactly τ; a G below h is left alone.
+        let mut held = c;
+        held.hold_at_threshold(&r);
+        assert_eq!((held.statistic(), held.input(&r, 0.5)), (2.0, 0.5));
+        let mut low = Cusum::default();
+        low.push(&r, e);
+        low.hold_at_threshold(&r);
+        assert!((low.statistic() - 0.5).abs() < 1e-12);
         // A NaN surprise scores the clip; 0 scores −clip, never −∞.
         assert_eq!(r.score(f64::NAN), 3.0);
         assert_eq!(r.score(0.0), -3.0);

@@ -114,6 +114,13 @@ pub struct GateConfig {
     /// [project] Reference quantile q ∈ (0, 1) of `nominal` calibration: the signal equals τ
     /// at this quantile of held-out nominal transitions; 0.999.
     pub quantile: f64,
+    /// [project] Each episode starts the gate afresh: α = 0 and S's window held at the nominal
+    /// median of S (the CUSUM's G held at most at h), so the L-layer acts until the new episode's own transitions
+    /// call for the planner (under a shift that persists, S is over τ again within about W/2 + 7
+    /// decisions); `true`. Off (the paper's), α and S carry over episodes, and a Slow Mode
+    /// entered on a shift can hold itself after the world is back: the planner's own states
+    /// are ones the nominal model never saw, so their surprise stays high at nominal physics.
+    pub episode_probe: bool,
 }
 
 impl Default for GateConfig {
@@ -133,6 +140,7 @@ impl Default for GateConfig {
             signal: Signal::Surprise,
             calibration: Calibration::Nominal,
             quantile: 0.999,
+            episode_probe: true,
         }
     }
 }
@@ -145,8 +153,20 @@ impl GateConfig {
             signal: Signal::Disagreement,
             calibration: Calibration::None,
             selection: Selection::Sample,
+            episode_probe: false,
             ..GateConfig::default()
         }
+    }
+
+    /// Takes [`GateConfig::paper`]'s gate input (signal, calibration, q, selection and the
+    /// episode probe) and keeps the rest: what `--paper-gate` means before the single flags.
+    pub fn adopt_paper_input(&mut self) {
+        let p = GateConfig::paper();
+        self.signal = p.signal;
+        self.calibration = p.calibration;
+        self.quantile = p.quantile;
+        self.selection = p.selection;
+        self.episode_probe = p.episode_probe;
     }
 }
 
@@ -270,6 +290,14 @@ impl Gate {
             prev_signal: None,
             latched: false,
         })
+    }
+
+    /// Back to α_0 = 0, with no previous signal (U̇) and the Schmitt latch open: an episode's
+    /// start under [`GateConfig::episode_probe`].
+    pub fn restart(&mut self) {
+        self.alpha = 0.0;
+        self.prev_signal = None;
+        self.latched = false;
     }
 
     /// The configuration.

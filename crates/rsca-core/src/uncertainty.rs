@@ -357,6 +357,15 @@ impl SurpriseWindow {
     pub fn clear(&mut self) {
         *self = SurpriseWindow::default();
     }
+
+    /// A full window of `s` (S = `s` until more than half of it is new).
+    pub fn fill(&mut self, s: f64) {
+        *self = SurpriseWindow {
+            values: [s; SURPRISE_WINDOW],
+            len: SURPRISE_WINDOW,
+            next: 0,
+        };
+    }
 }
 
 /// The median of non-empty `v` (the mean of the middle two for an even count), by selection:

@@ -8,11 +8,13 @@ use rand_chacha::ChaCha8Rng;
 use rsca_core::ActionSpace;
 use rsca_core::agent::{AgentConfig, AgentState, Phase, RscaAgent, StepInput};
 use rsca_core::ensemble::{Ensemble, EnsembleConfig, EnsembleScratch, UncertaintySpace};
-use rsca_core::gate::{GateConfig, GateKind};
+use rsca_core::gate::{GateConfig, GateKind, sigmoid};
 use rsca_core::policy::LPolicy;
 use rsca_core::replay::Replay;
+use rsca_core::spec::Mode;
 use rsca_core::uncertainty::{
     Calibration, Calibrator, Candidates, SURPRISE_WINDOW, Scales, Signal, SurpriseWindow, Trigger,
+    quantile,
 };
 
 /// A damped oscillator with a push: x' = x + dt·v, v' = v + dt·(−x − 0.2v + gain·(a − ½)),
@@ -772,4 +774,139 @@ fn falls_and_resets_stay_out_of_the_signal() {
         }
         a = with;
     }
+}
+
+/// Plays `episodes` episodes of the oscillator at `gain` from `a`'s state: per episode, the
+/// `(mode, α, S)` of each decision (the reset's first).
+fn episodes_at(
+    a: &mut RscaAgent,
+    episodes: usize,
+    gain: f32,
+    seed: u64,
+) -> Vec<Vec<(Mode, f64, f64)>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..episodes)
+        .map(|_| {
+            let mut s = [rng.random_range(-0.5..0.5), 0.0];
+            let mut d = a.reset(&s, Some(&[rng.random_range(0..2) as f32])).unwrap();
+            let mut out = vec![];
+            for _ in 0..200 {
+                out.push((d.mode, d.alpha, d.surprise));
+                s = step(s, d.action()[0], gain, 1.0);
+                d = a
+                    .step(&StepInput {
+                        obs: &s,
+                        reward: 0.0,
+                        terminated: s[0].abs() > 1.0,
+                        truncated: false,
+                        difficulty: gain as f64,
+                        client_action: Some(&[rng.random_range(0..2) as f32]),
+                    })
+                    .unwrap();
+                if d.done {
+                    break;
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// An agent gated on the shifted world (the push doubled) with `probe`, played until α is
+/// over ½ in the middle of an episode; with that last decision.
+fn slow_mid_episode(probe: bool) -> (RscaAgent, rsca_core::agent::Decision) {
+    let mut gate = nominal_gate(Signal::Surprise, 0.99);
+    gate.episode_probe = probe;
+    let cfg = AgentConfig {
+        warmup_steps: 2000,
+        ..agent_config(gate)
+    };
+    let space = ActionSpace::Discrete { n: 2 };
+    let mut a = RscaAgent::new(cfg, 2, space, learned_ensemble(), LPolicy::Client).unwrap();
+    play(&mut a, 2600, 2300, 3);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut s = [0.0f32, 0.0];
+    let mut d = a.reset(&s, Some(&[1.0])).unwrap();
+    for _ in 0..10_000 {
+        if d.alpha >= 0.5 && !d.done {
+            break;
+        }
+        if d.done {
+            s = [rng.random_range(-0.5..0.5), 0.0];
+            d = a.reset(&s, Some(&[1.0])).unwrap();
+            continue;
+        }
+        s = step(s, d.action()[0], 2.0, 1.0);
+        d = a
+            .step(&StepInput {
+                obs: &s,
+                reward: 0.0,
+                terminated: s[0].abs() > 1.0,
+                truncated: false,
+                difficulty: 2.0,
+                client_action: Some(&[rng.random_range(0..2) as f32]),
+            })
+            .unwrap();
+    }
+    assert!(d.alpha >= 0.5 && d.mode == Mode::Slow, "α {}", d.alpha);
+    (a, d)
+}
+
+#[test]
+fn the_episode_probe_starts_each_episode_fast_and_a_shift_that_persists_fires_again() {
+    assert!(GateConfig::default().episode_probe, "the default");
+    assert!(!GateConfig::paper().episode_probe, "the paper's");
+    // Without the probe the next episode starts where the last one left α.
+    let (mut off, d) = slow_mid_episode(false);
+    let first = off.reset(&[0.1, 0.0], Some(&[1.0])).unwrap();
+    assert_eq!(first.mode, Mode::Slow);
+    assert!(
+        first.alpha >= 0.9 * d.alpha,
+        "{} from {}",
+        first.alpha,
+        d.alpha
+    );
+
+    // With it: α restarts at 0 and S at the reference's median, so the first decision's α is
+    // (1 − β)·σ(k(c_S·S − τ)) exactly, in Fast Mode; the CUSUM's G is held at most at h.
+    let (mut on, _) = slow_mid_episode(true);
+    let (g_before, h) = on.cusum().unwrap();
+    let nominal_s = quantile(&on.ensemble().reference().unwrap().surprise, 0.5);
+    let first = on.reset(&[0.1, 0.0], Some(&[1.0])).unwrap();
+    let g = GateConfig::default();
+    let x = on.scales().surprise * nominal_s;
+    assert_eq!(first.surprise, nominal_s);
+    assert!((first.signal - x).abs() <= 1e-12 * x.max(1.0));
+    let want = (1.0 - g.beta) * sigmoid(g.k * (x - g.tau));
+    assert!(
+        (first.alpha - want).abs() <= 1e-12,
+        "{} vs {want}",
+        first.alpha
+    );
+    assert_eq!(first.mode, Mode::Fast);
+    assert_eq!(on.cusum(), Some((g_before.min(h), h)));
+
+    // Still shifted. S reads the reference's median until W/2 + 1 = 8 of its values are this
+    // episode's, then α needs 7 decisions over τ to reach ½ (1 − β^7 > ½ > 1 − β^6): no episode
+    // leaves Fast Mode before its 14th decision (13 allows for α_raw > 0 before), and the shift
+    // fires again soon after in nearly every episode long enough to tell.
+    let shifted = episodes_at(&mut on, 40, 2.0, 5);
+    let first_slow: Vec<Option<usize>> = shifted
+        .iter()
+        .map(|e| e.iter().position(|t| t.0 == Mode::Slow))
+        .collect();
+    let long = shifted.iter().filter(|e| e.len() > 20).count();
+    let fired = first_slow
+        .iter()
+        .filter(|f| f.is_some_and(|i| i <= 20))
+        .count();
+    assert!(
+        first_slow.iter().all(|f| f.is_none_or(|i| i >= 13)),
+        "{first_slow:?}"
+    );
+    assert!(long >= 10, "{long} episodes over 20 decisions");
+    assert!(
+        fired as f64 >= 0.9 * long as f64,
+        "fired again by the 20th decision in {fired} of {long}: {first_slow:?}"
+    );
 }

@@ -54,8 +54,8 @@ pub const MAGIC: [u8; 8] = *b"RSCACKPT";
 /// (`AgentState::lr_epoch`); 5 the learned task's termination head (a learned-reward ensemble's
 /// members have two outputs after Δs, `rsca_core::ensemble::LEARNED_OUTPUTS`); 6 the sequential
 /// test (the reference's `cusum`, the agent's `AgentState::cusum`, the gate's `signal =
-/// "cusum"`).
-pub const FORMAT_VERSION: u32 = 6;
+/// "cusum"`); 7 the gate's `episode_probe` in the spec.
+pub const FORMAT_VERSION: u32 = 7;
 /// Header bytes before the payload.
 pub const HEADER_LEN: usize = 32;
 /// Largest payload a reader accepts (a replay buffer of 1,000,000 transitions fits).

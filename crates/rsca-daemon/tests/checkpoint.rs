@@ -122,7 +122,7 @@ fn a_round_trip_keeps_the_ensembles_nominal_reference_and_the_calibrated_scales(
 
 #[test]
 fn a_file_of_the_previous_format_is_refused_naming_both_versions() {
-    assert_eq!(FORMAT_VERSION, 6);
+    assert_eq!(FORMAT_VERSION, 7);
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(dir.path()).unwrap();
     let path = store.path("old");

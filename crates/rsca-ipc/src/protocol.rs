@@ -30,8 +30,9 @@ use crate::spec::{LLayerSpec, SessionSpec};
 /// [`TelemetryRecord`] v3 (the plan's iterations) and [`SessionCounters`] v5 (plans,
 /// iterations, cut plans, the iteration cap, the time budget, the policy prior); 8 the gate's
 /// `signal = "cusum"` (`Signal` variant 3, the spec's sequential test) and trigger code 4
-/// ([`TRIGGER_CUSUM`]); 9 [`SessionCounters`] v6 (the calibration windows the world moved in).
-pub const PROTOCOL_VERSION: u32 = 9;
+/// ([`TRIGGER_CUSUM`]); 9 [`SessionCounters`] v6 (the calibration windows the world moved in); 10 the gate's
+/// `episode_probe` (a `bool` after `quantile` in the spec's `GateConfig`).
+pub const PROTOCOL_VERSION: u32 = 10;
 
 /// First field of every hello: the ASCII bytes `RSCAHELO` read as a little-endian `u64`.
 pub const HELLO_MAGIC: u64 = u64::from_le_bytes(*b"RSCAHELO");

@@ -843,7 +843,7 @@ mod golden {
     const DOCUMENTED_SPEC: &str = "04 00 02 00 00 cd cc cc cc cc cc ec 3f 00 00 00 00 00 00 e0 3f \
         00 00 00 00 00 00 24 40 00 00 00 00 00 00 00 f0 7f 00 00 00 00 00 00 14 40 33 33 33 \
         33 33 33 e3 3f 9a 99 99 99 99 99 d9 3f 00 00 00 00 00 00 00 e0 3f 00 00 ae 47 e1 7a \
-        14 ae ef 3f 32 0a 03 0a 00 00 80 3f 66 66 66 3f cd cc 4c 3d 04 cd cc cc 3d 0a 01 01 \
+        14 ae ef 3f 00 32 0a 03 0a 00 00 80 3f 66 66 66 3f cd cc 4c 3d 04 cd cc cc 3d 0a 01 01 \
         00 00 00 00 00 00 e8 07 e8 07 0a 90 4e 00 00 00 00 00 00";
 
     /// Where `gate.selection` sits (after obs_dim, the action space, the task, the gate kind,
@@ -854,21 +854,26 @@ mod golden {
     const SIGNAL_AT: usize = 71;
     const CALIBRATION_AT: usize = 72;
     const QUANTILE_AT: usize = 73;
+    /// Where `gate.episode_probe` sits in it (protocol 10).
+    const PROBE_AT: usize = 81;
     /// Where `warmup_steps` and `calibration_steps` (each 1000: the varint `e8 07`) sit in it.
-    const WARMUP_AT: usize = 111;
-    const CALIBRATION_STEPS_AT: usize = 113;
+    const WARMUP_AT: usize = 112;
+    const CALIBRATION_STEPS_AT: usize = 114;
     /// Where the L-layer's variant index sits in it (`00`: client).
-    const L_LAYER_AT: usize = 106;
+    const L_LAYER_AT: usize = 107;
 
     /// The documented example: `SessionSpec::default()` with the paper's gate input spelled
-    /// out (disagreement, no calibration, q = 0.99, sampled selection) and a calibration
+    /// out (disagreement, no calibration, q = 0.99, sampled selection, no episode probe) and a
+    /// calibration
     /// window of 1000, so that the example stays true when the project changes its defaults.
+    /// (Also the paper's gate: [`GateConfig::paper`] with q = 0.99.)
     fn documented() -> SessionSpec {
         let mut s = SessionSpec::default();
         s.gate.signal = Signal::Disagreement;
         s.gate.calibration = Calibration::None;
         s.gate.quantile = 0.99;
         s.gate.selection = rsca_core::gate::Selection::Sample;
+        s.gate.episode_probe = false;
         s.calibration_steps = 1000;
         s
     }
@@ -884,7 +889,7 @@ mod golden {
     fn the_documented_spec_encoding_is_true() {
         let want = documented_bytes();
         assert_eq!(documented().encode().unwrap(), want);
-        assert_eq!(want.len(), 124);
+        assert_eq!(want.len(), 125);
         assert_eq!(SessionSpec::decode(&want).unwrap(), documented());
     }
 
@@ -899,6 +904,7 @@ mod golden {
             .position(|&c| c == g.calibration)
             .unwrap() as u8;
         want[QUANTILE_AT..QUANTILE_AT + 8].copy_from_slice(&g.quantile.to_le_bytes());
+        want[PROBE_AT] = u8::from(g.episode_probe);
         want[SELECTION_AT] = match g.selection {
             rsca_core::gate::Selection::Sample => 0,
             rsca_core::gate::Selection::Threshold => 1,

@@ -218,8 +218,9 @@ pub const QUANTILES: [f64; 4] = [0.9, 0.95, 0.99, 0.999];
 /// The Single Policy, then every signal × calibration (none; nominal at each of
 /// [`QUANTILES`]) × selection (sample, threshold) on SPEC's β, τ, k; `quick`: q = 0.99 and the
 /// default's q only (so that a quick run measures the default too). The CUSUM sets its own
-/// threshold (its false-alarm budget), so it comes once per selection.
-pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
+/// threshold (its false-alarm budget), so it comes once per selection. Every gated candidate
+/// has `episode_probe` (the Single Policy has no gate to probe).
+pub fn gate_variants(quick: bool, episode_probe: bool) -> Vec<GateVariant> {
     let mut v = vec![GateVariant {
         name: SINGLE_POLICY.into(),
         gate: GateConfig {
@@ -243,6 +244,7 @@ pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
                     calibration,
                     quantile,
                     selection,
+                    episode_probe,
                     ..GateConfig::paper()
                 };
                 v.push(GateVariant {
@@ -259,6 +261,7 @@ pub fn gate_variants(quick: bool) -> Vec<GateVariant> {
             calibration: Calibration::Nominal,
             quantile: default_q,
             selection,
+            episode_probe,
             ..GateConfig::paper()
         };
         v.push(GateVariant {
@@ -283,6 +286,8 @@ pub struct DetectionOptions {
     pub envs: Vec<String>,
     /// [project] how the agents begin: pre-trained, or the daemon's session lifecycle
     pub lifecycle: LabLifecycle,
+    /// [project] every gated candidate's `episode_probe` (the project default's, `true`)
+    pub episode_probe: bool,
 }
 
 impl DetectionOptions {
@@ -294,6 +299,7 @@ impl DetectionOptions {
             segment_steps: if quick { 300 } else { 1000 },
             envs: ENVS.iter().map(|s| s.to_string()).collect(),
             lifecycle: LabLifecycle::Pretrained,
+            episode_probe: GateConfig::default().episode_probe,
         }
     }
 
@@ -918,7 +924,7 @@ pub fn run(
 ) -> Result<DetectionOutput, LabError> {
     let dir = out.join("detection");
     fs::create_dir_all(&dir).map_err(|e| LabError::io(&dir, e))?;
-    let variants = gate_variants(opts.quick);
+    let variants = gate_variants(opts.quick, opts.episode_probe);
     let mut configs = Vec::new();
     let mut all_shifts = Vec::new();
     for e in &opts.envs {
@@ -1007,6 +1013,9 @@ pub fn run(
     }
     if opts.envs.iter().map(String::as_str).ne(ENVS) {
         command.push_str(&format!(" --envs {}", opts.envs.join(",")));
+    }
+    if opts.episode_probe != GateConfig::default().episode_probe {
+        command.push_str(&format!(" --episode-probe {}", opts.episode_probe));
     }
     let summary = DetectionSummary {
         experiment: "detection".into(),
@@ -1340,7 +1349,7 @@ mod tests {
             cart.iter()
                 .any(|x| x.knob == "force" && x.multiplier == 0.5)
         );
-        let v = gate_variants(false);
+        let v = gate_variants(false, true);
         let mut names: Vec<&str> = v.iter().map(|x| x.name.as_str()).collect();
         // The Single Policy, 3 signals × 2 selections × (none + 4 quantiles), the CUSUM × 2.
         assert_eq!(names.len(), 1 + 3 * 2 * 5 + 2);

@@ -637,6 +637,7 @@ fn base(env: &str, episodes: usize, opts: &ExperimentOptions) -> SweepConfig {
     g.calibration = opts.gate.calibration;
     g.quantile = opts.gate.quantile;
     g.selection = opts.gate.selection;
+    g.episode_probe = opts.gate.episode_probe;
     c
 }
 

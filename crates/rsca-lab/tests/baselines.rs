@@ -37,8 +37,10 @@ fn gates_behave_as_named() {
     );
 
     // Frozen: the L-layer always acts while the gate's would-be choice is what is reported.
-    // A threshold τ below every U makes the gate want Slow Mode; nothing is planned.
+    // A threshold τ below every U makes the gate want Slow Mode; nothing is planned. (α carried
+    // over episodes: the episode probe would spend 7 decisions of each short episode ramping.)
     let frozen = summary(GateKind::Frozen, |c| {
+        c.agent.gate.episode_probe = false;
         c.agent.gate.signal = rsca_core::uncertainty::Signal::Disagreement;
         c.agent.gate.calibration = rsca_core::uncertainty::Calibration::None;
         c.agent.gate.tau = 1e-9;

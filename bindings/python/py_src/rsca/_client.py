@@ -65,6 +65,8 @@ def _gate_of(gate: Any) -> dict[str, Any] | None:
                 f"gate quantile must be a number in (0, 1), both ends excluded, got {q!r}"
             )
         gate["quantile"] = float(q)
+    if "episode_probe" in gate and not isinstance(gate["episode_probe"], bool):
+        raise SpecError(f"gate episode_probe must be True or False, got {gate['episode_probe']!r}")
     # JSON has no infinity; the default θ_shock is +inf (A-RSCA off).
     if "theta_shock" in gate and math.isinf(gate["theta_shock"]) and gate["theta_shock"] > 0:
         del gate["theta_shock"]

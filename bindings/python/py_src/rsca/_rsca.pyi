@@ -192,7 +192,8 @@ def experiment_units(
 ) -> list[tuple[str, bytes, int]]:
     """The work units of ``rsca experiment NAME`` (a protocol or ``all``): one pre-training
     and every run sharing it each, in the command's order; ``gate_json`` holds
-    ``paper_gate``, ``signal``, ``calibration``, ``quantile``, ``selection``."""
+    ``paper_gate``, ``signal``, ``calibration``, ``quantile``, ``selection``,
+    ``episode_probe``."""
 
 def sweep_units(config_toml: str) -> list[tuple[str, bytes, int]]:
     """The work units of ``rsca sweep`` of a resolved configuration: one per seed."""

@@ -239,12 +239,22 @@ def _seed_count(seeds: int | range | None) -> int | None:
     return seeds
 
 
+def _bool_arg(s: str) -> bool:
+    """``--episode-probe``'s value, spelled as the CLI's (``true`` or ``false``)."""
+    if s in ("true", "false"):
+        return s == "true"
+    import argparse
+
+    raise argparse.ArgumentTypeError(f"expected true or false, got {s!r}")
+
+
 def _gate_json(
     paper_gate: bool,
     signal: str | None,
     calibration: str | None,
     quantile: float | None,
     selection: str | None,
+    episode_probe: bool | None = None,
 ) -> str:
     return json.dumps(
         {
@@ -253,6 +263,7 @@ def _gate_json(
             "calibration": calibration,
             "quantile": quantile,
             "selection": selection,
+            "episode_probe": episode_probe,
         }
     )
 
@@ -269,6 +280,7 @@ def experiment(
     calibration: str | None = None,
     quantile: float | None = None,
     selection: str | None = None,
+    episode_probe: bool | None = None,
     cpus_per_unit: float = 1.0,
     max_retries: int = 3,
     timeout: float = 24 * 3600.0,
@@ -277,7 +289,8 @@ def experiment(
     """``rsca experiment NAME|all --seeds N --out OUT [--quick]`` on a Ray cluster.
 
     The options are the command's, under the same names (``paper_gate``, ``signal``,
-    ``calibration``, ``quantile``, ``selection`` as ``--paper-gate`` …); ``seeds`` is the count
+    ``calibration``, ``quantile``, ``selection``, ``episode_probe`` as ``--paper-gate`` …);
+    ``seeds`` is the count
     (or ``range(N)``). ``address``: ``None`` starts a Ray instance here (or uses the one
     ``ray.init`` already connected), ``"auto"`` joins the running cluster, ``"ray://HOST:10001"``
     connects as a Ray client. Each unit's task asks for ``cpus_per_unit`` CPUs and runs on that
@@ -287,7 +300,7 @@ def experiment(
     """
     t0 = time.monotonic()
     n = _seed_count(seeds)
-    gate = _gate_json(paper_gate, signal, calibration, quantile, selection)
+    gate = _gate_json(paper_gate, signal, calibration, quantile, selection, episode_probe)
     outp = Path(out)
     units = [
         (str(lb), bytes(u), int(w))
@@ -627,6 +640,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     e.add_argument("--calibration", default=None)
     e.add_argument("--quantile", type=float, default=None)
     e.add_argument("--selection", default=None)
+    e.add_argument(
+        "--episode-probe", type=_bool_arg, default=None, metavar="BOOL", help="true or false"
+    )
     a = p.parse_args(argv)
     try:
         if a.command == "experiment":
@@ -641,6 +657,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 calibration=a.calibration,
                 quantile=a.quantile,
                 selection=a.selection,
+                episode_probe=a.episode_probe,
                 cpus_per_unit=a.cpus_per_unit,
                 max_retries=a.max_retries,
             )
