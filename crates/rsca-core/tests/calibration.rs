@@ -220,6 +220,29 @@ fn agent(gate: GateConfig) -> RscaAgent {
     .unwrap()
 }
 
+/// One oscillator step at `gain` under the agent's action `a_t`, a random client action beside
+/// it: the new state and the agent's decision (the episode ends past |x| = 1).
+fn oscillate(
+    a: &mut RscaAgent,
+    s: [f32; 2],
+    a_t: f32,
+    gain: f32,
+    rng: &mut ChaCha8Rng,
+) -> ([f32; 2], rsca_core::agent::Decision) {
+    let s = step(s, a_t, gain, 1.0);
+    let d = a
+        .step(&StepInput {
+            obs: &s,
+            reward: 0.0,
+            terminated: s[0].abs() > 1.0,
+            truncated: false,
+            difficulty: gain as f64,
+            client_action: Some(&[rng.random_range(0..2) as f32]),
+        })
+        .unwrap();
+    (s, d)
+}
+
 /// Plays the oscillator with random client actions (the agent's action is what moves it);
 /// the push's gain doubles from step `shift_at` on.
 fn play(a: &mut RscaAgent, steps: usize, shift_at: usize, seed: u64) -> Vec<(f64, f64, Trigger)> {
@@ -229,18 +252,7 @@ fn play(a: &mut RscaAgent, steps: usize, shift_at: usize, seed: u64) -> Vec<(f64
     let mut out = vec![];
     for t in 0..steps {
         let gain = if t >= shift_at { 2.0 } else { 1.0 };
-        s = step(s, d.action()[0], gain, 1.0);
-        let terminated = s[0].abs() > 1.0;
-        d = a
-            .step(&StepInput {
-                obs: &s,
-                reward: 0.0,
-                terminated,
-                truncated: false,
-                difficulty: gain as f64,
-                client_action: Some(&[rng.random_range(0..2) as f32]),
-            })
-            .unwrap();
+        (s, d) = oscillate(a, s, d.action()[0], gain, &mut rng);
         if d.done {
             s = [rng.random_range(-0.5..0.5), 0.0];
             d = a.reset(&s, Some(&[rng.random_range(0..2) as f32])).unwrap();
@@ -792,17 +804,7 @@ fn episodes_at(
             let mut out = vec![];
             for _ in 0..200 {
                 out.push((d.mode, d.alpha, d.surprise));
-                s = step(s, d.action()[0], gain, 1.0);
-                d = a
-                    .step(&StepInput {
-                        obs: &s,
-                        reward: 0.0,
-                        terminated: s[0].abs() > 1.0,
-                        truncated: false,
-                        difficulty: gain as f64,
-                        client_action: Some(&[rng.random_range(0..2) as f32]),
-                    })
-                    .unwrap();
+                (s, d) = oscillate(a, s, d.action()[0], gain, &mut rng);
                 if d.done {
                     break;
                 }
@@ -836,17 +838,7 @@ fn slow_mid_episode(probe: bool) -> (RscaAgent, rsca_core::agent::Decision) {
             d = a.reset(&s, Some(&[1.0])).unwrap();
             continue;
         }
-        s = step(s, d.action()[0], 2.0, 1.0);
-        d = a
-            .step(&StepInput {
-                obs: &s,
-                reward: 0.0,
-                terminated: s[0].abs() > 1.0,
-                truncated: false,
-                difficulty: 2.0,
-                client_action: Some(&[rng.random_range(0..2) as f32]),
-            })
-            .unwrap();
+        (s, d) = oscillate(&mut a, s, d.action()[0], 2.0, &mut rng);
     }
     assert!(d.alpha >= 0.5 && d.mode == Mode::Slow, "α {}", d.alpha);
     (a, d)
